@@ -1,0 +1,1 @@
+"""Configuration files shipped with the package (the embedded default is default.yaml)."""

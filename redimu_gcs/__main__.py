@@ -1,0 +1,3 @@
+from redimu_gcs.cli import main
+
+raise SystemExit(main())

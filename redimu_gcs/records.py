@@ -1,0 +1,129 @@
+"""Typed, timestamped records that sources hand to the core.
+
+Replays hand over whole recordings in columnar form (numpy arrays, one row per
+sample) so the core can work in batches; live links (a later issue) produce the
+same fields one record at a time.
+
+Frames and units, everywhere in this package:
+- body frame: FRD (x forward, y right, z down);
+- local frame: NED (north, east, down);
+- accelerations: specific force in m/s^2 (an IMU at rest, level, reads
+  a_z = -9.81); angular rates in rad/s; velocities in m/s; angles in rad;
+- times in seconds (float64) on the named clock domain of the source.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """IMU samples from one or more IMUs, sorted by time.
+
+    imu: (n,) int IMU index from 0; time_s: (n,) float64 s on `domain`;
+    accel: (n, 3) specific force m/s^2, body FRD; gyro: (n, 3) rad/s, body FRD.
+    """
+
+    imu: np.ndarray
+    time_s: np.ndarray
+    accel: np.ndarray
+    gyro: np.ndarray
+    domain: str = "source"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass(frozen=True)
+class GpsVelocities:
+    """GPS velocity fixes, sorted by time.
+
+    time_s: (n,) s on `domain` (when the fix is valid);
+    vel_ned: (n, 3) m/s NED; vel_ned[:, 2] is NaN when only horizontal speed
+    and course are known;
+    speed_acc: (n,) 1-sigma speed accuracy m/s, NaN when not reported;
+    ecef_sigma: (n, 3) 1-sigma of V_x, V_y, V_z in ECEF m/s, NaN when not reported;
+    lat_deg, lon_deg: (n,) position, NaN when unknown (needed to rotate ECEF sigmas);
+    tow_s: (n,) GPS time of week of the fix in s, NaN when unknown;
+    week: (n,) GPS week number, -1 when unknown.
+    """
+
+    time_s: np.ndarray
+    vel_ned: np.ndarray
+    speed_acc: np.ndarray
+    ecef_sigma: np.ndarray
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    tow_s: np.ndarray
+    week: np.ndarray
+    domain: str = "source"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass(frozen=True)
+class AttitudeReference:
+    """An attitude reference (the autopilot's own estimate, or truth in simulation).
+
+    time_s: (n,) s on `domain`; euler_rad: (n, 3) roll, pitch, yaw (3-2-1) in rad.
+    """
+
+    time_s: np.ndarray
+    euler_rad: np.ndarray
+    name: str = "reference"
+    domain: str = "source"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
+@dataclass
+class ReadStats:
+    """What a reader saw: messages read per type and messages skipped per reason."""
+
+    read: Counter = field(default_factory=Counter)
+    skipped: Counter = field(default_factory=Counter)
+
+    @property
+    def total_read(self) -> int:
+        return sum(self.read.values())
+
+    @property
+    def total_skipped(self) -> int:
+        return sum(self.skipped.values())
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Everything one recording holds that the estimators use."""
+
+    path: str
+    imu: ImuSamples
+    gps: GpsVelocities
+    reference: AttitudeReference | None
+    stats: ReadStats
+    imu_count: int
+
+
+class InputError(Exception):
+    """Bad input the user can fix: a missing file, a corrupt log, a bad config key.
+
+    The message is one line naming the file, frame or field.
+    """
+
+
+def empty_imu(domain: str = "source") -> ImuSamples:
+    z = np.zeros((0, 3))
+    return ImuSamples(np.zeros(0, dtype=np.int16), np.zeros(0), z, z.copy(), domain)
+
+
+def empty_gps(domain: str = "source") -> GpsVelocities:
+    z = np.zeros(0)
+    z3 = np.zeros((0, 3))
+    return GpsVelocities(z, z3, z.copy(), z3.copy(), z.copy(), z.copy(), z.copy(),
+                         np.zeros(0, dtype=np.int32), domain)
