@@ -1,2 +1,96 @@
-def main(argv=None):
-    return 0
+"""The `redimu-gcs` command line (also `python -m redimu_gcs`). Contract: DESIGN.md section 3.
+
+Exit codes: 0 on success, 2 on bad input or usage (one line on stderr naming the file
+and what was wrong), 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from redimu_gcs.records import InputError
+
+
+def parse_window(text: str | None):
+    if text is None:
+        return None
+    try:
+        a, b = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise InputError(f"--window: expected START:END in seconds, got '{text}'") from None
+    if not b > a:
+        raise InputError(f"--window: END must be after START, got '{text}'")
+    return (a, b)
+
+
+def parse_estimator_list(text: str | None):
+    return [s for s in text.split(",") if s.strip()] if text else None
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config",
+                   help="configuration YAML (default: the embedded config/default.yaml)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="redimu-gcs",
+        description="Redundant-IMU GPS/INS attitude estimation for the ground station "
+                    "(Rhudy et al. 2012).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="simulate a flight, replay it, print the paper's tables")
+    p.add_argument("--out", default="recordings",
+                   help="folder for the demo's recording (default: recordings/)")
+    p.add_argument("--duration", type=float, default=300.0, help="flight length in s")
+    p.add_argument("--seed", type=int, default=0)
+    _add_common(p)
+
+    p = sub.add_parser("replay", help="run a .tlog or ArduPilot .bin through the estimators")
+    p.add_argument("path")
+    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
+    p.add_argument("--no-gps", action="store_true", help="dead reckoning: no GPS updates")
+    p.add_argument("--export", metavar="FILE.csv", help="write the export CSV")
+    p.add_argument("--window", metavar="START:END",
+                   help="score against the reference only inside this span (source clock, s)")
+    _add_common(p)
+
+    p = sub.add_parser("report", help="the paper's Tables 4-6 for a recording with a reference")
+    p.add_argument("path")
+    p.add_argument("--window", metavar="START:END",
+                   help="score only inside this span (source clock, s), e.g. 83:228")
+    _add_common(p)
+
+    p = sub.add_parser("sim", help="simulate a flight (write it as a tlog)")
+    p.add_argument("--tlog", metavar="FILE", required=True, help="write the flight to this tlog")
+    p.add_argument("--duration", type=float, default=300.0, help="flight length in s")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--imus", type=int, default=None,
+                   help="number of IMUs (default: as many as the config defines)")
+    p.add_argument("--gps-rate", type=float, default=10.0, help="GPS fixes per s (5-10)")
+    p.add_argument("--gps-outage", action="append", default=[], metavar="START:DURATION",
+                   help="no GPS from START for DURATION s (repeatable)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, e.g. bias:imu=2,start=100,axis=3,size=0.035 "
+                        "(kinds: stuck, bias, noise, dropout, saturation; repeatable)")
+    _add_common(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        from redimu_gcs import commands
+
+        return getattr(commands, f"cmd_{args.command}")(args)
+    except InputError as exc:
+        print(f"redimu-gcs: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("redimu-gcs: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+

@@ -1,0 +1,58 @@
+# redimu-gcs default configuration: the reference paper's aircraft
+# (Rhudy et al. 2012: three ADIS16405 and one ADIS16355; wide-band noise from Table 2,
+# ranges from Table 1). Used by `demo`, and by `replay`/`report` unless --config is given.
+# A recording with fewer IMUs uses the first entries.
+
+epoch_rate_hz: 50.0            # filter rate; faster IMU samples are averaged into epochs
+
+imus:
+  - id: 0
+    name: IMU 1
+    model: ADIS16405
+    mounting_rpy_deg: [0.0, 0.0, 0.0]   # rotation from the IMU's axes to the body frame
+    sigma:                              # wide-band 1-sigma per sample at 50 Hz
+      accel_g: [0.002889, 0.002899, 0.002471]
+      gyro_dps: [0.2157, 0.2681, 0.2365]
+    range: {accel_g: 18.0, gyro_dps: 150.0}
+  - id: 1
+    name: IMU 2
+    model: ADIS16405
+    mounting_rpy_deg: [0.0, 0.0, 0.0]
+    sigma:
+      accel_g: [0.002770, 0.003144, 0.002692]
+      gyro_dps: [0.2225, 0.2516, 0.2222]
+    range: {accel_g: 18.0, gyro_dps: 150.0}
+  - id: 2
+    name: IMU 3
+    model: ADIS16405
+    mounting_rpy_deg: [0.0, 0.0, 0.0]
+    sigma:
+      accel_g: [0.002740, 0.002808, 0.002831]
+      gyro_dps: [0.2204, 0.2140, 0.2305]
+    range: {accel_g: 18.0, gyro_dps: 150.0}
+  - id: 3
+    name: IMU 4
+    model: ADIS16355
+    mounting_rpy_deg: [0.0, 0.0, 0.0]
+    sigma:
+      accel_g: [0.003534, 0.004713, 0.005488]
+      gyro_dps: [0.2851, 0.2916, 0.3380]
+    range: {accel_g: 10.0, gyro_dps: 150.0}
+
+gps:
+  speed_accuracy_mps: 0.3        # 1-sigma used when a fix reports no accuracy
+  min_speed_accuracy_mps: 0.05   # floor on reported accuracies (receivers can be optimistic)
+  course_min_speed_mps: 5.0      # yaw from GPS course once this fast (when no attitude reference)
+
+initialization:
+  rest_window_s: 2.0             # longest stretch at the start used to level roll and pitch
+  rest_gyro_dps: 3.0             # at rest: mean gyro norm below this
+  rest_accel_tolerance_mps2: 0.5 # at rest: | |accel| - g | below this
+  sigma_velocity_mps: 0.5
+  sigma_roll_pitch_deg: 2.0
+  sigma_yaw_deg: 5.0             # with yaw from an attitude reference
+  sigma_yaw_unknown_deg: 90.0    # before yaw comes from the GPS course
+
+estimators:
+  run: []                        # empty: every single IMU plus m1, m2, m3
+  primary: m1

@@ -1,0 +1,155 @@
+"""What each `redimu-gcs` command does; argument parsing lives in cli.py."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from redimu_gcs.cli import parse_estimator_list, parse_window
+from redimu_gcs.configuration import load_config
+from redimu_gcs.estimate import EstimateRun, estimate
+from redimu_gcs.records import InputError, Recording
+from redimu_gcs.report import format_tables, paper_tables, scores
+from redimu_gcs.sinks.export import write_export
+
+
+def _read(path: str) -> Recording:
+    from redimu_gcs.drivers.recording_reader import read_recording
+
+    return read_recording(path)
+
+
+def recording_summary(rec: Recording) -> str:
+    st = rec.stats
+    t = rec.imu.time_s
+    per_imu = ", ".join(f"IMU{k + 1} {int(np.sum(rec.imu.imu == k))}" for k in range(rec.imu_count))
+    skipped = ", ".join(f"{n} {r}" for r, n in sorted(st.skipped.items())) or "none"
+    span = f"{t[0]:.2f} s to {t[-1]:.2f} s ({t[-1] - t[0]:.1f} s)" if len(t) else "empty"
+    ref = (f"{rec.reference.name} ({len(rec.reference)} rows)"
+           if rec.reference is not None and len(rec.reference) else "none")
+    return "\n".join([
+        f"{rec.path}",
+        f"  messages read {st.total_read}, skipped {st.total_skipped} ({skipped})",
+        f"  samples per IMU: {per_imu}",
+        f"  GPS fixes: {len(rec.gps)}; attitude reference: {ref}",
+        f"  time span: {span} on the {rec.imu.domain} clock",
+    ])
+
+
+def run_summary(run: EstimateRun) -> str:
+    lines = [f"  epochs: {len(run.epochs)} at {1 / run.epochs.dt:g} Hz; GPS updates: "
+             f"{run.gps_used}{'' if run.use_gps else ' (dead reckoning)'}",
+             f"  initial roll/pitch {run.init.attitude_source}; yaw {run.init.yaw_source}; "
+             f"velocity {run.init.velocity_source}",
+             "  time_s in the export: " + ("GPS time of week" if run.clock.bound
+                                           else "source clock (no GPS time in the recording)")]
+    return "\n".join(lines)
+
+
+def cmd_replay(args) -> int:
+    config = load_config(args.config)
+    window = parse_window(args.window)
+    rec = _read(args.path)
+    print(recording_summary(rec))
+    run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps)
+    print(run_summary(run))
+    if rec.reference is not None and len(rec.reference):
+        print(f"  against {rec.reference.name}: s(roll) s(pitch) s_m, deg")
+        for name, s in scores(run, window).items():
+            print(f"    {name:<12}{s.sigma_roll_deg:7.2f}{s.sigma_pitch_deg:9.2f}"
+                  f"{s.sigma_m_deg:8.2f}")
+    if args.export:
+        _check_writable(args.export)
+        rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
+                            run.result.sigma)
+        print(f"  wrote {rows} rows to {args.export}")
+    return 0
+
+
+def _check_writable(path: str) -> None:
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: folder {folder} does not exist")
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write: {exc.strerror}") from None
+
+
+def cmd_report(args) -> int:
+    config = load_config(args.config)
+    window = parse_window(args.window)
+    rec = _read(args.path)
+    print(recording_summary(rec))
+    print()
+    print(format_tables(paper_tables(rec, config, window)))
+    return 0
+
+
+def _simulate(args, config):
+    from redimu_gcs.drivers.sim.faults import parse_fault
+    from redimu_gcs.drivers.sim.flight import simulate_flight
+
+    n = args.imus or len(config.imus)
+    sigma = np.array([config.imus[min(k, len(config.imus) - 1)].sigma for k in range(n)])
+    outages = []
+    for text in args.gps_outage:
+        a, b = parse_window_pair(text, "--gps-outage")
+        outages.append((a, b))
+    faults = [parse_fault(text) for text in args.fault]
+    return simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
+                           imu_sigma=sigma, gps_rate_hz=args.gps_rate,
+                           gps_outages=tuple(outages), faults=tuple(faults))
+
+
+def parse_window_pair(text: str, flag: str):
+    try:
+        a, b = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise InputError(f"{flag}: expected START:DURATION in seconds, got '{text}'") from None
+    return a, b
+
+
+def cmd_sim(args) -> int:
+    from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+
+    config = load_config(args.config)
+    if args.duration <= 0:
+        raise InputError(f"--duration: must be positive, got {args.duration}")
+    flight = _simulate(args, config)
+    _check_writable(args.tlog)
+    write_flight_tlog(flight, args.tlog)
+    rec = flight.recording
+    print(f"simulated {args.duration:g} s, seed {args.seed}, {rec.imu_count} IMUs, "
+          f"{len(rec.gps)} GPS fixes -> {args.tlog}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from redimu_gcs.drivers.sim.flight import simulate_flight
+    from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+
+    config = load_config(args.config)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create the recording folder: {exc.strerror}") from None
+    n = len(config.imus)
+    sigma = np.array([imu.sigma for imu in config.imus])
+    print(f"demo: simulating a {args.duration:g} s flight with {n} IMUs (seed {args.seed})")
+    flight = simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
+                             imu_sigma=sigma)
+    path = out / f"demo-seed{args.seed}.tlog"
+    _check_writable(str(path))
+    write_flight_tlog(flight, str(path))
+    print(f"demo: wrote {path}; replaying it through the estimators")
+    rec = _read(str(path))
+    print(recording_summary(rec))
+    print()
+    print(format_tables(paper_tables(rec, config)))
+    sys.stdout.flush()
+    return 0

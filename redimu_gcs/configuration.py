@@ -1,0 +1,177 @@
+"""Configuration: YAML read with yaml.safe_load and validated against a schema.
+
+An unknown key or a wrong type is an InputError naming the file and the key, e.g.
+`config/x.yaml: imus[1].sigma.gyro_dps: expected a list of 3 numbers`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from redimu_gcs.estimation.paper import G0
+from redimu_gcs.records import InputError
+
+_NUM = "number"
+_VEC3 = "vec3"
+SCHEMA = {
+    "epoch_rate_hz": _NUM,
+    "imus": [{
+        "id": int,
+        "name": str,
+        "model": str,
+        "mounting_rpy_deg": _VEC3,
+        "sigma": {"accel_g": _VEC3, "gyro_dps": _VEC3},
+        "range": {"accel_g": _NUM, "gyro_dps": _NUM},
+    }],
+    "gps": {
+        "speed_accuracy_mps": _NUM,
+        "min_speed_accuracy_mps": _NUM,
+        "course_min_speed_mps": _NUM,
+    },
+    "initialization": {
+        "rest_window_s": _NUM,
+        "rest_gyro_dps": _NUM,
+        "rest_accel_tolerance_mps2": _NUM,
+        "sigma_velocity_mps": _NUM,
+        "sigma_roll_pitch_deg": _NUM,
+        "sigma_yaw_deg": _NUM,
+        "sigma_yaw_unknown_deg": _NUM,
+    },
+    "estimators": {"run": [str], "primary": str},
+    "links": [str],
+    "fdi": dict,
+    "viewer": dict,
+    "recording": dict,
+}
+REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """One IMU: sigma (6,) in SI (accel m/s^2, gyro rad/s), ranges in SI."""
+
+    id: int
+    name: str
+    model: str
+    mounting_rpy_deg: tuple[float, float, float]
+    sigma: np.ndarray
+    accel_range_mps2: float
+    gyro_range_rps: float
+
+
+@dataclass(frozen=True)
+class Config:
+    path: str
+    epoch_rate_hz: float
+    imus: list[ImuConfig]
+    gps: dict
+    initialization: dict
+    estimators: list[str]
+    primary: str
+    raw: dict
+
+    def input_variance(self, imu_count: int) -> np.ndarray:
+        """(imu_count, 6) diag(Q) per IMU; IMUs beyond the configured ones reuse the last."""
+        rows = [self.imus[min(k, len(self.imus) - 1)].sigma for k in range(imu_count)]
+        return np.array(rows) ** 2
+
+
+def _check(value, schema, where: str, path: str) -> None:
+    def fail(msg):
+        raise InputError(f"{path}: {where}: {msg}")
+
+    if schema == _NUM:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            fail(f"expected a number, got {type(value).__name__}")
+        if not np.isfinite(value):
+            fail("expected a finite number")
+    elif schema == _VEC3:
+        if (not isinstance(value, list) or len(value) != 3
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
+            fail("expected a list of 3 numbers")
+    elif schema is dict:
+        if not isinstance(value, dict):
+            fail(f"expected a mapping, got {type(value).__name__}")
+    elif schema in (int, str):
+        if isinstance(value, bool) or not isinstance(value, schema):
+            fail(f"expected {'an integer' if schema is int else 'a string'}, "
+                 f"got {type(value).__name__}")
+    elif isinstance(schema, list):
+        if not isinstance(value, list):
+            fail(f"expected a list, got {type(value).__name__}")
+        for i, item in enumerate(value):
+            _check(item, schema[0], f"{where}[{i}]", path)
+    elif isinstance(schema, dict):
+        if not isinstance(value, dict):
+            fail(f"expected a mapping, got {type(value).__name__}")
+        for key, item in value.items():
+            if key not in schema:
+                fail_key = f"{where}.{key}" if where else str(key)
+                raise InputError(f"{path}: unknown key '{fail_key}'")
+            _check(item, schema[key], f"{where}.{key}" if where else key, path)
+
+
+def default_config_text() -> str:
+    return resources.files("redimu_gcs.config").joinpath("default.yaml").read_text()
+
+
+def load_config(path: str | None = None) -> Config:
+    """Load and validate a configuration file (None: the embedded default)."""
+    if path is None:
+        text, name = default_config_text(), "config/default.yaml"
+    else:
+        p = Path(path)
+        if not p.is_file():
+            raise InputError(f"{path}: no such configuration file")
+        try:
+            text = p.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path}: cannot read: {exc}") from None
+        name = path
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(f"{name}: not valid YAML{at}") from None
+    if not isinstance(raw, dict):
+        raise InputError(f"{name}: expected a mapping at the top level")
+    _check(raw, SCHEMA, "", name)
+    for key in REQUIRED:
+        if key not in raw:
+            raise InputError(f"{name}: missing key '{key}'")
+    if not raw["imus"]:
+        raise InputError(f"{name}: imus: at least one IMU is needed")
+    imus = []
+    for i, item in enumerate(raw["imus"]):
+        for key in ("sigma", "range"):
+            if key not in item:
+                raise InputError(f"{name}: imus[{i}]: missing key '{key}'")
+        sig = item["sigma"]
+        for key in ("accel_g", "gyro_dps"):
+            if key not in sig:
+                raise InputError(f"{name}: imus[{i}].sigma: missing key '{key}'")
+        sigma = np.concatenate([np.array(sig["accel_g"], float) * G0,
+                                np.deg2rad(np.array(sig["gyro_dps"], float))])
+        if np.any(sigma <= 0):
+            raise InputError(f"{name}: imus[{i}].sigma: every sigma must be positive")
+        rng = item["range"]
+        imus.append(ImuConfig(
+            id=item.get("id", i), name=item.get("name", f"IMU {i + 1}"),
+            model=item.get("model", "unknown"),
+            mounting_rpy_deg=tuple(item.get("mounting_rpy_deg", (0.0, 0.0, 0.0))),
+            sigma=sigma,
+            accel_range_mps2=float(rng.get("accel_g", 16.0)) * G0,
+            gyro_range_rps=float(np.deg2rad(rng.get("gyro_dps", 2000.0))),
+        ))
+    if raw["epoch_rate_hz"] <= 0:
+        raise InputError(f"{name}: epoch_rate_hz: must be positive")
+    est = raw.get("estimators", {})
+    return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
+                  dict(raw["initialization"]), list(est.get("run", [])),
+                  est.get("primary", "m1"), raw)

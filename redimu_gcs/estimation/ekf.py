@@ -1,0 +1,74 @@
+"""EKF predict and update for the 6-state model: pure functions, batched over leading axes.
+
+Nothing here keeps state: each call takes arrays and returns new ones.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.estimation.model import (
+    _predict_with_b,
+    input_matrix,
+    linearize,
+    state_jacobian,
+    wrap_angle,
+)
+
+
+def process_noise(b: np.ndarray, input_var: np.ndarray, dt: float) -> np.ndarray:
+    """Q_x = dt^2 B Q B^T, with Q = diag(input_var) the input noise (units of u squared)."""
+    bq = b * input_var[..., None, :]
+    return dt * dt * bq @ np.swapaxes(b, -1, -2)
+
+
+def predict(x, p, u, input_var, dt):
+    """One prediction: returns (x_pred, P_pred, A, Q_x).
+
+    x (..., 6), P (..., 6, 6), u (..., 6) the IMU input, input_var (..., 6) its
+    variances, dt the step in s.
+    """
+    if x.ndim == 2:
+        x_pred, a, b = linearize(x, u, dt)
+    else:
+        b = input_matrix(x)
+        a = state_jacobian(x, u, dt)
+        x_pred = _predict_with_b(x, u, dt, b)
+    qx = process_noise(b, input_var, dt)
+    p_pred = a @ p @ np.swapaxes(a, -1, -2) + qx
+    return x_pred, p_pred, a, qx
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """The outcome of a GPS update: the new estimate and the innovation statistics."""
+
+    x: np.ndarray
+    p: np.ndarray
+    innovation: np.ndarray
+    innovation_cov: np.ndarray
+    nis: np.ndarray
+    """Normalised innovation squared, y^T S^-1 y (chi-square with len(z) dof when consistent)."""
+
+
+def update(x, p, z, r, h) -> UpdateResult:
+    """GPS velocity update with the Joseph form.
+
+    The Joseph form (I-KH) P (I-KH)^T + K R K^T keeps P symmetric and positive
+    definite when K is not exactly optimal, as happens in float arithmetic and with
+    fused, slightly inconsistent priors.
+
+    x (..., 6), P (..., 6, 6), z (m,) or (..., m), R (m, m) or (..., m, m), h (m, 6).
+    """
+    ph = p @ h.T
+    s = h @ ph + r
+    s_inv = np.linalg.inv(s)
+    k = ph @ s_inv
+    y = z - np.einsum("ij,...j->...i", h, x)
+    xn = x + np.einsum("...ij,...j->...i", k, y)
+    xn[..., 3] = wrap_angle(xn[..., 3])
+    xn[..., 5] = wrap_angle(xn[..., 5])
+    ikh = np.eye(6) - k @ h
+    pn = ikh @ p @ np.swapaxes(ikh, -1, -2) + k @ r @ np.swapaxes(k, -1, -2)
+    nis = np.einsum("...i,...ij,...j->...", y, s_inv, y)
+    return UpdateResult(xn, pn, y, s, nis)

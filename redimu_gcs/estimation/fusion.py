@@ -1,0 +1,87 @@
+"""Information fusion (paper eq. 4): P_eq^-1 = sum P_i^-1, x_eq = P_eq sum P_i^-1 x_i.
+
+Angles are fused as differences from a reference estimate and wrapped, so that
+yaw estimates on either side of +-180 deg average to +-180 deg, not to 0.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.estimation.model import wrap_angle
+
+ANGLE_COMPONENTS = [3, 5]
+"""State components that wrap at +-pi (roll and yaw; pitch stays within +-90 deg)."""
+
+
+def fuse_inputs(u: np.ndarray, var: np.ndarray, present: np.ndarray | None = None):
+    """Method 1's input fusion with diagonal Q: an inverse-variance weighted mean.
+
+    u (..., n, 6) inputs of n IMUs, var (..., n, 6) their variances, present (..., n)
+    bool: an absent IMU gets no weight. Returns (u_eq (..., 6), var_eq (..., 6)).
+    Where no IMU is present, u_eq is NaN.
+    """
+    info = 1.0 / var
+    if present is not None:
+        info = info * present[..., None]
+    total = info.sum(axis=-2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u_eq = (info * u).sum(axis=-2) / total
+        var_eq = 1.0 / total
+    return u_eq, var_eq
+
+
+@dataclass(frozen=True)
+class FusedEstimate:
+    """The fused state and covariance, and each source's weight W_i = P_eq P_i^-1."""
+
+    x: np.ndarray
+    p: np.ndarray
+    weights: np.ndarray
+
+
+def fuse_estimates(x: np.ndarray, p: np.ndarray, present: np.ndarray | None = None,
+                   wrapped=ANGLE_COMPONENTS) -> FusedEstimate:
+    """Eq. 4 over the source axis: x (..., n, d), P (..., n, d, d), present (..., n) bool.
+
+    The first present source is the reference for the wrapped components. Absent
+    sources get zero information (their P may hold anything finite).
+    """
+    if present is None:
+        present = np.ones(x.shape[:-1], dtype=bool)
+    ref_index = np.argmax(present, axis=-1)
+    ref = np.take_along_axis(x, ref_index[..., None, None], axis=-2)
+    diff = x - ref
+    for k in wrapped:
+        diff[..., k] = wrap_angle(diff[..., k])
+    safe_p = np.where(present[..., None, None], p, np.eye(p.shape[-1]))
+    info = np.linalg.inv(safe_p) * present[..., None, None]
+    p_eq = np.linalg.inv(info.sum(axis=-3))
+    weights = p_eq[..., None, :, :] @ info
+    x_eq = ref[..., 0, :] + np.einsum("...nij,...nj->...i", weights, diff)
+    for k in wrapped:
+        x_eq[..., k] = wrap_angle(x_eq[..., k])
+    return FusedEstimate(x_eq, p_eq, weights)
+
+
+_EYE6 = np.eye(6)
+
+
+def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
+              present: np.ndarray) -> FusedEstimate:
+    """eq. 4 for groups of rows of one batch: the bank's per-epoch fast path.
+
+    x (R, 6), p (R, 6, 6); rows (G, n) row indices of each group (any valid index where
+    `present` (G, n) is False). The first row of each group is the angle reference, and
+    must be present. Same result as fuse_estimates(x[rows], p[rows], present).
+    """
+    info = np.linalg.inv(np.where(present[..., None, None], p[rows], _EYE6))
+    info *= present[..., None, None]
+    p_eq = np.linalg.inv(info.sum(axis=1))
+    xs = x[rows]
+    diff = xs - xs[:, :1]
+    diff[..., ANGLE_COMPONENTS] = wrap_angle(diff[..., ANGLE_COMPONENTS])
+    weights = p_eq[:, None] @ info
+    x_eq = xs[:, 0] + (weights @ diff[..., None]).sum(axis=1)[..., 0]
+    x_eq[:, ANGLE_COMPONENTS] = wrap_angle(x_eq[:, ANGLE_COMPONENTS])
+    return FusedEstimate(x_eq, p_eq, weights)

@@ -1,0 +1,72 @@
+"""Estimator names, as used by the CLI, the export and the viewer.
+
+`imu1` ... `imuN`: a single-IMU EKF (numbered from 1 as in the paper).
+`m1`, `m2`, `m3`: the paper's Methods 1-3 over all IMUs; `m1:1+2+4`: over a subset.
+`m2c`: Method 2 with a consistent covariance (see docs/method2.md).
+"""
+
+from dataclasses import dataclass
+from itertools import combinations
+
+METHODS = ("m1", "m2", "m2c", "m3")
+
+
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """One estimator: its name, its kind ('single' or a method) and its IMUs (0-based)."""
+
+    name: str
+    kind: str
+    imus: tuple[int, ...]
+
+
+class EstimatorNameError(ValueError):
+    pass
+
+
+def parse_estimator(name: str, imu_count: int) -> EstimatorSpec:
+    """Parse `imu3`, `m1`, `m3:1+2+4` for a recording with `imu_count` IMUs."""
+    text = name.strip()
+    if text.startswith("imu"):
+        k = _imu_number(text[3:], name, imu_count)
+        return EstimatorSpec(text, "single", (k - 1,))
+    method, _, subset = text.partition(":")
+    if method not in METHODS:
+        raise EstimatorNameError(
+            f"unknown estimator '{name}' (expected imuK, {', '.join(METHODS)} or METHOD:1+2+...)")
+    if not subset:
+        return EstimatorSpec(text, method, tuple(range(imu_count)))
+    numbers = sorted({_imu_number(part, name, imu_count) for part in subset.split("+")})
+    if len(numbers) < 2:
+        raise EstimatorNameError(f"estimator '{name}' must fuse two or more IMUs")
+    canonical = f"{method}:" + "+".join(str(k) for k in numbers)
+    if len(numbers) == imu_count:
+        canonical = method
+    return EstimatorSpec(canonical, method, tuple(k - 1 for k in numbers))
+
+
+def _imu_number(text: str, name: str, imu_count: int) -> int:
+    if not text.isdigit():
+        raise EstimatorNameError(f"bad IMU number in estimator '{name}'")
+    k = int(text)
+    if not 1 <= k <= imu_count:
+        raise EstimatorNameError(
+            f"estimator '{name}' names IMU {k}, but the recording has IMUs 1..{imu_count}")
+    return k
+
+
+def default_estimators(imu_count: int) -> list[str]:
+    """Every single IMU plus m1, m2, m3 (DESIGN.md's replay default)."""
+    return [f"imu{k + 1}" for k in range(imu_count)] + ["m1", "m2", "m3"]
+
+
+def subset_name(method: str, imus: tuple[int, ...], imu_count: int) -> str:
+    """The canonical name of `method` over 0-based `imus`."""
+    if len(imus) == imu_count:
+        return method
+    return f"{method}:" + "+".join(str(k + 1) for k in imus)
+
+
+def all_subsets(imu_count: int) -> list[tuple[int, ...]]:
+    """Every subset of two or more IMUs, in the paper's Table 5 order (by size, then index)."""
+    return [c for size in range(2, imu_count + 1) for c in combinations(range(imu_count), size)]

@@ -1,0 +1,40 @@
+"""The export CSV of DESIGN.md: one row per estimator per epoch.
+
+Columns: time_s, estimator, roll_deg, pitch_deg, yaw_deg (the contract), then
+vn_mps, ve_mps, vd_mps (NED) and the 1-sigma of roll, pitch and yaw in degrees.
+time_s is GPS time of week when GPS time is known, else seconds on the source clock.
+Yaw is in (-180, 180]. Values are printed with fixed precision, so the same input
+gives a byte-identical file.
+"""
+
+import numpy as np
+
+HEADER = ("time_s,estimator,roll_deg,pitch_deg,yaw_deg,vn_mps,ve_mps,vd_mps,"
+          "sigma_roll_deg,sigma_pitch_deg,sigma_yaw_deg")
+
+
+def yaw_deg_half_open(yaw_rad: np.ndarray) -> np.ndarray:
+    """Yaw in degrees in (-180, 180]."""
+    y = np.rad2deg(yaw_rad)
+    y = -((-y + 180.0) % 360.0 - 180.0)
+    return np.where(y == 0.0, 0.0, y)  # no "-0.00000" in the file
+
+
+def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> int:
+    """Write rows epoch by epoch, estimators in `names` order. Returns the row count."""
+    n_ep = len(time_s)
+    blocks = []
+    for name in names:
+        xs, ss = x[name], sigma[name]
+        cols = np.column_stack([
+            time_s, np.rad2deg(xs[:, 3]), np.rad2deg(xs[:, 4]), yaw_deg_half_open(xs[:, 5]),
+            xs[:, 0], xs[:, 1], xs[:, 2], np.rad2deg(ss[:, 3:6])])
+        blocks.append(cols)
+    stacked = np.stack(blocks, axis=1).reshape(n_ep * len(names), -1)
+    labels = np.tile(np.array(names, dtype=object), n_ep)
+    fmt = ("{:.4f},{},{:.5f},{:.5f},{:.5f},{:.4f},{:.4f},{:.4f},{:.5f},{:.5f},{:.5f}\n")
+    with open(path, "w", newline="") as f:
+        f.write(HEADER + "\n")
+        for row, label in zip(stacked.tolist(), labels, strict=True):
+            f.write(fmt.format(row[0], label, *row[1:]))
+    return len(labels)
