@@ -90,11 +90,12 @@ class _Layout:
 
 def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     lanes: dict[tuple, int] = {}
-    kind, imus = [], []
+    keys, kind, imus = [], [], []
 
     def lane(key, k, members):
         if key not in lanes:
             lanes[key] = len(kind)
+            keys.append(key)
             kind.append(k)
             imus.append(members)
         return lanes[key]
@@ -104,10 +105,7 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
             for i in s.imus:
                 lane(("single", (i,)), "input", (i,))
         elif s.kind == "m1":
-            if len(s.imus) == 1:
-                lane(("single", s.imus), "input", s.imus)
-            else:
-                lane(("m1", s.imus), "input", s.imus)
+            lane(("m1", s.imus), "input", s.imus)
         else:
             lane((s.kind, s.imus), s.kind, s.imus)
     row_lane, row_imu, input_rows, input_lanes, groups, g_lanes, g_cons = [], [], [], [], [], [], []
@@ -116,7 +114,7 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
             input_rows.append(len(row_lane))
             input_lanes.append(li)
             row_lane.append(li)
-            row_imu.append(members[0] if len(members) == 1 else -1)
+            row_imu.append(members[0] if keys[li][0] == "single" else -1)
         else:
             rows = []
             for i in members:
@@ -273,7 +271,7 @@ def _collect(specs, lanes, hist_x, hist_p, nis, dead_reckoning) -> BankResult:
             out_x[s.name] = fused.x
             out_s[s.name] = np.sqrt(fused.p[:, diag, diag])
             continue
-        if s.kind == "single" or as_m3 or (s.kind == "m1" and len(s.imus) == 1):
+        if s.kind == "single" or as_m3:
             li = lanes[("single", s.imus)]
         else:
             li = lanes[(s.kind, s.imus)]

@@ -1,0 +1,109 @@
+"""The estimator bank on simulated flights: identities, dead reckoning, Method 2's collapse."""
+
+import numpy as np
+import pytest
+
+from redimu_gcs.configuration import load_config
+from redimu_gcs.drivers.sim.faults import Dropout
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.estimate import estimate
+from redimu_gcs.estimation.metrics import attitude_errors, score
+from redimu_gcs.records import GpsVelocities, Recording
+
+CONFIG = load_config()
+
+
+@pytest.fixture(scope="module")
+def flight():
+    return simulate_flight(seed=3, duration_s=120.0)
+
+
+def errors(run, name):
+    _, e = attitude_errors(run.epochs.time_s, run.result.x[name][:, 3:], run.recording.reference)
+    return e
+
+
+def test_method1_with_one_imu_equals_the_single_imu_filter():
+    f = simulate_flight(seed=1, imu_count=1, duration_s=60.0)
+    run = estimate(f.recording, CONFIG, ["imu1", "m1"])
+    np.testing.assert_allclose(run.result.x["m1"], run.result.x["imu1"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run.result.sigma["m1"], run.result.sigma["imu1"], atol=1e-12)
+
+
+def test_dead_reckoning_methods_2_and_3_agree(flight):
+    run = estimate(flight.recording, CONFIG, ["m2", "m3", "m2c", "m1"], use_gps=False)
+    np.testing.assert_array_equal(run.result.x["m2"], run.result.x["m3"])
+    np.testing.assert_array_equal(run.result.x["m2c"], run.result.x["m3"])
+    assert not np.array_equal(run.result.x["m1"], run.result.x["m3"])
+
+
+def test_noiseless_flight_tracks_truth():
+    f = simulate_flight(seed=0, duration_s=300.0, noiseless=True)
+    for use_gps in (True, False):
+        run = estimate(f.recording, CONFIG, ["imu1", "m1", "m2", "m2c", "m3"], use_gps=use_gps)
+        for name in run.result.names:
+            s = score(errors(run, name))
+            assert s.rms_roll_deg < 0.05 and s.rms_pitch_deg < 0.05, (use_gps, name, s)
+            assert s.sigma_m_deg < 0.05
+
+
+def test_method2_covariance_collapses_and_m2c_does_not(flight):
+    run = estimate(flight.recording, CONFIG, ["m1", "m2", "m2c"])
+    late = slice(len(run.epochs) // 2, None)
+    sig = {n: np.median(run.result.sigma[n][late, 3]) for n in run.result.names}
+    # The paper's Method 2 counts the shared prior once per IMU: its roll sigma ends up
+    # an order of magnitude below Method 1's, though its errors are larger.
+    assert sig["m2"] < 0.2 * sig["m1"]
+    assert sig["m2c"] > 0.5 * sig["m1"]
+    nis = {n: np.nanmean(run.result.nis[n]) for n in run.result.names}
+    assert nis["m2"] > 3 * nis["m1"]  # overconfident: GPS innovations far outside S
+    assert nis["m2c"] < 2 * nis["m1"]
+    err = {n: score(errors(run, n)).sigma_m_deg for n in run.result.names}
+    assert err["m2"] > err["m2c"]
+
+
+def test_same_input_gives_identical_estimates(flight):
+    a = estimate(flight.recording, CONFIG)
+    b = estimate(flight.recording, CONFIG)
+    for name in a.result.names:
+        assert np.array_equal(a.result.x[name], b.result.x[name])
+
+
+def test_dropout_keeps_every_estimator_finite():
+    f = simulate_flight(seed=4, duration_s=60.0, faults=[Dropout(1, 20.0, 5.0)])
+    run = estimate(f.recording, CONFIG, ["imu2", "m1", "m2", "m2c", "m3"])
+    present = run.epochs.present[:, 1]
+    assert (~present).sum() >= int(5.0 / run.epochs.dt) - 1
+    for name in run.result.names:
+        assert np.isfinite(run.result.x[name]).all(), name
+    assert score(errors(run, "m1")).sigma_m_deg < 0.5
+
+
+def test_horizontal_only_gps_still_aids_attitude(flight):
+    rec = flight.recording
+    g = rec.gps
+    vel = g.vel_ned.copy()
+    vel[:, 2] = np.nan
+    gps2 = GpsVelocities(g.time_s, vel, g.speed_acc, g.ecef_sigma, g.lat_deg, g.lon_deg,
+                         g.tow_s, g.week, g.domain)
+    rec2 = Recording(rec.path, rec.imu, gps2, rec.reference, rec.stats, rec.imu_count)
+    aided = estimate(rec2, CONFIG, ["m1"])
+    dead = estimate(rec, CONFIG, ["m1"], use_gps=False)
+    assert score(errors(aided, "m1")).sigma_m_deg < 0.5 * score(errors(dead, "m1")).sigma_m_deg
+
+
+def test_gps_outage_degrades_gracefully():
+    f = simulate_flight(seed=5, duration_s=120.0, gps_outages=[(40.0, 30.0)])
+    run = estimate(f.recording, CONFIG, ["m1"])
+    t = run.epochs.time_s
+    during = (t > 45) & (t < 70)
+    assert np.diff(run.result.sigma["m1"][during, 0]).min() > 0  # velocity sigma grows
+    after = t > 100
+    assert run.result.sigma["m1"][after, 0].max() < run.result.sigma["m1"][during, 0].max()
+
+
+def test_time_is_gps_time_of_week(flight):
+    run = estimate(flight.recording, CONFIG, ["m1"])
+    assert run.clock.bound
+    g = flight.recording.gps
+    np.testing.assert_allclose(run.clock.to_gps(g.time_s), g.tow_s, atol=1e-6)
