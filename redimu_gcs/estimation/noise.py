@@ -18,16 +18,19 @@ def gps_covariance_from_speed_accuracy(speed_acc: float, components: int = 3) ->
     return np.eye(components) * float(speed_acc) ** 2
 
 
-def ecef_to_ned_rotation(lat_deg: float, lon_deg: float) -> np.ndarray:
-    """T, the rotation taking ECEF vectors to local NED at a geodetic latitude/longitude."""
-    lat, lon = np.deg2rad(lat_deg), np.deg2rad(lon_deg)
+def ecef_to_ned_rotation(lat_deg, lon_deg) -> np.ndarray:
+    """T, the rotation taking ECEF vectors to local NED at geodetic latitude/longitude (deg).
+
+    Scalars give (3, 3); arrays of shape S give (*S, 3, 3).
+    """
+    lat, lon = np.deg2rad(np.asarray(lat_deg, float)), np.deg2rad(np.asarray(lon_deg, float))
     sl, cl = np.sin(lat), np.cos(lat)
     so, co = np.sin(lon), np.cos(lon)
-    return np.array([
-        [-sl * co, -sl * so, cl],
-        [-so, co, 0.0],
-        [-cl * co, -cl * so, -sl],
-    ])
+    t = np.empty(lat.shape + (3, 3))
+    t[..., 0, 0], t[..., 0, 1], t[..., 0, 2] = -sl * co, -sl * so, cl
+    t[..., 1, 0], t[..., 1, 1], t[..., 1, 2] = -so, co, 0.0
+    t[..., 2, 0], t[..., 2, 1], t[..., 2, 2] = -cl * co, -cl * so, -sl
+    return t
 
 
 def gps_covariance_from_ecef(sigma_ecef: np.ndarray, lat_deg: float, lon_deg: float) -> np.ndarray:
