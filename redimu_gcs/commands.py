@@ -90,7 +90,7 @@ def cmd_report(args) -> int:
 
 
 def _simulate(args, config):
-    from redimu_gcs.drivers.sim.faults import parse_fault
+    from redimu_gcs.drivers.sim.fault_spec import parse_fault
     from redimu_gcs.drivers.sim.flight import simulate_flight
 
     n = args.imus or len(config.imus)
@@ -100,9 +100,12 @@ def _simulate(args, config):
         a, b = parse_window_pair(text, "--gps-outage")
         outages.append((a, b))
     faults = [parse_fault(text) for text in args.fault]
-    return simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
-                           imu_sigma=sigma, gps_rate_hz=args.gps_rate,
-                           gps_outages=tuple(outages), faults=tuple(faults))
+    try:
+        return simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
+                               imu_sigma=sigma, gps_rate_hz=args.gps_rate,
+                               gps_outages=tuple(outages), faults=tuple(faults))
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"sim: {exc}") from None
 
 
 def parse_window_pair(text: str, flag: str):

@@ -123,12 +123,13 @@ def test_measurement_matrices():
         measurement_matrix(4)
 
 
-def test_linearize_equals_the_separate_functions():
-    from redimu_gcs.estimation.model import linearize
+@pytest.mark.parametrize("dt", [0.02, 0.005])
+def test_polynomial_tables_equal_the_plain_formulas(dt):
+    from redimu_gcs.estimation.polynomial import linearize_poly
 
     rng = np.random.default_rng(5)
     x, u = random_states(rng, 100), random_inputs(rng, 100)
-    xn, a, b = linearize(x, u, 0.02)
-    np.testing.assert_allclose(xn, predict_state(x, u, 0.02), atol=1e-13)
-    np.testing.assert_allclose(a, state_jacobian(x, u, 0.02), atol=1e-13)
+    xn, a, b = linearize_poly(x, u, dt)
+    np.testing.assert_allclose(xn, predict_state(x, u, dt), atol=1e-13)
+    np.testing.assert_allclose(a, state_jacobian(x, u, dt), atol=1e-13)
     np.testing.assert_allclose(b, input_matrix(x), atol=1e-15)

@@ -213,34 +213,31 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     nis = np.full((len(gps) if gps is not None else 0, n_lanes), np.nan)
     h3, h2 = measurement_matrix(3), measurement_matrix(2)
     g_rows = layout.group_rows
-    g_valid_pad = g_rows >= 0
-    g_rows_safe = np.where(g_valid_pad, g_rows, 0)
+    g_pad = g_rows >= 0
+    g_rows_safe = np.where(g_pad, g_rows, 0)
+    g_present = valid[:, g_rows_safe] & g_pad  # (E, G, n)
+    g_complete = g_present.all(axis=(1, 2))
+    g_lanes = layout.group_lanes
     consistent = layout.group_consistent
-    row_lane = layout.row_lane
+    c_lanes, c_rows = g_lanes[consistent], g_rows_safe[consistent]
+    row_lane, in_lanes, in_rows = layout.row_lane, layout.input_lanes, layout.input_rows
 
     for k in range(1, n_ep):
         xr, pr, ar, qr = predict(x[row_lane], p[row_lane], u_rows[k], v_rows[k], dt)
-        p_prev = p
-        x = x.copy()
-        p = p.copy()
-        x[layout.input_lanes] = xr[layout.input_rows]
-        p[layout.input_lanes] = pr[layout.input_rows]
         if len(g_rows):
-            present = valid[k][g_rows_safe] & g_valid_pad
-            fused = fuse_rows(xr, pr, g_rows_safe, present)
-            x[layout.group_lanes] = fused.x
+            fused = fuse_rows(xr, pr, g_rows_safe, None if g_complete[k] else g_present[k])
             p_group = fused.p
-            if consistent.any():
+            if len(c_lanes):
                 # The predictions share one prior: propagate it once, and add each
-                # IMU's input noise through its fusion weight.
-                w = fused.weights[consistent] * present[consistent][..., None, None]
-                rows = g_rows_safe[consistent]
-                a_bar = np.einsum("gnij,gnjk->gik", w, ar[rows])
-                p0 = p_prev[layout.group_lanes[consistent]]
-                noise = np.einsum("gnij,gnjk,gnlk->gil", w, qr[rows], w)
-                p_group = p_group.copy()
-                p_group[consistent] = a_bar @ p0 @ np.swapaxes(a_bar, -1, -2) + noise
-            p[layout.group_lanes] = p_group
+                # IMU's input noise through its fusion weight (absent IMUs weigh zero).
+                w = fused.weights[consistent]
+                a_bar = np.einsum("gnij,gnjk->gik", w, ar[c_rows])
+                noise = np.einsum("gnij,gnjk,gnlk->gil", w, qr[c_rows], w)
+                p_group[consistent] = a_bar @ p[c_lanes] @ np.swapaxes(a_bar, -1, -2) + noise
+            x[g_lanes] = fused.x
+            p[g_lanes] = p_group
+        x[in_lanes] = xr[in_rows]
+        p[in_lanes] = pr[in_rows]
         j = gps_at[k]
         if j >= 0:
             z = gps.z[j]

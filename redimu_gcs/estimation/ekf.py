@@ -8,12 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.estimation.model import (
+    WRAPPED,
     _predict_with_b,
     input_matrix,
-    linearize,
     state_jacobian,
     wrap_angle,
 )
+from redimu_gcs.estimation.polynomial import linearize_poly
 
 
 def process_noise(b: np.ndarray, input_var: np.ndarray, dt: float) -> np.ndarray:
@@ -29,7 +30,7 @@ def predict(x, p, u, input_var, dt):
     variances, dt the step in s.
     """
     if x.ndim == 2:
-        x_pred, a, b = linearize(x, u, dt)
+        x_pred, a, b = linearize_poly(x, u, dt)
     else:
         b = input_matrix(x)
         a = state_jacobian(x, u, dt)
@@ -66,8 +67,7 @@ def update(x, p, z, r, h) -> UpdateResult:
     k = ph @ s_inv
     y = z - np.einsum("ij,...j->...i", h, x)
     xn = x + np.einsum("...ij,...j->...i", k, y)
-    xn[..., 3] = wrap_angle(xn[..., 3])
-    xn[..., 5] = wrap_angle(xn[..., 5])
+    xn[..., WRAPPED] = wrap_angle(xn[..., WRAPPED])
     ikh = np.eye(6) - k @ h
     pn = ikh @ p @ np.swapaxes(ikh, -1, -2) + k @ r @ np.swapaxes(k, -1, -2)
     nis = np.einsum("...i,...ij,...j->...", y, s_inv, y)

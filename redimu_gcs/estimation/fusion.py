@@ -10,8 +10,9 @@ import numpy as np
 
 from redimu_gcs.estimation.model import wrap_angle
 
-ANGLE_COMPONENTS = [3, 5]
-"""State components that wrap at +-pi (roll and yaw; pitch stays within +-90 deg)."""
+ANGLE_COMPONENTS = slice(3, 6)
+"""State components fused as wrapped differences: roll and yaw wrap at +-pi; pitch stays
+within +-90 deg, where wrapping changes nothing."""
 
 
 def fuse_inputs(u: np.ndarray, var: np.ndarray, present: np.ndarray | None = None):
@@ -52,15 +53,13 @@ def fuse_estimates(x: np.ndarray, p: np.ndarray, present: np.ndarray | None = No
     ref_index = np.argmax(present, axis=-1)
     ref = np.take_along_axis(x, ref_index[..., None, None], axis=-2)
     diff = x - ref
-    for k in wrapped:
-        diff[..., k] = wrap_angle(diff[..., k])
+    diff[..., wrapped] = wrap_angle(diff[..., wrapped])
     safe_p = np.where(present[..., None, None], p, np.eye(p.shape[-1]))
     info = np.linalg.inv(safe_p) * present[..., None, None]
     p_eq = np.linalg.inv(info.sum(axis=-3))
     weights = p_eq[..., None, :, :] @ info
     x_eq = ref[..., 0, :] + np.einsum("...nij,...nj->...i", weights, diff)
-    for k in wrapped:
-        x_eq[..., k] = wrap_angle(x_eq[..., k])
+    x_eq[..., wrapped] = wrap_angle(x_eq[..., wrapped])
     return FusedEstimate(x_eq, p_eq, weights)
 
 
@@ -68,15 +67,18 @@ _EYE6 = np.eye(6)
 
 
 def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
-              present: np.ndarray) -> FusedEstimate:
+              present: np.ndarray | None) -> FusedEstimate:
     """eq. 4 for groups of rows of one batch: the bank's per-epoch fast path.
 
     x (R, 6), p (R, 6, 6); rows (G, n) row indices of each group (any valid index where
-    `present` (G, n) is False). The first row of each group is the angle reference, and
-    must be present. Same result as fuse_estimates(x[rows], p[rows], present).
+    `present` (G, n) is False; None: all present). The first row of each group is the angle
+    reference, and must be present. Same result as fuse_estimates(x[rows], p[rows], present).
     """
-    info = np.linalg.inv(np.where(present[..., None, None], p[rows], _EYE6))
-    info *= present[..., None, None]
+    if present is None:
+        info = np.linalg.inv(p[rows])
+    else:
+        info = np.linalg.inv(np.where(present[..., None, None], p[rows], _EYE6))
+        info *= present[..., None, None]
     p_eq = np.linalg.inv(info.sum(axis=1))
     xs = x[rows]
     diff = xs - xs[:, :1]

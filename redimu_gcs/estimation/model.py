@@ -13,8 +13,9 @@ GRAVITY = 9.80665
 
 ANGLES = slice(3, 6)
 VELOCITY = slice(0, 3)
-ROLL_YAW = [3, 5]
-_DIAG = np.arange(6)
+WRAPPED = slice(3, 6)
+"""Angles wrapped after each step: roll and yaw. Pitch stays within +-90 deg, where wrapping
+changes nothing, so one slice covers all three (cheaper than picking two columns)."""
 
 
 def rotation_body_to_ned(euler: np.ndarray) -> np.ndarray:
@@ -74,66 +75,8 @@ def predict_state(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
 def _predict_with_b(x, u, dt, b):
     xn = x + dt * (b @ u[..., None])[..., 0]
     xn[..., 2] += dt * GRAVITY
-    xn[..., ROLL_YAW] = wrap_angle(xn[..., ROLL_YAW])
+    xn[..., WRAPPED] = wrap_angle(xn[..., WRAPPED])
     return xn
-
-
-def linearize(x: np.ndarray, u: np.ndarray, dt: float):
-    """f(x, u), A = df/dx and B(x) in one pass, sharing the trigonometry (the hot path).
-
-    Batched over a leading axis: x, u (n, 6). Same results as predict_state,
-    state_jacobian and input_matrix.
-    """
-    n = x.shape[0]
-    s = np.sin(x[:, 3:6])
-    c = np.cos(x[:, 3:6])
-    sf, st, sp = s[:, 0], s[:, 1], s[:, 2]
-    cf, ct, cp = c[:, 0], c[:, 1], c[:, 2]
-    b = np.zeros((n, 6, 6))
-    st_cp, st_sp = st * cp, st * sp
-    b[:, 0, 0] = ct * cp
-    b[:, 0, 1] = sf * st_cp - cf * sp
-    b[:, 0, 2] = cf * st_cp + sf * sp
-    b[:, 1, 0] = ct * sp
-    b[:, 1, 1] = sf * st_sp + cf * cp
-    b[:, 1, 2] = cf * st_sp - sf * cp
-    b[:, 2, 0] = -st
-    b[:, 2, 1] = sf * ct
-    b[:, 2, 2] = cf * ct
-    inv_ct = 1.0 / ct
-    tt = st * inv_ct
-    b[:, 3, 3] = 1.0
-    b[:, 3, 4] = sf * tt
-    b[:, 3, 5] = cf * tt
-    b[:, 4, 4] = cf
-    b[:, 4, 5] = -sf
-    b[:, 5, 4] = sf * inv_ct
-    b[:, 5, 5] = cf * inv_ct
-    bu = (b @ u[:, :, None])[:, :, 0]
-    x_next = x + dt * bu
-    x_next[:, 2] += dt * GRAVITY
-    x_next[:, ROLL_YAW] = wrap_angle(x_next[:, ROLL_YAW])
-
-    ax, ay, az, q, r = u[:, 0], u[:, 1], u[:, 2], u[:, 4], u[:, 5]
-    a = np.zeros((n, 6, 6))
-    a[:, 0:3, 3] = b[:, 0:3, 2] * ay[:, None] - b[:, 0:3, 1] * az[:, None]
-    v1 = sf * ay + cf * az
-    t1 = ct * v1 - st * ax
-    a[:, 0, 4] = cp * t1
-    a[:, 1, 4] = sp * t1
-    a[:, 2, 4] = -st * v1 - ct * ax
-    a[:, 0, 5] = -bu[:, 1]
-    a[:, 1, 5] = bu[:, 0]
-    qs_rc = q * sf + r * cf
-    qc_rs = q * cf - r * sf
-    a[:, 3, 3] = qc_rs * tt
-    a[:, 3, 4] = qs_rc * inv_ct * inv_ct
-    a[:, 4, 3] = -qs_rc
-    a[:, 5, 3] = qc_rs * inv_ct
-    a[:, 5, 4] = qs_rc * tt * inv_ct
-    a *= dt
-    a[:, _DIAG, _DIAG] += 1.0
-    return x_next, a, b
 
 
 def state_jacobian(x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:

@@ -1,0 +1,70 @@
+"""Replay speed: a 5-minute 4-IMU 50 Hz tlog through all seven estimators and the export,
+against pymavlink's own `recv_match` loop merely parsing the same file, in the same run.
+
+    .venv/bin/python bench/replay_vs_pymavlink.py [--repeats 5] [--duration 300]
+
+Prints the median time of each and the ratio pymavlink / replay (above 1: the whole replay
+is faster than pymavlink's bare parse). The machine is noisy: runs alternate between the
+two, and medians are quoted.
+"""
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from redimu_gcs.configuration import load_config
+from redimu_gcs.drivers.mavlink_env import mavutil
+from redimu_gcs.drivers.recording_reader import read_recording
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.estimate import estimate
+from redimu_gcs.sinks.export import write_export
+
+
+def pymavlink_parse(path: str) -> int:
+    conn = mavutil.mavlink_connection(path)
+    n = 0
+    while conn.recv_match() is not None:
+        n += 1
+    conn.close()
+    return n
+
+
+def replay(path: str, csv: str) -> int:
+    rec = read_recording(path)
+    run = estimate(rec, load_config())
+    return write_export(csv, run.time_s, run.result.names, run.result.x, run.result.sigma)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=300.0)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tlog = str(Path(tmp) / "flight.tlog")
+        csv = str(Path(tmp) / "out.csv")
+        count = write_flight_tlog(simulate_flight(seed=0, duration_s=args.duration), tlog)
+        size = Path(tlog).stat().st_size
+        peer, ours = [], []
+        parsed = rows = 0
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            parsed = pymavlink_parse(tlog)
+            peer.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            rows = replay(tlog, csv)
+            ours.append(time.perf_counter() - t0)
+    p, o = statistics.median(peer), statistics.median(ours)
+    print(f"tlog: {count} messages, {size / 1e6:.1f} MB, {args.duration:g} s flight, 4 IMUs")
+    print(f"pymavlink recv_match parse: median {p:.3f} s over {args.repeats} "
+          f"({parsed / p / 1e3:.0f} k msg/s)")
+    print(f"replay (read, 7 estimators, export {rows} rows): median {o:.3f} s "
+          f"({parsed / o / 1e3:.0f} k msg/s)")
+    print(f"ratio pymavlink / replay: {p / o:.2f}")
+
+
+if __name__ == "__main__":
+    main()
