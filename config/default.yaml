@@ -43,6 +43,7 @@ gps:
   speed_accuracy_mps: 0.3        # 1-sigma used when a fix reports no accuracy
   min_speed_accuracy_mps: 0.05   # floor on reported accuracies (receivers can be optimistic)
   course_min_speed_mps: 5.0      # yaw from GPS course once this fast (when no attitude reference)
+  delay_s: 0.0                   # a fix describes the velocity this long before its time stamp
 
 initialization:
   rest_window_s: 2.0             # longest stretch at the start used to level roll and pitch

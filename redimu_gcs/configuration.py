@@ -32,6 +32,7 @@ SCHEMA = {
         "speed_accuracy_mps": _NUM,
         "min_speed_accuracy_mps": _NUM,
         "course_min_speed_mps": _NUM,
+        "delay_s": _NUM,
     },
     "initialization": {
         "rest_window_s": _NUM,

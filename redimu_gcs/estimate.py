@@ -37,14 +37,16 @@ class EstimateRun:
 
 
 def gps_on_epochs(epochs: Epochs, gps: GpsVelocities, gps_cfg: dict):
-    """Assign each fix to the nearest epoch after the first; the later fix wins a tie.
+    """Assign each fix to the epoch nearest its time of validity (its time stamp less
+    `gps.delay_s`), after the first epoch; the later fix wins a tie.
 
     Returns (GpsMeasurements, indices of the fixes used).
     """
     if len(gps) == 0 or len(epochs) < 2:
         empty = GpsMeasurements(np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3)))
         return empty, np.zeros(0, int)
-    k = np.rint((gps.time_s - epochs.time_s[0]) / epochs.dt).astype(np.int64)
+    valid_at = gps.time_s - float(gps_cfg.get("delay_s", 0.0))
+    k = np.rint((valid_at - epochs.time_s[0]) / epochs.dt).astype(np.int64)
     inside = (k >= 1) & (k < len(epochs))
     idx = np.flatnonzero(inside)
     k = k[idx]

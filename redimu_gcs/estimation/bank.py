@@ -23,6 +23,27 @@ from redimu_gcs.estimation.names import EstimatorSpec
 from redimu_gcs.timing.epochs import Epochs
 
 
+PITCH_LIMIT_RAD = np.deg2rad(89.0)
+"""The Euler model is singular at +-90 deg pitch: a filter that gets there (a tumbling
+vehicle, a broken IMU) is held just short of it rather than left to produce NaN."""
+SIGMA_CAP = np.array([100.0] * 3 + [np.pi] * 3)
+"""Largest 1-sigma a filter may claim (m/s, rad): beyond it the number means 'lost'."""
+_VAR_CAP = SIGMA_CAP**2
+_DIAG = np.arange(6)
+
+
+def condition(x: np.ndarray, p: np.ndarray):
+    """Clamp pitch short of +-90 deg and scale P so no sigma exceeds SIGMA_CAP.
+
+    The scaling P <- D P D with diagonal D keeps P symmetric positive definite.
+    """
+    x = x.copy()
+    x[:, 4] = np.clip(x[:, 4], -PITCH_LIMIT_RAD, PITCH_LIMIT_RAD)
+    sigma = np.sqrt(np.maximum(p[:, _DIAG, _DIAG], 0.0))
+    d = np.minimum(1.0, SIGMA_CAP / np.maximum(sigma, 1e-300))
+    return x, p * d[:, :, None] * d[:, None, :]
+
+
 @dataclass(frozen=True)
 class GpsMeasurements:
     """GPS velocity fixes assigned to epochs.
@@ -238,6 +259,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             p[g_lanes] = p_group
         x[in_lanes] = xr[in_rows]
         p[in_lanes] = pr[in_rows]
+        if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any() or (p[:, _DIAG, _DIAG] > _VAR_CAP).any():
+            x, p = condition(x, p)
         j = gps_at[k]
         if j >= 0:
             z = gps.z[j]
@@ -252,6 +275,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
                 res = update(x, p, z, gps.r[j], h3)
             x, p = res.x, res.p
             nis[j] = res.nis
+            if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any():
+                x, p = condition(x, p)
         hist_x[k], hist_p[k] = x, p
 
     return _collect(specs, lanes, hist_x, hist_p, nis, dead_reckoning=gps is None)
@@ -259,7 +284,7 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
 
 def _collect(specs, lanes, hist_x, hist_p, nis, dead_reckoning) -> BankResult:
     out_x, out_s, out_nis = {}, {}, {}
-    diag = np.arange(6)
+    diag = _DIAG
     for s in specs:
         as_m3 = s.kind == "m3" or (dead_reckoning and s.kind in ("m2", "m2c"))
         if as_m3 and len(s.imus) > 1:
