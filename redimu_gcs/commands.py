@@ -26,6 +26,8 @@ def recording_summary(rec: Recording) -> str:
     t = rec.imu.time_s
     per_imu = ", ".join(f"IMU{k + 1} {int(np.sum(rec.imu.imu == k))}" for k in range(rec.imu_count))
     skipped = ", ".join(f"{n} {r}" for r, n in sorted(st.skipped.items())) or "none"
+    if st.skipped_bytes:
+        skipped += f"; {st.skipped_bytes} bytes in no valid record"
     span = f"{t[0]:.2f} s to {t[-1]:.2f} s ({t[-1] - t[0]:.1f} s)" if len(t) else "empty"
     ref = (f"{rec.reference.name} ({len(rec.reference)} rows)"
            if rec.reference is not None and len(rec.reference) else "none")

@@ -84,10 +84,14 @@ class AttitudeReference:
 
 @dataclass
 class ReadStats:
-    """What a reader saw: messages read per type and messages skipped per reason."""
+    """What a reader saw: messages read per type, messages skipped per reason, bytes that
+    were in no valid record, and notes (counted events that lose nothing, e.g.
+    "fallback_time:HIGHRES_IMU": a message time of 0 replaced by the log's time stamp)."""
 
     read: Counter = field(default_factory=Counter)
     skipped: Counter = field(default_factory=Counter)
+    skipped_bytes: int = 0
+    notes: Counter = field(default_factory=Counter)
 
     @property
     def total_read(self) -> int:

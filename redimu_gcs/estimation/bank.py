@@ -22,7 +22,6 @@ from redimu_gcs.estimation.model import measurement_matrix
 from redimu_gcs.estimation.names import EstimatorSpec
 from redimu_gcs.timing.epochs import Epochs
 
-
 PITCH_LIMIT_RAD = np.deg2rad(89.0)
 """The Euler model is singular at +-90 deg pitch: a filter that gets there (a tumbling
 vehicle, a broken IMU) is held just short of it rather than left to produce NaN."""
@@ -211,6 +210,13 @@ def _initial_lanes(layout: _Layout, init: InitialState):
     return x, p
 
 
+def _as_slice(index: np.ndarray):
+    """A contiguous index array as a slice (cheaper to index with), else unchanged."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | None,
              input_var: np.ndarray, init: InitialState) -> BankResult:
     """Run every estimator of `specs` over `epochs`.
@@ -241,10 +247,12 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     g_lanes = layout.group_lanes
     consistent = layout.group_consistent
     c_lanes, c_rows = g_lanes[consistent], g_rows_safe[consistent]
-    row_lane, in_lanes, in_rows = layout.row_lane, layout.input_lanes, layout.input_rows
+    row_lane = layout.row_lane
+    in_lanes, in_rows = _as_slice(layout.input_lanes), _as_slice(layout.input_rows)
 
     for k in range(1, n_ep):
-        xr, pr, ar, qr = predict(x[row_lane], p[row_lane], u_rows[k], v_rows[k], dt)
+        xr, pr, ar, qr = predict(x.take(row_lane, axis=0), p.take(row_lane, axis=0),
+                                 u_rows[k], v_rows[k], dt)
         if len(g_rows):
             fused = fuse_rows(xr, pr, g_rows_safe, None if g_complete[k] else g_present[k])
             p_group = fused.p
@@ -259,7 +267,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             p[g_lanes] = p_group
         x[in_lanes] = xr[in_rows]
         p[in_lanes] = pr[in_rows]
-        if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any() or (p[:, _DIAG, _DIAG] > _VAR_CAP).any():
+        if (np.abs(x[:, 4]).max() > PITCH_LIMIT_RAD
+                or (p.reshape(n_lanes, 36)[:, ::7] > _VAR_CAP).any()):
             x, p = condition(x, p)
         j = gps_at[k]
         if j >= 0:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from redimu_gcs.estimation.linalg import inv
 from redimu_gcs.estimation.model import (
     WRAPPED,
     _predict_with_b,
@@ -63,7 +64,7 @@ def update(x, p, z, r, h) -> UpdateResult:
     """
     ph = p @ h.T
     s = h @ ph + r
-    s_inv = np.linalg.inv(s)
+    s_inv = inv(s)
     k = ph @ s_inv
     y = z - np.einsum("ij,...j->...i", h, x)
     xn = x + np.einsum("...ij,...j->...i", k, y)

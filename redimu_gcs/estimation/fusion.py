@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from redimu_gcs.estimation.linalg import inv
 from redimu_gcs.estimation.model import wrap_angle
 
 ANGLE_COMPONENTS = slice(3, 6)
@@ -75,11 +76,11 @@ def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
     reference, and must be present. Same result as fuse_estimates(x[rows], p[rows], present).
     """
     if present is None:
-        info = np.linalg.inv(p[rows])
+        info = inv(p[rows])
     else:
-        info = np.linalg.inv(np.where(present[..., None, None], p[rows], _EYE6))
+        info = inv(np.where(present[..., None, None], p[rows], _EYE6))
         info *= present[..., None, None]
-    p_eq = np.linalg.inv(info.sum(axis=1))
+    p_eq = inv(info.sum(axis=1))
     xs = x[rows]
     diff = xs - xs[:, :1]
     diff[..., ANGLE_COMPONENTS] = wrap_angle(diff[..., ANGLE_COMPONENTS])

@@ -9,6 +9,7 @@ gives a byte-identical file.
 
 import numpy as np
 
+_BLOCK_ROWS = 8192
 HEADER = ("time_s,estimator,roll_deg,pitch_deg,yaw_deg,vn_mps,ve_mps,vd_mps,"
           "sigma_roll_deg,sigma_pitch_deg,sigma_yaw_deg")
 
@@ -30,11 +31,16 @@ def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma
             time_s, np.rad2deg(xs[:, 3]), np.rad2deg(xs[:, 4]), yaw_deg_half_open(xs[:, 5]),
             xs[:, 0], xs[:, 1], xs[:, 2], np.rad2deg(ss[:, 3:6])])
         blocks.append(cols)
-    stacked = np.stack(blocks, axis=1).reshape(n_ep * len(names), -1)
-    labels = np.tile(np.array(names, dtype=object), n_ep)
-    fmt = ("{:.4f},{},{:.5f},{:.5f},{:.5f},{:.4f},{:.4f},{:.4f},{:.5f},{:.5f},{:.5f}\n")
+    rows = np.stack(blocks, axis=1).reshape(n_ep * len(names), -1)
+    # One %-format over a block of rows runs the formatting loop in C.
+    row_fmt = "%.4f,%s,%.5f,%.5f,%.5f,%.4f,%.4f,%.4f,%.5f,%.5f,%.5f\n"
+    cells = np.empty((len(rows), 11), dtype=object)
+    cells[:, 0] = rows[:, 0]
+    cells[:, 1] = np.tile(np.array(names, dtype=object), n_ep)
+    cells[:, 2:] = rows[:, 1:]
     with open(path, "w", newline="") as f:
         f.write(HEADER + "\n")
-        for row, label in zip(stacked.tolist(), labels, strict=True):
-            f.write(fmt.format(row[0], label, *row[1:]))
-    return len(labels)
+        for start in range(0, len(rows), _BLOCK_ROWS):
+            block = cells[start:start + _BLOCK_ROWS]
+            f.write((row_fmt * len(block)) % tuple(block.ravel().tolist()))
+    return len(rows)

@@ -1,0 +1,53 @@
+"""Open a recording to replay, choosing the reader by the file's content, not its name."""
+
+from __future__ import annotations
+
+import os
+
+from redimu_gcs.drivers.dataflash import MAGIC as DATAFLASH_MAGIC
+from redimu_gcs.drivers.dataflash import read_dataflash
+from redimu_gcs.drivers.tlog import read_tlog
+from redimu_gcs.records import InputError, Recording
+
+RRD_MAGIC = b"RRF"  # Rerun's file header; a tlog cannot start with it (that would be year 180 000)
+_MIN_MAVLINK_SHARE = 0.01  # below this share of valid MAVLink bytes a file is not a tlog
+
+
+def read_recording(path: str | os.PathLike) -> Recording:
+    """Read a .tlog or an ArduPilot .bin into a Recording.
+
+    Raises InputError, with one line naming the file, for a missing file, a
+    directory, an empty file, a file that is not a log, or a log with no IMU
+    samples. .rrd replay is not supported yet.
+    """
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise InputError(f"{path}: is a directory, not a recording")
+    head = _read(path, 16)
+    if path.lower().endswith(".rrd") or head.startswith(RRD_MAGIC):
+        raise InputError(f"{path}: .rrd replay is not supported yet")
+    if not head:
+        raise InputError(f"{path}: empty file")
+    if head.startswith(DATAFLASH_MAGIC):
+        rec, expected = read_dataflash(path), "IMU, IMU2 or IMU3"
+    else:
+        data = _read(path)
+        rec, expected = read_tlog(data, path=path), "HIGHRES_IMU, RAW_IMU or SCALED_IMU*"
+        mavlink_bytes = len(data) - rec.stats.skipped_bytes
+        if mavlink_bytes < _MIN_MAVLINK_SHARE * len(data):
+            raise InputError(f"{path}: not a tlog or ArduPilot .bin")
+    if len(rec.imu) == 0:
+        dropped = rec.stats.skipped["non_finite"]
+        why = f"; {dropped} dropped as non-finite" if dropped else ""
+        raise InputError(f"{path}: no IMU samples (no valid {expected} messages{why})")
+    return rec
+
+
+def _read(path: str, size: int = -1) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(size)
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
