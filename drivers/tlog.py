@@ -368,12 +368,16 @@ _IGNORE_VEL_VERT = common.GPS_INPUT_IGNORE_FLAG_VEL_VERT
 _IGNORE_SPEED_ACC = common.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
 
 
+_CLOCK_SLACK_S = 60.0
+
+
 class _Converter:
     """Turns the decoded messages of one tlog into record arrays, counting what it drops."""
 
     def __init__(self, frames: TlogFrames, stats: ReadStats):
         self.frames, self.stats = frames, stats
         self.t0_us = int(frames.t_us[0]) if len(frames) else 0
+        self.imu_clock: tuple[float, float, float] | None = None  # (first s, last s, offset)
 
     def decode(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         rows = self.frames.rows(name)
@@ -390,12 +394,24 @@ class _Converter:
         """The message's own time (`per_s` ticks a second) in s; where it is 0, the
         tlog receive time since the first record."""
         t = own.astype(np.float64) / per_s
+        recv = self.receive_s(rows)
         zero = own == 0
         if zero.any():
-            recv = (self.frames.t_us[rows[zero]] - np.uint64(self.t0_us)).view(np.int64)
-            t[zero] = recv / 1e6
+            t[zero] = recv[zero]
             self.stats.notes[f"fallback_time:{name}"] += int(zero.sum())
+        if self.imu_clock is not None and len(t):
+            first, last, offset = self.imu_clock
+            # A sender may stamp GPS in UNIX time and IMU samples since boot (MAVLink
+            # allows both): a stream that does not overlap the IMU clock at all is moved
+            # onto it through the log's receive times.
+            if t.max() < first - _CLOCK_SLACK_S or t.min() > last + _CLOCK_SLACK_S:
+                t = recv + offset
+                self.stats.notes[f"rebased_time:{name}"] += len(t)
         return t
+
+    def receive_s(self, rows: np.ndarray) -> np.ndarray:
+        """Log receive times (s) of records `rows`, since the first record."""
+        return (self.frames.t_us[rows] - np.uint64(self.t0_us)).view(np.int64) / 1e6
 
     def imu(self) -> ImuSamples:
         names = next((g for g in _IMU_PREFERENCE if any(self.stats.read[n] for n in g)), ())
@@ -405,6 +421,9 @@ class _Converter:
             return empty_imu(DOMAIN)
         rows, imu, t, acc, gyr = (np.concatenate(c) for c in zip(*parts, strict=True))
         order = np.lexsort((rows, t))
+        if len(t):
+            self.imu_clock = (float(t.min()), float(t.max()),
+                              float(np.median(t - self.receive_s(rows))))
         return ImuSamples(imu[order].astype(np.int16), t[order], acc[order], gyr[order], DOMAIN)
 
     def _imu(self, name: str, instance: int):

@@ -404,3 +404,26 @@ def test_faster_than_pymavlink_recv_match(tmp_path):
     conn.close()
     assert n == len(rec.imu) + len(rec.gps) + len(rec.reference) + rec.stats.skipped["no_3d_fix"]
     assert ours * 5 < theirs, (ours, theirs)
+
+
+def test_gps_stamped_in_unix_time_moves_onto_the_imu_clock(tmp_path):
+    from redimu_gcs.drivers.mavlink_env import common
+    from redimu_gcs.drivers.tlog import read_tlog, write_tlog
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    recs = []
+    t_boot0, unix0 = 100.0, 1.7e9  # IMU since boot; GPS in UNIX time; log in UNIX time
+    for k in range(100):
+        t = k * 0.02
+        imu = common.MAVLink_highres_imu_message(int((t_boot0 + t) * 1e6), 0, 0, -9.8, 0, 0, 0,
+                                                 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        recs.append((int((unix0 + t) * 1e6), imu.pack(mav)))
+        if k % 10 == 0:
+            gps = common.MAVLink_gps_input_message(int((unix0 + t) * 1e6), 0, 0, 0, 0, 3, 0, 0,
+                                                   0, 1, 1, 1.0, 2.0, 0.0, 0.2, 1, 1, 8)
+            recs.append((int((unix0 + t) * 1e6) + 10, gps.pack(mav)))
+    path = tmp_path / "mixed.tlog"
+    write_tlog(path, recs)
+    rec = read_tlog(path)
+    assert rec.stats.notes["rebased_time:GPS_INPUT"] == 10
+    np.testing.assert_allclose(rec.gps.time_s, t_boot0 + np.arange(10) * 0.2 + 1e-5, atol=1e-6)
