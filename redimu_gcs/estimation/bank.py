@@ -254,7 +254,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
         xr, pr, ar, qr = predict(x.take(row_lane, axis=0), p.take(row_lane, axis=0),
                                  u_rows[k], v_rows[k], dt)
         if len(g_rows):
-            fused = fuse_rows(xr, pr, g_rows_safe, None if g_complete[k] else g_present[k])
+            fused = fuse_rows(xr, pr, g_rows_safe, None if g_complete[k] else g_present[k],
+                              with_weights=bool(len(c_lanes)))
             p_group = fused.p
             if len(c_lanes):
                 # The predictions share one prior: propagate it once, and add each

@@ -17,6 +17,8 @@ from redimu_gcs.estimation.model import (
 )
 from redimu_gcs.estimation.polynomial import linearize_poly
 
+_EYE6 = np.eye(6)
+
 
 def process_noise(b: np.ndarray, input_var: np.ndarray, dt: float) -> np.ndarray:
     """Q_x = dt^2 B Q B^T, with Q = diag(input_var) the input noise (units of u squared)."""
@@ -62,14 +64,22 @@ def update(x, p, z, r, h) -> UpdateResult:
 
     x (..., 6), P (..., 6, 6), z (m,) or (..., m), R (m, m) or (..., m, m), h (m, 6).
     """
-    ph = p @ h.T
-    s = h @ ph + r
+    m = h.shape[0]
+    if np.array_equal(h, _EYE6[:m]):
+        # H selects the leading m states (GPS velocity): slice instead of multiplying.
+        ph = p[..., :, :m]
+        s = p[..., :m, :m] + r
+        y = z - x[..., :m]
+    else:
+        ph = p @ h.T
+        s = h @ ph + r
+        y = z - (h @ x[..., None])[..., 0]
     s_inv = inv(s)
     k = ph @ s_inv
-    y = z - np.einsum("ij,...j->...i", h, x)
-    xn = x + np.einsum("...ij,...j->...i", k, y)
+    xn = x + (k @ y[..., None])[..., 0]
     xn[..., WRAPPED] = wrap_angle(xn[..., WRAPPED])
-    ikh = np.eye(6) - k @ h
-    pn = ikh @ p @ np.swapaxes(ikh, -1, -2) + k @ r @ np.swapaxes(k, -1, -2)
-    nis = np.einsum("...i,...ij,...j->...", y, s_inv, y)
+    ikh = _EYE6 - k @ h
+    kr = k @ r
+    pn = ikh @ p @ np.swapaxes(ikh, -1, -2) + kr @ np.swapaxes(k, -1, -2)
+    nis = (y[..., None, :] @ s_inv @ y[..., :, None])[..., 0, 0]
     return UpdateResult(xn, pn, y, s, nis)

@@ -68,12 +68,13 @@ _EYE6 = np.eye(6)
 
 
 def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
-              present: np.ndarray | None) -> FusedEstimate:
+              present: np.ndarray | None, with_weights: bool = True) -> FusedEstimate:
     """eq. 4 for groups of rows of one batch: the bank's per-epoch fast path.
 
     x (R, 6), p (R, 6, 6); rows (G, n) row indices of each group (any valid index where
     `present` (G, n) is False; None: all present). The first row of each group is the angle
-    reference, and must be present. Same result as fuse_estimates(x[rows], p[rows], present).
+    reference, and must be present. Same result as fuse_estimates(x[rows], p[rows], present);
+    weights are None unless `with_weights`.
     """
     if present is None:
         info = inv(p[rows])
@@ -82,9 +83,11 @@ def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
         info *= present[..., None, None]
     p_eq = inv(info.sum(axis=1))
     xs = x[rows]
-    diff = xs - xs[:, :1]
+    ref = xs[:, 0]
+    diff = xs - ref[:, None]
     diff[..., ANGLE_COMPONENTS] = wrap_angle(diff[..., ANGLE_COMPONENTS])
-    weights = p_eq[:, None] @ info
-    x_eq = xs[:, 0] + (weights @ diff[..., None]).sum(axis=1)[..., 0]
+    info_diff = (info @ diff[..., None]).sum(axis=1)
+    x_eq = ref + (p_eq @ info_diff)[..., 0]
     x_eq[:, ANGLE_COMPONENTS] = wrap_angle(x_eq[:, ANGLE_COMPONENTS])
+    weights = p_eq[:, None] @ info if with_weights else None
     return FusedEstimate(x_eq, p_eq, weights)
