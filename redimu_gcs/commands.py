@@ -95,13 +95,19 @@ def _simulate(args, config):
     from redimu_gcs.drivers.sim.fault_spec import parse_fault
     from redimu_gcs.drivers.sim.flight import simulate_flight
 
-    n = args.imus or len(config.imus)
-    sigma = np.array([config.imus[min(k, len(config.imus) - 1)].sigma for k in range(n)])
+    n = len(config.imus) if args.imus is None else args.imus
+    if not 1 <= n <= 16:
+        raise InputError(f"--imus: expected 1 to 16 IMUs, got {n}")
+    sigma = np.array([config.imu(k).sigma for k in range(n)])
     outages = []
     for text in args.gps_outage:
         a, b = parse_window_pair(text, "--gps-outage")
         outages.append((a, b))
     faults = [parse_fault(text) for text in args.fault]
+    for text, fault in zip(args.fault, faults):
+        if not 0 <= fault.imu < n:
+            raise InputError(f"--fault '{text}': IMU {fault.imu + 1} does not exist "
+                             f"(the flight has IMUs 1..{n})")
     try:
         return simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
                                imu_sigma=sigma, gps_rate_hz=args.gps_rate,
@@ -122,8 +128,7 @@ def cmd_sim(args) -> int:
     from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 
     config = load_config(args.config)
-    if args.duration <= 0:
-        raise InputError(f"--duration: must be positive, got {args.duration}")
+    _check_duration(args.duration)
     flight = _simulate(args, config)
     _check_writable(args.tlog)
     write_flight_tlog(flight, args.tlog)
@@ -133,18 +138,24 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def _check_duration(duration: float) -> None:
+    if not (np.isfinite(duration) and 0 < duration <= 24 * 3600):
+        raise InputError(f"--duration: expected seconds between 0 and 86400, got {duration}")
+
+
 def cmd_demo(args) -> int:
     from redimu_gcs.drivers.sim.flight import simulate_flight
     from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 
     config = load_config(args.config)
+    _check_duration(args.duration)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create the recording folder: {exc.strerror}") from None
     n = len(config.imus)
-    sigma = np.array([imu.sigma for imu in config.imus])
+    sigma = np.array([config.imu(k).sigma for k in range(n)])
     print(f"demo: simulating a {args.duration:g} s flight with {n} IMUs (seed {args.seed})")
     flight = simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
                              imu_sigma=sigma)

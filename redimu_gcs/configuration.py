@@ -16,6 +16,9 @@ import yaml
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records import InputError
 
+SIGMA_RATE_HZ = 50.0
+"""The configured sigmas are per sample at this rate (the paper's Table 2, T_s = 0.02 s)."""
+
 _NUM = "number"
 _VEC3 = "vec3"
 SCHEMA = {
@@ -49,6 +52,12 @@ SCHEMA = {
     "viewer": dict,
     "recording": dict,
 }
+POSITIVE = {
+    "gps": ("speed_accuracy_mps", "min_speed_accuracy_mps", "course_min_speed_mps"),
+    "initialization": ("rest_window_s", "rest_gyro_dps", "rest_accel_tolerance_mps2",
+                       "sigma_velocity_mps", "sigma_roll_pitch_deg", "sigma_yaw_deg",
+                       "sigma_yaw_unknown_deg"),
+}
 REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
 
 
@@ -76,10 +85,22 @@ class Config:
     primary: str
     raw: dict
 
+    def imu(self, index: int) -> ImuConfig:
+        """The configuration of IMU `index` (from 0): the entry with that id, else the entry
+        at that position, else the last entry."""
+        for imu in self.imus:
+            if imu.id == index:
+                return imu
+        return self.imus[min(index, len(self.imus) - 1)]
+
     def input_variance(self, imu_count: int) -> np.ndarray:
-        """(imu_count, 6) diag(Q) per IMU; IMUs beyond the configured ones reuse the last."""
-        rows = [self.imus[min(k, len(self.imus) - 1)].sigma for k in range(imu_count)]
-        return np.array(rows) ** 2
+        """(imu_count, 6) diag(Q) per IMU for one epoch at epoch_rate_hz.
+
+        The sigmas are per sample at 50 Hz (the paper's T_s); white noise averaged over a
+        shorter epoch has proportionally more variance: sigma^2 * rate / 50.
+        """
+        rows = [self.imu(k).sigma for k in range(imu_count)]
+        return np.array(rows) ** 2 * (self.epoch_rate_hz / SIGMA_RATE_HZ)
 
 
 def _check(value, schema, where: str, path: str) -> None:
@@ -93,8 +114,9 @@ def _check(value, schema, where: str, path: str) -> None:
             fail("expected a finite number")
     elif schema == _VEC3:
         if (not isinstance(value, list) or len(value) != 3
-                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)):
-            fail("expected a list of 3 numbers")
+                or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
+                or not np.isfinite(value).all()):
+            fail("expected a list of 3 finite numbers")
     elif schema is dict:
         if not isinstance(value, dict):
             fail(f"expected a mapping, got {type(value).__name__}")
@@ -172,6 +194,16 @@ def load_config(path: str | None = None) -> Config:
         ))
     if raw["epoch_rate_hz"] <= 0:
         raise InputError(f"{name}: epoch_rate_hz: must be positive")
+    for section, keys in POSITIVE.items():
+        for key in keys:
+            value = raw.get(section, {}).get(key)
+            if value is not None and not value > 0:
+                raise InputError(f"{name}: {section}.{key}: must be positive")
+    if raw["gps"].get("delay_s", 0.0) < 0:
+        raise InputError(f"{name}: gps.delay_s: must not be negative")
+    ids = [imu.get("id", i) for i, imu in enumerate(raw["imus"])]
+    if len(set(ids)) != len(ids):
+        raise InputError(f"{name}: imus: two IMUs share an id")
     est = raw.get("estimators", {})
     return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
                   dict(raw["initialization"]), list(est.get("run", [])),

@@ -11,9 +11,10 @@ import numpy as np
 from redimu_gcs.configuration import Config
 from redimu_gcs.estimation.bank import BankResult, GpsMeasurements, run_bank
 from redimu_gcs.estimation.initialization import InitialReport, initial_state
-from redimu_gcs.estimation.names import EstimatorSpec, default_estimators, parse_estimator
+from redimu_gcs.estimation.model import rotation_body_to_ned
+from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
 from redimu_gcs.estimation.noise import gps_covariance_from_ecef
-from redimu_gcs.records import GpsVelocities, InputError, Recording
+from redimu_gcs.records import GpsVelocities, ImuSamples, InputError, Recording
 from redimu_gcs.timing.clock import ClockModel, fit_clock
 from redimu_gcs.timing.epochs import Epochs, build_epochs
 
@@ -34,6 +35,29 @@ class EstimateRun:
     init: InitialReport
     gps_used: int
     use_gps: bool
+
+
+def to_body_frame(samples: ImuSamples, config: Config, imu_count: int) -> ImuSamples:
+    """Rotate each IMU's samples from its own axes to the body frame.
+
+    mounting_rpy_deg is the 3-2-1 rotation (roll, pitch, yaw, deg) taking the IMU's axes to
+    the body's: v_body = Rz(yaw) Ry(pitch) Rx(roll) v_imu. IMUs mounted straight are
+    left untouched (bit for bit).
+    """
+    accel, gyro = samples.accel, samples.gyro
+    for k in range(imu_count):
+        rpy = config.imu(k).mounting_rpy_deg
+        if not any(rpy):
+            continue
+        if accel is samples.accel:
+            accel, gyro = accel.copy(), gyro.copy()
+        rot = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float)))
+        rows = samples.imu == k
+        accel[rows] = accel[rows] @ rot.T
+        gyro[rows] = gyro[rows] @ rot.T
+    if accel is samples.accel:
+        return samples
+    return ImuSamples(samples.imu, samples.time_s, accel, gyro, samples.domain)
 
 
 def gps_on_epochs(epochs: Epochs, gps: GpsVelocities, gps_cfg: dict):
@@ -67,14 +91,36 @@ def gps_on_epochs(epochs: Epochs, gps: GpsVelocities, gps_cfg: dict):
     return GpsMeasurements(k, gps.vel_ned[idx].astype(float), r), idx
 
 
-def resolve_estimators(names: list[str] | None, imu_count: int) -> list[EstimatorSpec]:
-    names = names or default_estimators(imu_count)
+def available_imus(recording: Recording) -> list[int]:
+    """IMU indices (from 0) that have at least one sample."""
+    counts = np.bincount(recording.imu.imu.astype(np.int64), minlength=recording.imu_count)
+    return [k for k in range(recording.imu_count) if counts[k] > 0]
+
+
+def default_names(imus: list[int], imu_count: int) -> list[str]:
+    """Every single IMU that has samples, plus m1, m2, m3 over them."""
+    names = [f"imu{k + 1}" for k in imus]
+    if len(imus) > 1:
+        names += [subset_name(m, tuple(imus), imu_count) for m in ("m1", "m2", "m3")]
+    return names
+
+
+def resolve_estimators(names: list[str] | None, imu_count: int,
+                       available: list[int] | None = None,
+                       origin: str = "--estimators") -> list[EstimatorSpec]:
+    """Parse estimator names; an estimator over an IMU without samples is an InputError."""
+    available = list(range(imu_count)) if available is None else available
+    names = names or default_names(available, imu_count)
     specs, seen = [], set()
     for n in names:
         try:
             s = parse_estimator(n, imu_count)
         except ValueError as exc:
-            raise InputError(f"--estimators: {exc}") from None
+            raise InputError(f"{origin}: {exc}") from None
+        missing = [k + 1 for k in s.imus if k not in available]
+        if missing:
+            raise InputError(f"{origin}: estimator '{n}' uses IMU {missing[0]}, "
+                             f"but IMU {missing[0]} has no samples in this recording")
         if s.name not in seen:
             seen.add(s.name)
             specs.append(s)
@@ -87,8 +133,11 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     n_imu = recording.imu_count
     if n_imu == 0 or len(recording.imu) == 0:
         raise InputError(f"{recording.path}: no IMU samples")
-    specs = specs or resolve_estimators(names or config.estimators, n_imu)
-    epochs = build_epochs(recording.imu, n_imu, config.epoch_rate_hz)
+    available = available_imus(recording)
+    origin = "--estimators" if names else f"{config.path}: estimators.run"
+    specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
+    epochs = build_epochs(to_body_frame(recording.imu, config, n_imu), n_imu,
+                          config.epoch_rate_hz)
     if len(epochs) < 2:
         raise InputError(f"{recording.path}: too short to estimate (one epoch)")
     gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
@@ -96,6 +145,7 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
                                  config.initialization, config.gps, use_gps)
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init)
-    clock = fit_clock(recording.gps.time_s, recording.gps.tow_s)
+    delay = float(config.gps.get("delay_s", 0.0))
+    clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
     return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
                        report, len(used) if use_gps else 0, use_gps)

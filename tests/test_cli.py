@@ -70,7 +70,10 @@ def test_report_prints_the_three_tables(sim_tlog, capsys):
     (["replay", "{sim}", "--config", "/nonexistent.yaml"], "/nonexistent.yaml"),
     (["replay", "{sim}", "--export", "/nonexistent/dir/x.csv"], "/nonexistent/dir/x.csv"),
     (["sim", "--tlog", "{tmp}/x.tlog", "--fault", "bogus:imu=1"], "bogus"),
-    (["sim", "--tlog", "{tmp}/x.tlog", "--fault", "stuck:imu=9,start=1,duration=1"], "IMU"),
+    (["sim", "--tlog", "{tmp}/x.tlog", "--fault", "stuck:imu=9,start=1,duration=1"], "IMU 9"),
+    (["sim", "--tlog", "{tmp}/x.tlog", "--duration", "inf"], "--duration"),
+    (["sim", "--tlog", "{tmp}/x.tlog", "--duration", "nan"], "--duration"),
+    (["sim", "--tlog", "{tmp}/x.tlog", "--imus", "0"], "--imus"),
 ])
 def test_bad_usage_is_one_line_exit_2(args, needle, sim_tlog, tmp_path):
     args = [a.replace("{sim}", str(sim_tlog)).replace("{tmp}", str(tmp_path)) for a in args]

@@ -72,3 +72,22 @@ def test_every_shipped_config_loads():
 
     for path in sorted(Path(__file__).parent.parent.joinpath("config").glob("*.yaml")):
         load_config(str(path))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("gyro_dps: [0.2157, 0.2681, 0.2365]", "gyro_dps: [.nan, 0.2681, 0.2365]", "3 finite"),
+    ("sigma_velocity_mps: 0.5", "sigma_velocity_mps: 0", "initialization.sigma_velocity_mps"),
+    ("delay_s: 0.0", "delay_s: -0.1", "gps.delay_s"),
+    ("  - id: 1\n", "  - id: 0\n", "share an id"),
+])
+def test_values_that_would_break_the_filter(tmp_path, old, new, match):
+    text = default_config_text()
+    assert old in text
+    with pytest.raises(InputError, match=match):
+        load_config(write(tmp_path, text.replace(old, new, 1)))
+
+
+def test_process_noise_scales_with_the_epoch_rate(tmp_path):
+    fast = load_config(write(tmp_path, default_config_text().replace("epoch_rate_hz: 50.0",
+                                                                      "epoch_rate_hz: 200.0")))
+    np.testing.assert_allclose(fast.input_variance(4), 4 * load_config().input_variance(4))

@@ -107,3 +107,62 @@ def test_time_is_gps_time_of_week(flight):
     assert run.clock.bound
     g = flight.recording.gps
     np.testing.assert_allclose(run.clock.to_gps(g.time_s), g.tow_s, atol=1e-6)
+
+
+def test_a_silent_imu_loses_its_weight_in_method3():
+    f = simulate_flight(seed=6, duration_s=70.0, noiseless=True, faults=[Dropout(3, 40.0, 10.0)])
+    for use_gps in (True, False):
+        run = estimate(f.recording, CONFIG, ["m3", "m3:1+2+3"], use_gps=use_gps)
+        worst = {}
+        for name in run.result.names:
+            t, e = attitude_errors(run.epochs.time_s, run.result.x[name][:, 3:],
+                                   run.recording.reference, (40.0, 50.0))
+            worst[name] = np.abs(np.rad2deg(e[:, :2])).max()
+        all4, three = worst["m3"], worst["m3:1+2+3"]
+        assert all4 < three + 0.05, (use_gps, all4, three)
+
+
+def test_an_imu_without_samples_is_left_out_or_named():
+    from redimu_gcs.records import ImuSamples, InputError
+
+    f = simulate_flight(seed=2, duration_s=60.0)
+    rec = f.recording
+    keep = rec.imu.imu != 1
+    imu = ImuSamples(rec.imu.imu[keep], rec.imu.time_s[keep], rec.imu.accel[keep],
+                     rec.imu.gyro[keep], rec.imu.domain)
+    rec2 = Recording(rec.path, imu, rec.gps, rec.reference, rec.stats, rec.imu_count)
+    run = estimate(rec2, CONFIG)
+    assert run.result.names == ["imu1", "imu3", "imu4", "m1:1+3+4", "m2:1+3+4", "m3:1+3+4"]
+    for name in run.result.names:
+        assert np.isfinite(run.result.x[name]).all()
+    with pytest.raises(InputError, match="IMU 2 has no samples"):
+        estimate(rec2, CONFIG, ["imu2"])
+
+
+def test_one_imu_recording_runs_every_method():
+    f = simulate_flight(seed=8, imu_count=1, duration_s=50.0)
+    for use_gps in (True, False):
+        run = estimate(f.recording, CONFIG, ["imu1", "m1", "m2", "m2c", "m3"], use_gps=use_gps)
+        np.testing.assert_array_equal(run.result.x["m3"], run.result.x["imu1"])
+        for name in run.result.names:
+            assert np.isfinite(run.result.x[name]).all()
+
+
+def test_mounting_rotation_is_applied(tmp_path):
+    from redimu_gcs.configuration import default_config_text, load_config
+    from redimu_gcs.records import ImuSamples
+
+    f = simulate_flight(seed=9, imu_count=1, duration_s=50.0)
+    rec = f.recording
+    # the IMU is mounted upside down about x: its y and z axes are flipped
+    flip = np.array([1.0, -1.0, -1.0])
+    mounted = ImuSamples(rec.imu.imu, rec.imu.time_s, rec.imu.accel * flip,
+                         rec.imu.gyro * flip, rec.imu.domain)
+    rec2 = Recording(rec.path, mounted, rec.gps, rec.reference, rec.stats, 1)
+    path = tmp_path / "c.yaml"
+    path.write_text(default_config_text().replace(
+        "mounting_rpy_deg: [0.0, 0.0, 0.0]   # rotation",
+        "mounting_rpy_deg: [180.0, 0.0, 0.0]  #", 1))
+    straight = estimate(rec, CONFIG, ["imu1"])
+    rotated = estimate(rec2, load_config(str(path)), ["imu1"])
+    np.testing.assert_allclose(rotated.result.x["imu1"], straight.result.x["imu1"], atol=1e-9)

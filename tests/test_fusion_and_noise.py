@@ -60,10 +60,19 @@ def test_yaw_fusion_wraps(a_deg, b_deg, mean_deg):
 
 
 def test_absent_source_gets_no_weight():
-    x = np.array([[1.0] * 6, [5.0] * 6, [3.0] * 6])
+    x = np.array([[0.1] * 6, [0.5] * 6, [0.3] * 6])
     p = np.stack([np.eye(6)] * 3)
     f = fuse_estimates(x, p, present=np.array([True, False, True]))
-    np.testing.assert_allclose(f.x, [2.0] * 6)
+    np.testing.assert_allclose(f.x, [0.2] * 6)
+
+
+def test_fused_pitch_stays_short_of_90_degrees():
+    from redimu_gcs.estimation.fusion import PITCH_LIMIT_RAD
+
+    x = np.zeros((2, 6))
+    x[:, 4] = np.deg2rad([88.0, 95.0])
+    f = fuse_estimates(x, np.stack([np.eye(6)] * 2))
+    assert f.x[4] == PITCH_LIMIT_RAD
 
 
 def test_input_fusion_is_inverse_variance_mean():

@@ -17,14 +17,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.estimation.ekf import predict, update
-from redimu_gcs.estimation.fusion import fuse_estimates, fuse_inputs, fuse_rows
+from redimu_gcs.estimation.fusion import (
+    PITCH_LIMIT_RAD,
+    fuse_estimates,
+    fuse_inputs,
+    fuse_rows,
+)
 from redimu_gcs.estimation.model import measurement_matrix
 from redimu_gcs.estimation.names import EstimatorSpec
 from redimu_gcs.timing.epochs import Epochs
 
-PITCH_LIMIT_RAD = np.deg2rad(89.0)
-"""The Euler model is singular at +-90 deg pitch: a filter that gets there (a tumbling
-vehicle, a broken IMU) is held just short of it rather than left to produce NaN."""
 SIGMA_CAP = np.array([100.0] * 3 + [np.pi] * 3)
 """Largest 1-sigma a filter may claim (m/s, rad): beyond it the number means 'lost'."""
 _VAR_CAP = SIGMA_CAP**2
@@ -155,23 +157,33 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
                           np.array(g_cons, dtype=bool))
 
 
-def _forward_fill(u: np.ndarray, present: np.ndarray) -> np.ndarray:
+HELD_VARIANCE_FACTOR = 1e4
+"""An IMU silent for more than one epoch keeps its filter predicting on its last input,
+with this many times its input variance, so its covariance grows with the gap and the
+fusions that weigh it by covariance (Method 3) stop trusting it."""
+
+
+def _forward_fill(u: np.ndarray, present: np.ndarray):
     """Hold the last present value (and the first one before it appears) along axis 0.
 
-    u (E, N, 6), present (E, N).
+    u (E, N, 6), present (E, N). Returns (held u, epochs since the IMU was last present,
+    a large number before it first appears).
     """
     e = u.shape[0]
-    idx = np.where(present, np.arange(e)[:, None], -1)
+    epoch = np.arange(e)[:, None]
+    idx = np.where(present, epoch, -1)
     idx = np.maximum.accumulate(idx, axis=0)
+    gap = np.where(idx < 0, e, epoch - idx)
     first = np.argmax(present, axis=0)
     idx = np.where(idx < 0, first, idx)
-    return u[idx, np.arange(u.shape[1])[None, :]]
+    return u[idx, np.arange(u.shape[1])[None, :]], gap
 
 
 def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
     """Per epoch and prediction row: the input, its variance and whether the IMU is present."""
     present = epochs.present
-    held = _forward_fill(epochs.u, present)  # (E, N, 6)
+    held, gap = _forward_fill(epochs.u, present)  # (E, N, 6), (E, N)
+    inflate = np.where(gap > 1, HELD_VARIANCE_FACTOR, 1.0)  # (E, N)
     n_rows = len(layout.row_lane)
     e = len(epochs)
     u_rows = np.empty((e, n_rows, 6))
@@ -181,18 +193,20 @@ def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
         i = layout.row_imu[r]
         if i >= 0:
             u_rows[:, r] = held[:, i]
-            v_rows[:, r] = input_var[i]
+            v_rows[:, r] = input_var[i] * inflate[:, i, None]
             valid[:, r] = present[:, i]
         else:
             members = list(layout.lane_imus[layout.row_lane[r]])
             u_eq, v_eq = fuse_inputs(held[:, members], np.broadcast_to(
                 input_var[members], (e, len(members), 6)), present[:, members])
             none = ~present[:, members].any(axis=1)
-            fill = _forward_fill(u_eq[:, None, :], ~none[:, None])[:, 0]
-            u_rows[:, r] = np.where(none[:, None], fill, u_eq)
+            fill, none_gap = _forward_fill(u_eq[:, None, :], ~none[:, None])
+            u_rows[:, r] = np.where(none[:, None], fill[:, 0], u_eq)
             v_all = 1.0 / (1.0 / input_var[members]).sum(axis=0)
-            v_rows[:, r] = np.where(none[:, None], v_all, v_eq)
-    # A Method 2 lane whose IMUs are all absent keeps predicting on held inputs.
+            v_held = v_all * np.where(none_gap > 1, HELD_VARIANCE_FACTOR, 1.0)
+            v_rows[:, r] = np.where(none[:, None], v_held, v_eq)
+    # A Method 2 lane whose IMUs are all absent keeps predicting on held inputs (whose
+    # variance is already inflated).
     for rows in layout.group_rows:
         rows = rows[rows >= 0]
         none = ~valid[:, rows].any(axis=1)
@@ -231,9 +245,13 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     u_rows, v_rows, valid = _row_inputs(layout, epochs, input_var)
     x, p = _initial_lanes(layout, init)
     n_lanes = len(x)
+    # Full covariances are kept only for the filters Method 3 fuses afterwards; every
+    # other filter keeps its variances (the memory of a long replay is E x lanes x 6).
+    full = _m3_lanes(specs, lanes, dead_reckoning=gps is None)
     hist_x = np.empty((n_ep, n_lanes, 6))
-    hist_p = np.empty((n_ep, n_lanes, 6, 6))
-    hist_x[0], hist_p[0] = x, p
+    hist_var = np.empty((n_ep, n_lanes, 6))
+    hist_full = np.empty((n_ep, len(full), 6, 6))
+    hist_x[0], hist_var[0], hist_full[0] = x, p.reshape(n_lanes, 36)[:, ::7], p[full]
     gps_at = np.full(n_ep, -1, dtype=np.int64)
     if gps is not None:
         gps_at[gps.epoch] = np.arange(len(gps))
@@ -287,27 +305,38 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             nis[j] = res.nis
             if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any():
                 x, p = condition(x, p)
-        hist_x[k], hist_p[k] = x, p
+        hist_x[k] = x
+        hist_var[k] = p.reshape(n_lanes, 36)[:, ::7]
+        if full:
+            hist_full[k] = p[full]
 
-    return _collect(specs, lanes, hist_x, hist_p, nis, dead_reckoning=gps is None)
+    return _collect(specs, lanes, hist_x, hist_var, (full, hist_full), nis,
+                    dead_reckoning=gps is None)
 
 
-def _collect(specs, lanes, hist_x, hist_p, nis, dead_reckoning) -> BankResult:
+def _as_m3(spec: EstimatorSpec, dead_reckoning: bool) -> bool:
+    return len(spec.imus) > 1 and (
+        spec.kind == "m3" or (dead_reckoning and spec.kind in ("m2", "m2c")))
+
+
+def _m3_lanes(specs, lanes, dead_reckoning) -> list[int]:
+    """The single-IMU filters whose outputs a Method 3 estimator fuses."""
+    return sorted({lanes[("single", (i,))] for s in specs if _as_m3(s, dead_reckoning)
+                   for i in s.imus})
+
+
+def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning) -> BankResult:
     out_x, out_s, out_nis = {}, {}, {}
-    diag = _DIAG
+    full_lanes, hist_full = full
     for s in specs:
-        as_m3 = s.kind == "m3" or (dead_reckoning and s.kind in ("m2", "m2c"))
-        if as_m3 and len(s.imus) > 1:
-            idx = [lanes[("single", (i,))] for i in s.imus]
-            fused = fuse_estimates(hist_x[:, idx], hist_p[:, idx])
+        if _as_m3(s, dead_reckoning):
+            idx = [full_lanes.index(lanes[("single", (i,))]) for i in s.imus]
+            fused = fuse_estimates(hist_x[:, [full_lanes[i] for i in idx]], hist_full[:, idx])
             out_x[s.name] = fused.x
-            out_s[s.name] = np.sqrt(fused.p[:, diag, diag])
+            out_s[s.name] = np.sqrt(np.maximum(fused.p[:, _DIAG, _DIAG], 0.0))
             continue
-        if s.kind == "single" or as_m3:
-            li = lanes[("single", s.imus)]
-        else:
-            li = lanes[(s.kind, s.imus)]
+        li = lanes.get((s.kind, s.imus), lanes.get(("single", s.imus)))
         out_x[s.name] = hist_x[:, li]
-        out_s[s.name] = np.sqrt(hist_p[:, li][:, diag, diag])
+        out_s[s.name] = np.sqrt(hist_var[:, li])
         out_nis[s.name] = nis[:, li]
     return BankResult([s.name for s in specs], out_x, out_s, out_nis)

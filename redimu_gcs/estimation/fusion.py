@@ -14,6 +14,9 @@ from redimu_gcs.estimation.model import wrap_angle
 ANGLE_COMPONENTS = slice(3, 6)
 """State components fused as wrapped differences: roll and yaw wrap at +-pi; pitch stays
 within +-90 deg, where wrapping changes nothing."""
+PITCH_LIMIT_RAD = np.deg2rad(89.0)
+"""The correlations in a full-state fusion can push a fused pitch past +-90 deg, where
+the Euler model is singular: fused pitch is held just short of it."""
 
 
 def fuse_inputs(u: np.ndarray, var: np.ndarray, present: np.ndarray | None = None):
@@ -26,6 +29,7 @@ def fuse_inputs(u: np.ndarray, var: np.ndarray, present: np.ndarray | None = Non
     info = 1.0 / var
     if present is not None:
         info = info * present[..., None]
+        u = np.where(present[..., None], u, 0.0)  # an absent IMU's NaN must not leak
     total = info.sum(axis=-2)
     with np.errstate(divide="ignore", invalid="ignore"):
         u_eq = (info * u).sum(axis=-2) / total
@@ -61,6 +65,7 @@ def fuse_estimates(x: np.ndarray, p: np.ndarray, present: np.ndarray | None = No
     weights = p_eq[..., None, :, :] @ info
     x_eq = ref[..., 0, :] + np.einsum("...nij,...nj->...i", weights, diff)
     x_eq[..., wrapped] = wrap_angle(x_eq[..., wrapped])
+    x_eq[..., 4] = np.clip(x_eq[..., 4], -PITCH_LIMIT_RAD, PITCH_LIMIT_RAD)
     return FusedEstimate(x_eq, p_eq, weights)
 
 
@@ -89,5 +94,6 @@ def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
     info_diff = (info @ diff[..., None]).sum(axis=1)
     x_eq = ref + (p_eq @ info_diff)[..., 0]
     x_eq[:, ANGLE_COMPONENTS] = wrap_angle(x_eq[:, ANGLE_COMPONENTS])
+    x_eq[:, 4] = np.clip(x_eq[:, 4], -PITCH_LIMIT_RAD, PITCH_LIMIT_RAD)
     weights = p_eq[:, None] @ info if with_weights else None
     return FusedEstimate(x_eq, p_eq, weights)

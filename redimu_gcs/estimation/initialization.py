@@ -28,15 +28,37 @@ class InitialReport:
 
 
 def rest_epochs(epochs: Epochs, max_s: float, gyro_dps: float, accel_tol: float) -> int:
-    """Number of leading epochs at rest (every present IMU quiet), capped at max_s."""
+    """Number of leading epochs at rest, capped at max_s.
+
+    At rest every present IMU's gyro norm is below gyro_dps, and its accelerometer norm
+    stays within accel_tol of that IMU's own median over the window: a miscalibrated
+    accelerometer that reads 0.6 m/s^2 short of g is still at rest.
+    """
     limit = min(len(epochs), max(1, int(round(max_s / epochs.dt))))
     u = epochs.u[:limit]
-    gyro = np.linalg.norm(u[..., 3:], axis=-1)
-    accel = np.linalg.norm(u[..., :3], axis=-1)
-    quiet = (gyro < np.deg2rad(gyro_dps)) & (np.abs(accel - GRAVITY) < accel_tol)
-    quiet = np.where(epochs.present[:limit], quiet, True).all(axis=1)
+    present = epochs.present[:limit]
+    gyro = np.linalg.norm(np.nan_to_num(u[..., 3:]), axis=-1)
+    accel = np.linalg.norm(np.nan_to_num(u[..., :3]), axis=-1)
+    level = np.array([np.median(accel[present[:, i], i]) if present[:, i].any() else GRAVITY
+                      for i in range(u.shape[1])])
+    quiet = (gyro < np.deg2rad(gyro_dps)) & (np.abs(accel - level) < accel_tol)
+    quiet = np.where(present, quiet, True).all(axis=1)
     moving = np.flatnonzero(~quiet)
     return int(moving[0]) if len(moving) else limit
+
+
+def _mean_accel(epochs: Epochs, n: int) -> np.ndarray:
+    """(N, 3) each IMU's mean specific force over the first n epochs; an IMU without
+    samples there gets the others' mean (or level flight if none has any)."""
+    present = epochs.present[:n]
+    count = present.sum(axis=0)
+    total = np.where(present[..., None], epochs.u[:n, :, :3], 0.0).sum(axis=0)
+    have = count > 0
+    mean = np.empty_like(total)
+    mean[have] = total[have] / count[have, None]
+    fallback = mean[have].mean(axis=0) if have.any() else np.array([0.0, 0.0, -GRAVITY])
+    mean[~have] = fallback
+    return mean
 
 
 def _reference_at(ref: AttitudeReference | None, t: float, max_gap_s: float = 1.0):
@@ -69,11 +91,7 @@ def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
     ref0 = _reference_at(reference, t0)
     n_imu = epochs.u.shape[1]
     if n_rest >= max(1, int(0.2 / epochs.dt)) or ref0 is None:
-        window = epochs.u[: max(n_rest, 1), :, :3]
-        mean_accel = np.nanmean(window, axis=0)
-        missing = ~np.isfinite(mean_accel).all(axis=1)
-        if missing.any():
-            mean_accel[missing] = np.nanmean(mean_accel[~missing], axis=0)
+        mean_accel = _mean_accel(epochs, max(n_rest, 1))
         att_source = f"levelled from accelerometers at rest ({n_rest * epochs.dt:.1f} s)"
         if n_rest == 0:
             att_source = "levelled from accelerometers (vehicle NOT at rest at start)"

@@ -29,7 +29,7 @@ def parse_estimator(name: str, imu_count: int) -> EstimatorSpec:
     text = name.strip()
     if text.startswith("imu"):
         k = _imu_number(text[3:], name, imu_count)
-        return EstimatorSpec(text, "single", (k - 1,))
+        return EstimatorSpec(f"imu{k}", "single", (k - 1,))
     method, _, subset = text.partition(":")
     if method not in METHODS:
         raise EstimatorNameError(

@@ -15,10 +15,14 @@ HEADER = ("time_s,estimator,roll_deg,pitch_deg,yaw_deg,vn_mps,ve_mps,vd_mps,"
 
 
 def yaw_deg_half_open(yaw_rad: np.ndarray) -> np.ndarray:
-    """Yaw in degrees in (-180, 180]."""
-    y = np.rad2deg(yaw_rad)
+    """Yaw in degrees, rounded to the file's 5 decimals, in (-180, 180]."""
+    y = np.round(np.rad2deg(yaw_rad), 5)
     y = -((-y + 180.0) % 360.0 - 180.0)
-    return np.where(y == 0.0, 0.0, y)  # no "-0.00000" in the file
+    return np.round(y, 5) + 0.0  # rounding after the wrap cannot reach -180; + 0.0: no "-0"
+
+
+def _angle_deg(a_rad: np.ndarray) -> np.ndarray:
+    return np.round(np.rad2deg(a_rad), 5) + 0.0
 
 
 def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> int:
@@ -28,8 +32,8 @@ def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma
     for name in names:
         xs, ss = x[name], sigma[name]
         cols = np.column_stack([
-            time_s, np.rad2deg(xs[:, 3]), np.rad2deg(xs[:, 4]), yaw_deg_half_open(xs[:, 5]),
-            xs[:, 0], xs[:, 1], xs[:, 2], np.rad2deg(ss[:, 3:6])])
+            time_s, _angle_deg(xs[:, 3]), _angle_deg(xs[:, 4]), yaw_deg_half_open(xs[:, 5]),
+            np.round(xs[:, 0:3], 4) + 0.0, np.round(np.rad2deg(ss[:, 3:6]), 5)])
         blocks.append(cols)
     rows = np.stack(blocks, axis=1).reshape(n_ep * len(names), -1)
     # One %-format over a block of rows runs the formatting loop in C.
