@@ -4,7 +4,8 @@ Epoch k has time t_k = origin + k T and takes every sample stamped in
 (t_k - T + tol, t_k + tol]. A sample stamped t stands for the mean of the signal over
 the sample period ending at t, so averaging the samples of an epoch gives the mean
 over the epoch (as the paper's board averages 200 Hz down to 50 Hz). `tol` absorbs
-timestamp jitter: 0.4 of the fastest IMU's sample period, at most T/2.
+timestamp jitter; by default 0.4 of the fastest IMU's sample period, at most T/2.
+`stream_epochs.EpochBuilder` applies the same rule one sample at a time.
 """
 
 from dataclasses import dataclass
@@ -36,22 +37,32 @@ class Epochs:
         return len(self.time_s)
 
 
+def tolerance_for_periods(periods_s: list[float], dt: float) -> float:
+    """0.4 of the shortest sample period (s), at most dt / 2; 0.4 dt when there is none."""
+    fastest = min(periods_s) if periods_s else dt
+    return min(0.4 * fastest, 0.5 * dt)
+
+
 def jitter_tolerance(samples: ImuSamples, imu_count: int, dt: float) -> float:
+    """`tolerance_for_periods` of each IMU's median sample period (s) in `samples`."""
     periods = []
     for k in range(imu_count):
         t = samples.time_s[samples.imu == k]
         if len(t) > 1:
             periods.append(float(np.median(np.diff(t))))
-    fastest = min(periods) if periods else dt
-    return min(0.4 * fastest, 0.5 * dt)
+    return tolerance_for_periods(periods, dt)
 
 
-def build_epochs(samples: ImuSamples, imu_count: int, rate_hz: float) -> Epochs:
-    """Average `samples` onto epochs at `rate_hz`, starting at the first sample's time."""
+def build_epochs(samples: ImuSamples, imu_count: int, rate_hz: float,
+                 tolerance_s: float | None = None) -> Epochs:
+    """Average `samples` onto epochs at `rate_hz`, starting at the first sample's time.
+
+    tolerance_s: tol in s; None derives it from the sample periods (`jitter_tolerance`).
+    """
     dt = 1.0 / rate_hz
     if len(samples) == 0:
         return Epochs(np.zeros(0), dt, np.zeros((0, imu_count, 6)), np.zeros((0, imu_count), int))
-    tol = jitter_tolerance(samples, imu_count, dt)
+    tol = jitter_tolerance(samples, imu_count, dt) if tolerance_s is None else float(tolerance_s)
     origin = float(samples.time_s[0])
     index = np.ceil((samples.time_s - origin - tol) / dt).astype(np.int64)
     index = np.maximum(index, 0)
