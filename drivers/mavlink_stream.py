@@ -1,0 +1,102 @@
+"""Framing of a live MAVLink byte stream that arrives in chunks (datagrams, reads).
+
+`StreamFramer.feed` scans everything that arrived since the last call in one numpy pass
+(drivers/mavlink_frames.scan), keeps a packet that is still arriving for the next call,
+and stamps every packet with the arrival time of the chunk that completed it. A byte
+stream also holds back packets of unknown id at its end until a packet with a good CRC
+confirms where they end (they cannot be checked themselves), so a stream frames the
+same however its reads cut it.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.drivers.mavlink_frames import MAGIC_V1, MAGIC_V2, Scan, scan
+
+
+@dataclass(frozen=True)
+class FramedBatch:
+    """Packets framed by one feed: `found` (offsets into found.data), `buf` the scanned
+    bytes, `arrival_s` (n,) host monotonic time in s each packet was complete, and
+    `skipped` the damage found by this feed, by reason."""
+
+    found: Scan
+    buf: bytes
+    arrival_s: np.ndarray
+    skipped: Counter
+
+    def __len__(self) -> int:
+        return len(self.found)
+
+    def packet(self, i: int) -> bytes:
+        return self.buf[int(self.found.start[i]):int(self.found.end[i])]
+
+
+class StreamFramer:
+    """Frames one byte stream (one TCP connection, serial port or UDP peer).
+
+    datagrams: the chunks are UDP datagrams. A packet may still span datagrams (some
+    bridges split the stream anywhere), but bytes held at the end of a datagram that do
+    not complete a packet with the next one are dropped as "truncated" before that
+    datagram is framed on its own, so a cut datagram costs no packet after it.
+
+    Never raises on bad bytes; what it cannot use is counted in `skipped`
+    (bad_crc, unknown_msgid, truncated, unparsed_bytes), in total and per feed.
+    """
+
+    def __init__(self, datagrams: bool = False) -> None:
+        self.datagrams = datagrams
+        self._tail = b""
+        self._tail_t = 0.0
+        self.skipped: Counter = Counter()
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes held back: the start of a packet not yet complete, after packets of
+        unknown id on a byte stream (at most HOLD_UNKNOWN_BYTES + one packet)."""
+        return len(self._tail)
+
+    def feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
+        """Frame `chunks` (received at `times_s`, host monotonic s) after what was held."""
+        lost: Counter = Counter()
+        parts = [self._tail, *chunks] if self._tail else list(chunks)
+        stamps = [self._tail_t, *times_s] if self._tail else list(times_s)
+        buf = b"".join(parts)
+        found = scan(buf, final=False, trust_end=self.datagrams)
+        if self._tail and self.datagrams and self._truncated_datagram(found, chunks):
+            lost.update({"truncated": 1, "unparsed_bytes": len(self._tail)})
+            parts, stamps = parts[1:], stamps[1:]
+            buf = b"".join(parts)
+            found = scan(buf, final=False, trust_end=True)
+        chunk_end = np.cumsum([len(p) for p in parts])
+        which = np.searchsorted(chunk_end, found.end - 1, side="right")
+        arrival = np.asarray(stamps, np.float64)[which] if len(found) else np.zeros(0)
+        self._tail = buf[found.consumed:]
+        if self._tail:
+            self._tail_t = float(stamps[int(np.searchsorted(chunk_end, len(buf) - 1,
+                                                            side="right"))])
+        lost.update(found.skipped)
+        self.skipped.update(lost)
+        return FramedBatch(found, buf, arrival, lost)
+
+    def _truncated_datagram(self, found, chunks: Sequence[bytes]) -> bool:
+        """Whether the held bytes were the end of a datagram cut short rather than the
+        first part of a packet split over datagrams (as serial-to-UDP bridges do): they
+        completed no packet, and the next datagram starts like a packet of its own."""
+        completed = len(found) and found.start[0] == 0
+        return not completed and bool(chunks) and bool(chunks[0]) and chunks[0][0] in (
+            MAGIC_V1, MAGIC_V2)
+
+    def finish(self) -> FramedBatch:
+        """End of the stream: frame what is still held as if at the end of a file (the
+        packets it holds, and a truncated packet counted as such), and start afresh."""
+        tail, t = self._tail, self._tail_t
+        self._tail = b""
+        found = scan(tail, final=True)
+        self.skipped.update(found.skipped)
+        return FramedBatch(found, tail, np.full(len(found), t), Counter(found.skipped))
