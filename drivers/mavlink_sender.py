@@ -81,10 +81,15 @@ class MavlinkSender:
 
     def _datagram(self, packets: list[bytes]) -> None:
         data = b"".join(packets)
-        if self.address is None:
-            self.sock.send(data)
-        else:
-            self.sock.sendto(data, self.address)
+        try:
+            if self.address is None:
+                self.sock.send(data)
+            else:
+                self.sock.sendto(data, self.address)
+        except ConnectionRefusedError:
+            # Nobody listens there (yet): UDP goes on sending, as a telemetry radio does.
+            self.counts.update(refused_packets=len(packets))
+            return
         self.counts.update(packets=len(packets), datagrams=1, bytes=len(data))
 
     def close(self) -> None:

@@ -62,8 +62,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="score only inside this span (source clock, s), e.g. 83:228")
     _add_common(p)
 
-    p = sub.add_parser("sim", help="simulate a flight (write it as a tlog)")
-    p.add_argument("--tlog", metavar="FILE", required=True, help="write the flight to this tlog")
+    p = sub.add_parser("live", help="read the configured links, align them on GPS time, "
+                                    "then estimate")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many s (default: at Ctrl-C)")
+    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
+    p.add_argument("--export", metavar="FILE.csv", help="write the export CSV at the end")
+    p.add_argument("--link", action="append", default=[], metavar="URL",
+                   help="read this link too, e.g. serial:/dev/pts/5 (repeatable)")
+    _add_common(p)
+
+    p = sub.add_parser("sim", help="simulate a flight: write it as a tlog, or send it in "
+                                   "real time on links (hardware-in-the-loop)")
+    p.add_argument("--tlog", metavar="FILE", help="write the flight to this tlog")
+    p.add_argument("--can", metavar="INTERFACE:CHANNEL",
+                   help="send IMU 1-2 (DroneCAN RawIMU, nodes 11-12) and Fix2 (node 20) on "
+                        "this python-can bus, e.g. socketcan:can0")
+    p.add_argument("--serial", metavar="pty", choices=["pty"],
+                   help="send IMU 3 and PPS as compact frames on a new pseudo-terminal")
+    p.add_argument("--mavlink", metavar="udpout:HOST:PORT",
+                   help="send IMU 4, GPS_INPUT, PPS_EDGE and ATTITUDE as MAVLink over UDP")
+    p.add_argument("--speed", type=float, default=1.0, help="1 = real time (links only)")
     p.add_argument("--duration", type=float, default=300.0, help="flight length in s")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--imus", type=int, default=None,

@@ -129,12 +129,129 @@ def cmd_sim(args) -> int:
 
     config = load_config(args.config)
     _check_duration(args.duration)
+    links = args.can or args.serial or args.mavlink
+    if not (args.tlog or links):
+        raise InputError("sim: give --tlog FILE and/or links to send on "
+                         "(--can INTERFACE:CHANNEL, --serial pty, --mavlink udpout:HOST:PORT)")
+    if not (np.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed: expected a positive number, got {args.speed}")
     flight = _simulate(args, config)
-    _check_writable(args.tlog)
-    write_flight_tlog(flight, args.tlog)
     rec = flight.recording
-    print(f"simulated {args.duration:g} s, seed {args.seed}, {rec.imu_count} IMUs, "
-          f"{len(rec.gps)} GPS fixes -> {args.tlog}")
+    if args.tlog:
+        _check_writable(args.tlog)
+        write_flight_tlog(flight, args.tlog)
+        print(f"simulated {args.duration:g} s, seed {args.seed}, {rec.imu_count} IMUs, "
+              f"{len(rec.gps)} GPS fixes -> {args.tlog}")
+    if links:
+        _send_on_links(flight, args)
+    return 0
+
+
+def link_plan(imu_count: int, can: str | None, serial: bool, mavlink: str | None):
+    """IMU 1-2 on CAN, IMU 3 on the serial board, IMU 4 on MAVLink; an IMU whose link is not
+    given goes to MAVLink, else CAN, else serial."""
+    from redimu_gcs.drivers.sim.link_emitter import LinkPlan
+
+    home = {0: "can", 1: "can", 2: "serial", 3: "mavlink"}
+    given = {"can": can is not None, "serial": serial, "mavlink": mavlink is not None}
+    fallback = next(k for k in ("mavlink", "can", "serial") if given[k])
+    where = {k: home.get(k, "mavlink") if given[home.get(k, "mavlink")] else fallback
+             for k in range(imu_count)}
+    interface, _, channel = (can or "virtual:redimu-sim").partition(":")
+    return LinkPlan(
+        can_channel=channel if can else None, can_interface=interface,
+        can_imus=tuple(k for k, w in where.items() if w == "can"),
+        can_node_of_imu={k: 11 + k for k in range(imu_count)},
+        serial=serial, serial_imus=tuple(k for k, w in where.items() if w == "serial"),
+        mavlink_target=mavlink, mavlink_imus=tuple(k for k, w in where.items() if w == "mavlink"))
+
+
+def _send_on_links(flight, args) -> None:
+    from redimu_gcs.drivers.sim.link_emitter import LinkEmitter
+
+    plan = link_plan(flight.recording.imu_count, args.can, args.serial == "pty", args.mavlink)
+    try:
+        emitter = LinkEmitter(flight, plan, speed=args.speed).open()
+    except Exception as exc:  # a bus or socket that cannot be opened
+        raise InputError(f"sim: cannot open the links: {exc}") from None
+    with emitter:
+        if plan.can_channel:
+            print(f"CAN {plan.can_interface}:{plan.can_channel}: IMUs "
+                  f"{[k + 1 for k in plan.can_imus]} as nodes "
+                  f"{[plan.can_node_of_imu[k] for k in plan.can_imus]}, Fix2 from node "
+                  f"{plan.gnss_node}")
+        if emitter.serial_path:
+            print(f"serial: IMUs {[k + 1 for k in plan.serial_imus]} and PPS on "
+                  f"{emitter.serial_path}")
+        if plan.mavlink_target:
+            print(f"MAVLink {plan.mavlink_target}: IMUs {[k + 1 for k in plan.mavlink_imus]}, "
+                  "GPS_INPUT, PPS_EDGE, ATTITUDE")
+        print(f"sending {args.duration:g} s of flight at {args.speed:g}x real time "
+              "(Ctrl-C stops)", flush=True)
+        emitter.start()
+        while not emitter.join(0.5):
+            pass
+        sent = {k: v for k, v in sorted(emitter.sent.items()) if not k.startswith("can_tid")}
+        print("sent: " + ", ".join(f"{k} {v}" for k, v in sent.items()))
+        if emitter.error is not None:
+            raise InputError(f"sim: sending stopped: {emitter.error}")
+
+
+def cmd_live(args) -> int:
+    import signal
+    import time
+    from dataclasses import replace
+
+    from redimu_gcs.aligned_recording import align_records
+    from redimu_gcs.configuration import LinkConfig
+    from redimu_gcs.live_session import LiveSession
+
+    config = load_config(args.config)
+    extra = tuple(LinkConfig(url, {}) for url in args.link)
+    config = replace(config, links=config.links + extra)
+    if not config.links:
+        raise InputError(f"{config.path}: no links configured (see config/hil-bench.yaml)")
+    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f"--duration: expected a positive number, got {args.duration}")
+    session = LiveSession(config.links)
+
+    def terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    start = time.monotonic()
+    try:
+        with session:
+            print("live: " + ", ".join(link.url for link in config.links), flush=True)
+            try:
+                while args.duration is None or time.monotonic() - start < args.duration:
+                    time.sleep(1.0)
+                    print(f"  {time.monotonic() - start:6.1f} s  {session.status_line()}",
+                          flush=True)
+            except KeyboardInterrupt:
+                print("live: stopping")
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    aligned = align_records(session.collector.records(), "live",
+                            imu_count=len(config.imus), gps_domain=config.gps_source)
+    for name, st in aligned.status.domains.items():
+        state = f"bound by {st.basis}" if st.bound else f"NOT bound: times from {st.basis}"
+        print(f"  clock {name}: {state} ({st.bindings} bindings)")
+    for key, n in sorted(aligned.dropped.items()):
+        print(f"  dropped {n} {key}")
+    rec = aligned.recording
+    if len(rec.imu) == 0:
+        raise InputError("live: no IMU samples were received on any link")
+    run = estimate(rec, config, parse_estimator_list(args.estimators))
+    print(run_summary(run))
+    if rec.reference is not None and len(rec.reference):
+        for name, s in scores(run, None).items():
+            print(f"    {name:<12}{s.sigma_roll_deg:7.2f}{s.sigma_pitch_deg:9.2f}"
+                  f"{s.sigma_m_deg:8.2f}")
+    if args.export:
+        _check_writable(args.export)
+        write_export(args.export, run.time_s, run.result.names, run.result.x, run.result.sigma)
+        print(f"  wrote {args.export}")
     return 0
 
 

@@ -47,7 +47,9 @@ SCHEMA = {
         "sigma_yaw_unknown_deg": _NUM,
     },
     "estimators": {"run": [str], "primary": str},
-    "links": [str],
+    "extends": str,
+    "links": [dict],
+    "gps_source": str,
     "fdi": dict,
     "viewer": dict,
     "recording": dict,
@@ -75,6 +77,14 @@ class ImuConfig:
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """One link: its connection string and the options its driver takes (see drivers/)."""
+
+    url: str
+    options: dict
+
+
+@dataclass(frozen=True)
 class Config:
     path: str
     epoch_rate_hz: float
@@ -84,6 +94,8 @@ class Config:
     estimators: list[str]
     primary: str
     raw: dict
+    links: tuple[LinkConfig, ...] = ()
+    gps_source: str | None = None
 
     def imu(self, index: int) -> ImuConfig:
         """The configuration of IMU `index` (from 0): the entry with that id, else the entry
@@ -139,6 +151,22 @@ def _check(value, schema, where: str, path: str) -> None:
             _check(item, schema[key], f"{where}.{key}" if where else key, path)
 
 
+def _extend(raw: dict, name: str) -> dict:
+    """`extends: default` (or a path, relative to this file): the sections this file lacks
+    come from that one, whole; a section given here replaces the base's."""
+    target = raw["extends"]
+    if target == "default":
+        base = load_config(None).raw
+    else:
+        base_path = Path(name).parent / target
+        if not base_path.is_file():
+            raise InputError(f"{name}: extends: no such configuration file {base_path}")
+        base = load_config(str(base_path)).raw
+    merged = {k: v for k, v in base.items() if k != "extends"}
+    merged.update({k: v for k, v in raw.items() if k != "extends"})
+    return merged
+
+
 def default_config_text() -> str:
     return resources.files("redimu_gcs.config").joinpath("default.yaml").read_text()
 
@@ -165,6 +193,8 @@ def load_config(path: str | None = None) -> Config:
     if not isinstance(raw, dict):
         raise InputError(f"{name}: expected a mapping at the top level")
     _check(raw, SCHEMA, "", name)
+    if "extends" in raw:
+        raw = _extend(raw, name)
     for key in REQUIRED:
         if key not in raw:
             raise InputError(f"{name}: missing key '{key}'")
@@ -205,6 +235,13 @@ def load_config(path: str | None = None) -> Config:
     if len(set(ids)) != len(ids):
         raise InputError(f"{name}: imus: two IMUs share an id")
     est = raw.get("estimators", {})
+    links = []
+    for i, item in enumerate(raw.get("links", [])):
+        url = item.get("url")
+        if not isinstance(url, str) or ":" not in url:
+            raise InputError(f"{name}: links[{i}].url: expected a connection string such as "
+                             "mavlink:udpin:127.0.0.1:14550")
+        links.append(LinkConfig(url, {k: v for k, v in item.items() if k != "url"}))
     return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
                   dict(raw["initialization"]), list(est.get("run", [])),
-                  est.get("primary", "m1"), raw)
+                  est.get("primary", "m1"), raw, tuple(links), raw.get("gps_source"))

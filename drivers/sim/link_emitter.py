@@ -72,6 +72,7 @@ class LinkEmitter:
         self.plan = plan or LinkPlan()
         self.speed = speed
         self.sent: Counter = Counter()
+        self.error: Exception | None = None
         self.serial_path: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -164,7 +165,14 @@ class LinkEmitter:
         return [heapq.heappop(out) for _ in range(len(out))]
 
     def run(self) -> None:
-        """Send every event, paced to wall time / speed."""
+        """Send every event, paced to wall time / speed; an error ends the run and is kept
+        in `error` (the links are left for close())."""
+        try:
+            self._run()
+        except Exception as exc:
+            self.error = exc
+
+    def _run(self) -> None:
         start = time.monotonic()
         t_first = None
         for t, _, kind, n in self.events():
