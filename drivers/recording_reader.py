@@ -43,6 +43,19 @@ def read_recording(path: str | os.PathLike) -> Recording:
     return rec
 
 
+def detect_format(path: str | os.PathLike) -> str:
+    """"tlog" or "bin" by content; InputError for what read_recording would refuse up front."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise InputError(f"{path}: is a directory, not a recording")
+    head = _read(path, 16)
+    if not head:
+        raise InputError(f"{path}: empty file")
+    if path.lower().endswith(".rrd") or head.startswith(RRD_MAGIC):
+        raise InputError(f"{path}: .rrd replay is not supported yet")
+    return "bin" if head.startswith(DATAFLASH_MAGIC) else "tlog"
+
+
 def _read(path: str, size: int = -1) -> bytes:
     try:
         with open(path, "rb") as f:

@@ -51,10 +51,13 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
                   gps_domain: str | None = None) -> AlignedRecording:
     """Align `records` (any iterable of live records) into a Recording.
 
-    GPS fixes come from one receiver: `gps_domain`, or the first domain that delivers a
-    fix; fixes from other domains are counted in `dropped` as "<domain>:secondary_gps".
+    GPS fixes come from one receiver: `gps_domain`, or the domain that delivers the most
+    fixes; fixes from other domains are counted in `dropped` as "<domain>:secondary_gps".
     """
     records = sorted(records, key=lambda r: r.arrival_s)  # stable: ties keep their order
+    if gps_domain is None:
+        per_domain = Counter(r.domain for r in records if isinstance(r, GpsFix))
+        gps_domain = per_domain.most_common(1)[0][0] if per_domain else None
     aligner = Aligner()
     imu_rows, gps_rows, att_rows = [], [], []
     pending: dict[str, list] = {}
@@ -83,7 +86,6 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
                 pending[rec.domain] = waiting
         elif isinstance(rec, (ImuSample, GpsFix, AttitudeSample)):
             if isinstance(rec, GpsFix):
-                gps_domain = gps_domain or rec.domain
                 if rec.domain != gps_domain:
                     dropped[f"{rec.domain}:secondary_gps"] += 1
                     continue

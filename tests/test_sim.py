@@ -11,7 +11,7 @@ from redimu_gcs.drivers.sim.faults import BiasStep, Dropout, NoiseBurst, Saturat
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.gps import GpsModel, ecef_to_ned
 from redimu_gcs.drivers.sim.imu_errors import ImuErrorModel
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.drivers.sim.tlog_writer import SENDER_BOOT_S, write_flight_tlog
 from redimu_gcs.drivers.sim.trajectory import build_truth, rotation_body_to_ned
 from redimu_gcs.estimation.paper import G0, table2_sigma_si
 
@@ -330,7 +330,8 @@ def test_tlog_round_trip_through_pymavlink(tmp_path):
 
     imu = got["HIGHRES_IMU"]
     np.testing.assert_array_equal([m.id for m in imu], rec.imu.imu)
-    np.testing.assert_array_equal([m.time_usec for m in imu], np.round(rec.imu.time_s * 1e6))
+    np.testing.assert_array_equal([m.time_usec for m in imu],
+                                  np.round(rec.imu.time_s * 1e6) + SENDER_BOOT_S * 1e6)
     accel = np.array([[m.xacc, m.yacc, m.zacc] for m in imu])
     gyro = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in imu])
     np.testing.assert_array_equal(accel, rec.imu.accel.astype(np.float32))

@@ -33,8 +33,18 @@ GPS_SATELLITES = 10
 _KIND_IMU, _KIND_GPS, _KIND_ATTITUDE = 0, 1, 2
 
 
-def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9) -> int:
-    """Write `flight` to `path` as a tlog; returns the number of messages written."""
+SENDER_BOOT_S = 10.0
+"""The sender's clock at the start of the flight. A real autopilot has been up a while, and
+MAVLink reads a time stamp of 0 as 'unknown', so the sim's clock does not start at 0."""
+
+
+def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9,
+                      sender_boot_s: float = SENDER_BOOT_S) -> int:
+    """Write `flight` to `path` as a tlog; returns the number of messages written.
+
+    Message time stamps are sim time + sender_boot_s on the sender's clock; the tlog's
+    receive stamps are start_unix_s + sim time.
+    """
     rec = flight.recording
     imu, gps, ref = rec.imu, rec.gps, rec.reference
     mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -57,8 +67,9 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     if ref is not None:
         rates = flight.truth.sample(ref_t).gyro
         att_rows = np.column_stack([ref.euler_rad, rates]).tolist()
-        att_ms = np.round(ref_t * 1e3).astype(np.int64).tolist()
+        att_ms = np.round((ref_t + sender_boot_s) * 1e3).astype(np.int64).tolist()
     start_us = int(round(start_unix_s * 1e6))
+    boot_us = int(round(sender_boot_s * 1e6))
     all_us = times.tolist()
 
     out = bytearray()
@@ -69,9 +80,10 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
         if kind == _KIND_IMU:
             ax, ay, az, gx, gy, gz = imu_rows[row]
             msg = common.MAVLink_highres_imu_message(
-                t_us, ax, ay, az, gx, gy, gz, 0, 0, 0, 0, 0, 0, 0, IMU_FIELDS_UPDATED, imu_ids[row])
+                t_us + boot_us, ax, ay, az, gx, gy, gz, 0, 0, 0, 0, 0, 0, 0, IMU_FIELDS_UPDATED,
+                imu_ids[row])
         elif kind == _KIND_GPS:
-            msg = common.MAVLink_gps_input_message(t_us, *gps_rows[row])
+            msg = common.MAVLink_gps_input_message(t_us + boot_us, *gps_rows[row])
         else:
             msg = common.MAVLink_attitude_message(att_ms[row], *att_rows[row])
         out += stamp(start_us + t_us)
