@@ -262,20 +262,23 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     g_rows_safe = np.where(g_pad, g_rows, 0)
     g_present = valid[:, g_rows_safe] & g_pad  # (E, G, n)
     g_complete = g_present.all(axis=(1, 2))
-    g_lanes = layout.group_lanes
     consistent = layout.group_consistent
-    c_lanes, c_rows = g_lanes[consistent], g_rows_safe[consistent]
+    c_lanes, c_rows = layout.group_lanes[consistent], g_rows_safe[consistent]
+    g_lanes = _as_slice(layout.group_lanes)
     row_lane = layout.row_lane
     in_lanes, in_rows = _as_slice(layout.input_lanes), _as_slice(layout.input_rows)
+    has_groups, has_consistent = bool(len(g_rows)), bool(len(c_lanes))
+    complete = g_complete.tolist()
+    inv_var_cap = 1.0 / _VAR_CAP
 
     for k in range(1, n_ep):
         xr, pr, ar, qr = predict(x.take(row_lane, axis=0), p.take(row_lane, axis=0),
                                  u_rows[k], v_rows[k], dt)
-        if len(g_rows):
-            fused = fuse_rows(xr, pr, g_rows_safe, None if g_complete[k] else g_present[k],
-                              with_weights=bool(len(c_lanes)))
+        if has_groups:
+            fused = fuse_rows(xr, pr, g_rows_safe, None if complete[k] else g_present[k],
+                              with_weights=has_consistent)
             p_group = fused.p
-            if len(c_lanes):
+            if has_consistent:
                 # The predictions share one prior: propagate it once, and add each
                 # IMU's input noise through its fusion weight (absent IMUs weigh zero).
                 w = fused.weights[consistent]
@@ -286,8 +289,9 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             p[g_lanes] = p_group
         x[in_lanes] = xr[in_rows]
         p[in_lanes] = pr[in_rows]
-        if (np.abs(x[:, 4]).max() > PITCH_LIMIT_RAD
-                or (p.reshape(n_lanes, 36)[:, ::7] > _VAR_CAP).any()):
+        # Runaway covariance grows over many epochs: checking every tenth is enough.
+        if (max(map(abs, x[:, 4].tolist())) > PITCH_LIMIT_RAD
+                or (k % 10 == 0 and (p.reshape(n_lanes, 36)[:, ::7] * inv_var_cap).max() > 1)):
             x, p = condition(x, p)
         j = gps_at[k]
         if j >= 0:

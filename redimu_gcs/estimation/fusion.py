@@ -94,6 +94,7 @@ def fuse_rows(x: np.ndarray, p: np.ndarray, rows: np.ndarray,
     info_diff = (info @ diff[..., None]).sum(axis=1)
     x_eq = ref + (p_eq @ info_diff)[..., 0]
     x_eq[:, ANGLE_COMPONENTS] = wrap_angle(x_eq[:, ANGLE_COMPONENTS])
-    x_eq[:, 4] = np.clip(x_eq[:, 4], -PITCH_LIMIT_RAD, PITCH_LIMIT_RAD)
+    if max(map(abs, x_eq[:, 4].tolist())) > PITCH_LIMIT_RAD:
+        x_eq[:, 4] = np.clip(x_eq[:, 4], -PITCH_LIMIT_RAD, PITCH_LIMIT_RAD)
     weights = p_eq[:, None] @ info if with_weights else None
     return FusedEstimate(x_eq, p_eq, weights)
