@@ -289,9 +289,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             p[g_lanes] = p_group
         x[in_lanes] = xr[in_rows]
         p[in_lanes] = pr[in_rows]
-        # Runaway covariance grows over many epochs: checking every tenth is enough.
         if (max(map(abs, x[:, 4].tolist())) > PITCH_LIMIT_RAD
-                or (k % 10 == 0 and (p.reshape(n_lanes, 36)[:, ::7] * inv_var_cap).max() > 1)):
+                or (p.reshape(n_lanes, 36)[:, ::7] * inv_var_cap).max() > 1.0):
             x, p = condition(x, p)
         j = gps_at[k]
         if j >= 0:
