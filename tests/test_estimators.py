@@ -166,3 +166,51 @@ def test_mounting_rotation_is_applied(tmp_path):
     straight = estimate(rec, CONFIG, ["imu1"])
     rotated = estimate(rec2, load_config(str(path)), ["imu1"])
     np.testing.assert_allclose(rotated.result.x["imu1"], straight.result.x["imu1"], atol=1e-9)
+
+
+def test_streaming_row_inputs_equal_the_batch_ones_bit_for_bit():
+    from redimu_gcs.estimation.bank import RowInputs, _layout, _row_inputs
+    from redimu_gcs.estimation.names import parse_estimator
+    from redimu_gcs.timing.epochs import build_epochs
+
+    f = simulate_flight(seed=12, duration_s=60.0,
+                        faults=[Dropout(1, 20.0, 3.0), Dropout(0, 0.0, 0.5),
+                                Dropout(2, 30.0, 0.03)])
+    epochs = build_epochs(f.recording.imu, 4, 50.0)
+    specs = [parse_estimator(n, 4) for n in ["imu1", "imu2", "m1", "m1:1+2", "m2", "m2c",
+                                             "m2:1+2", "m3"]]
+    _, layout = _layout(specs, dead_reckoning=False)
+    var = CONFIG.input_variance(4)
+    u_rows, v_rows, valid = _row_inputs(layout, epochs, var)
+    stream = RowInputs(layout, var)
+    for k in range(len(epochs)):
+        u, v, ok = stream.next(epochs.u[k], epochs.count[k])
+        assert np.array_equal(u, u_rows[k]) and np.array_equal(v, v_rows[k]), k
+        assert np.array_equal(ok, valid[k]), k
+
+
+def test_stepping_the_bank_live_equals_the_batch_run_bit_for_bit(flight):
+    from redimu_gcs.estimation.bank import BankState, RowInputs
+
+    run = estimate(flight.recording, CONFIG, ["imu1", "m1", "m2", "m2c", "m3"])
+    from redimu_gcs.estimate import gps_on_epochs
+    from redimu_gcs.estimation.initialization import initial_state
+
+    epochs = run.epochs
+    gps, used = gps_on_epochs(epochs, flight.recording.gps, CONFIG.gps)
+    init, _ = initial_state(epochs, flight.recording.gps, used, flight.recording.reference,
+                            CONFIG.initialization, CONFIG.gps, True)
+    state = BankState(run.specs, epochs.dt, init, dead_reckoning=False)
+    rows = RowInputs(state.layout, CONFIG.input_variance(4))
+    fix_at = dict(zip(gps.epoch.tolist(), range(len(gps))))
+    rows.next(epochs.u[0], epochs.count[0])
+    for k in range(1, len(epochs)):
+        u, v, ok = rows.next(epochs.u[k], epochs.count[k])
+        j = fix_at.get(k)
+        if j is None:
+            state.step(u, v, ok)
+        else:
+            state.step(u, v, ok, gps.z[j], gps.r[j], yaw_reset=j == init.yaw_reset)
+        if k % 500 == 0 or k == len(epochs) - 1:
+            for name, (x, _) in state.estimates().items():
+                assert np.array_equal(x, run.result.x[name][k]), (name, k)

@@ -23,7 +23,7 @@ from redimu_gcs.estimation.fusion import (
     fuse_inputs,
     fuse_rows,
 )
-from redimu_gcs.estimation.model import measurement_matrix
+from redimu_gcs.estimation.model import GRAVITY, measurement_matrix
 from redimu_gcs.estimation.names import EstimatorSpec
 from redimu_gcs.timing.epochs import Epochs
 
@@ -163,20 +163,27 @@ with this many times its input variance, so its covariance grows with the gap an
 fusions that weigh it by covariance (Method 3) stop trusting it."""
 
 
+REST_INPUT = np.array([0.0, 0.0, -GRAVITY, 0.0, 0.0, 0.0])
+"""The input held for an IMU before its first sample: level and at rest (with the
+inflated variance of a held input, so it carries almost no weight)."""
+NEVER = 1 << 30
+"""Epochs since the last sample, for an IMU that has had none yet."""
+
+
 def _forward_fill(u: np.ndarray, present: np.ndarray):
-    """Hold the last present value (and the first one before it appears) along axis 0.
+    """Hold the last present value along axis 0 (REST_INPUT before the first one).
 
     u (E, N, 6), present (E, N). Returns (held u, epochs since the IMU was last present,
-    a large number before it first appears).
+    NEVER before it first appears).
     """
     e = u.shape[0]
     epoch = np.arange(e)[:, None]
     idx = np.where(present, epoch, -1)
     idx = np.maximum.accumulate(idx, axis=0)
-    gap = np.where(idx < 0, e, epoch - idx)
-    first = np.argmax(present, axis=0)
-    idx = np.where(idx < 0, first, idx)
-    return u[idx, np.arange(u.shape[1])[None, :]], gap
+    gap = np.where(idx < 0, NEVER, epoch - idx)
+    held = u[np.maximum(idx, 0), np.arange(u.shape[1])[None, :]]
+    held[idx < 0] = REST_INPUT
+    return held, gap
 
 
 def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
@@ -214,6 +221,59 @@ def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
     return u_rows, v_rows, valid
 
 
+class RowInputs:
+    """The streaming twin of _row_inputs: one epoch's row inputs at a time, bit for bit
+    the same as the batch computation over the same epochs."""
+
+    def __init__(self, layout: _Layout, input_var: np.ndarray):
+        self.layout = layout
+        self.input_var = input_var
+        n = input_var.shape[0]
+        self.held = np.tile(REST_INPUT, (n, 1))
+        self.gap = np.full(n, NEVER, dtype=np.int64)
+        rows = range(len(layout.row_lane))
+        self._fused = [r for r in rows if layout.row_imu[r] < 0]
+        self._fused_held = {r: REST_INPUT.copy() for r in self._fused}
+        self._fused_gap = dict.fromkeys(self._fused, NEVER)
+        self._single = np.array([r for r in rows if layout.row_imu[r] >= 0], dtype=np.int64)
+        self._single_imu = layout.row_imu[self._single]
+        self._groups = [g[g >= 0] for g in layout.group_rows]
+
+    def next(self, u: np.ndarray, count: np.ndarray):
+        """Row inputs for one epoch: u (N, 6) mean input per IMU (NaN where absent),
+        count (N,) samples averaged. Returns (u_rows (R, 6), v_rows (R, 6), valid (R,))."""
+        lay = self.layout
+        present = count > 0
+        self.held[present] = u[present]
+        self.gap = np.where(present, 0, np.minimum(self.gap + 1, NEVER))
+        inflate = np.where(self.gap > 1, HELD_VARIANCE_FACTOR, 1.0)
+        n_rows = len(lay.row_lane)
+        u_rows = np.empty((n_rows, 6))
+        v_rows = np.empty((n_rows, 6))
+        valid = np.ones(n_rows, dtype=bool)
+        i = self._single_imu
+        u_rows[self._single] = self.held[i]
+        v_rows[self._single] = self.input_var[i] * inflate[i, None]
+        valid[self._single] = present[i]
+        for r in self._fused:
+            members = list(lay.lane_imus[lay.row_lane[r]])
+            u_eq, v_eq = fuse_inputs(self.held[members], self.input_var[members],
+                                     present[members])
+            if present[members].any():
+                self._fused_held[r] = u_eq
+                self._fused_gap[r] = 0
+                u_rows[r], v_rows[r] = u_eq, v_eq
+            else:
+                self._fused_gap[r] = min(self._fused_gap[r] + 1, NEVER)
+                v_all = 1.0 / (1.0 / self.input_var[members]).sum(axis=0)
+                factor = HELD_VARIANCE_FACTOR if self._fused_gap[r] > 1 else 1.0
+                u_rows[r], v_rows[r] = self._fused_held[r], v_all * factor
+        for rows in self._groups:
+            if not valid[rows].any():
+                valid[rows] = True
+        return u_rows, v_rows, valid
+
+
 def _initial_lanes(layout: _Layout, init: InitialState):
     n = len(layout.lane_kind)
     x = np.zeros((n, 6))
@@ -231,6 +291,104 @@ def _as_slice(index: np.ndarray):
     return index
 
 
+class BankState:
+    """Every filter of a bank at the current epoch, advanced one epoch at a time.
+
+    `run_bank` drives it over a whole recording; a live pipeline drives it epoch by epoch
+    with `RowInputs`. Both reach the same numbers bit for bit. x (L, 6), p (L, 6, 6) are
+    the stateful filters ("lanes"); `estimates()` gives every named estimator.
+    """
+
+    def __init__(self, specs: list[EstimatorSpec], dt: float, init: InitialState,
+                 dead_reckoning: bool):
+        self.specs = specs
+        self.dt = dt
+        self.init = init
+        self.dead_reckoning = dead_reckoning
+        self.lanes, self.layout = _layout(specs, dead_reckoning)
+        self.x, self.p = _initial_lanes(self.layout, init)
+        self.n_lanes = len(self.x)
+        lay = self.layout
+        g_rows = lay.group_rows
+        self._g_pad = g_rows >= 0
+        self._g_rows = np.where(self._g_pad, g_rows, 0)
+        consistent = lay.group_consistent
+        self._consistent = consistent
+        self._c_lanes, self._c_rows = lay.group_lanes[consistent], self._g_rows[consistent]
+        self._g_lanes = _as_slice(lay.group_lanes)
+        self._in_lanes, self._in_rows = _as_slice(lay.input_lanes), _as_slice(lay.input_rows)
+        self._has_groups, self._has_consistent = bool(len(g_rows)), bool(len(self._c_lanes))
+        self.full_lanes = _m3_lanes(specs, self.lanes, dead_reckoning)
+
+    def step(self, u_rows: np.ndarray, v_rows: np.ndarray, valid: np.ndarray,
+             gps_z: np.ndarray | None = None, gps_r: np.ndarray | None = None,
+             yaw_reset: bool = False) -> np.ndarray | None:
+        """Predict with one epoch's row inputs, then update with a GPS fix if given.
+
+        u_rows, v_rows (R, 6), valid (R,) from RowInputs / _row_inputs; gps_z (3,) NED
+        m/s (z[2] NaN: horizontal only), gps_r (3, 3); yaw_reset: set every filter's yaw
+        to the fix's course first. Returns the GPS NIS per lane, or None without a fix.
+        """
+        x, p = self.x, self.p
+        lay = self.layout
+        xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),
+                                 u_rows, v_rows, self.dt)
+        if self._has_groups:
+            present = valid[self._g_rows] & self._g_pad
+            fused = fuse_rows(xr, pr, self._g_rows, None if present.all() else present,
+                              with_weights=self._has_consistent)
+            p_group = fused.p
+            if self._has_consistent:
+                # The predictions share one prior: propagate it once, and add each
+                # IMU's input noise through its fusion weight (absent IMUs weigh zero).
+                w = fused.weights[self._consistent]
+                a_bar = np.einsum("gnij,gnjk->gik", w, ar[self._c_rows])
+                noise = np.einsum("gnij,gnjk,gnlk->gil", w, qr[self._c_rows], w)
+                p_group[self._consistent] = (a_bar @ p[self._c_lanes]
+                                             @ np.swapaxes(a_bar, -1, -2) + noise)
+            x[self._g_lanes] = fused.x
+            p[self._g_lanes] = p_group
+        x[self._in_lanes] = xr[self._in_rows]
+        p[self._in_lanes] = pr[self._in_rows]
+        if (max(map(abs, x[:, 4].tolist())) > PITCH_LIMIT_RAD
+                or (p.reshape(self.n_lanes, 36)[:, ::7] * _INV_VAR_CAP).max() > 1.0):
+            x, p = condition(x, p)
+        nis = None
+        if gps_z is not None:
+            if yaw_reset:
+                x[:, 5] = np.arctan2(gps_z[1], gps_z[0])
+                p[:, 5, :] = 0.0
+                p[:, :, 5] = 0.0
+                p[:, 5, 5] = self.init.yaw_reset_sigma_rad**2
+            if np.isnan(gps_z[2]):
+                res = update(x, p, gps_z[:2], gps_r[:2, :2], _H2)
+            else:
+                res = update(x, p, gps_z, gps_r, _H3)
+            x, p, nis = res.x, res.p, res.nis
+            if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any():
+                x, p = condition(x, p)
+        self.x, self.p = x, p
+        return nis
+
+    def estimates(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Every estimator now: {name: (state (6,), 1-sigma (6,))}."""
+        var = self.p.reshape(self.n_lanes, 36)[:, ::7]
+        out = {}
+        for s in self.specs:
+            if _as_m3(s, self.dead_reckoning):
+                idx = [self.lanes[("single", (i,))] for i in s.imus]
+                fused = fuse_estimates(self.x[None, idx], self.p[None, idx])
+                out[s.name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
+                continue
+            li = self.lanes.get((s.kind, s.imus), self.lanes.get(("single", s.imus)))
+            out[s.name] = (self.x[li].copy(), np.sqrt(var[li]))
+        return out
+
+
+_H3, _H2 = measurement_matrix(3), measurement_matrix(2)
+_INV_VAR_CAP = 1.0 / _VAR_CAP
+
+
 def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | None,
              input_var: np.ndarray, init: InitialState) -> BankResult:
     """Run every estimator of `specs` over `epochs`.
@@ -239,81 +397,35 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     reckoning (prediction only).
     """
     gps = gps if gps is not None and len(gps) else None
-    lanes, layout = _layout(specs, dead_reckoning=gps is None)
-    n_ep = len(epochs)
-    dt = epochs.dt
-    u_rows, v_rows, valid = _row_inputs(layout, epochs, input_var)
-    x, p = _initial_lanes(layout, init)
-    n_lanes = len(x)
+    state = BankState(specs, epochs.dt, init, dead_reckoning=gps is None)
+    n_ep, n_lanes = len(epochs), state.n_lanes
+    u_rows, v_rows, valid = _row_inputs(state.layout, epochs, input_var)
     # Full covariances are kept only for the filters Method 3 fuses afterwards; every
     # other filter keeps its variances (the memory of a long replay is E x lanes x 6).
-    full = _m3_lanes(specs, lanes, dead_reckoning=gps is None)
+    full = state.full_lanes
     hist_x = np.empty((n_ep, n_lanes, 6))
     hist_var = np.empty((n_ep, n_lanes, 6))
     hist_full = np.empty((n_ep, len(full), 6, 6))
-    hist_x[0], hist_var[0], hist_full[0] = x, p.reshape(n_lanes, 36)[:, ::7], p[full]
+    hist_x[0], hist_var[0] = state.x, state.p.reshape(n_lanes, 36)[:, ::7]
+    hist_full[0] = state.p[full]
     gps_at = np.full(n_ep, -1, dtype=np.int64)
     if gps is not None:
         gps_at[gps.epoch] = np.arange(len(gps))
     nis = np.full((len(gps) if gps is not None else 0, n_lanes), np.nan)
-    h3, h2 = measurement_matrix(3), measurement_matrix(2)
-    g_rows = layout.group_rows
-    g_pad = g_rows >= 0
-    g_rows_safe = np.where(g_pad, g_rows, 0)
-    g_present = valid[:, g_rows_safe] & g_pad  # (E, G, n)
-    g_complete = g_present.all(axis=(1, 2))
-    consistent = layout.group_consistent
-    c_lanes, c_rows = layout.group_lanes[consistent], g_rows_safe[consistent]
-    g_lanes = _as_slice(layout.group_lanes)
-    row_lane = layout.row_lane
-    in_lanes, in_rows = _as_slice(layout.input_lanes), _as_slice(layout.input_rows)
-    has_groups, has_consistent = bool(len(g_rows)), bool(len(c_lanes))
-    complete = g_complete.tolist()
-    inv_var_cap = 1.0 / _VAR_CAP
-
+    reset = -1 if init.yaw_reset is None else init.yaw_reset
     for k in range(1, n_ep):
-        xr, pr, ar, qr = predict(x.take(row_lane, axis=0), p.take(row_lane, axis=0),
-                                 u_rows[k], v_rows[k], dt)
-        if has_groups:
-            fused = fuse_rows(xr, pr, g_rows_safe, None if complete[k] else g_present[k],
-                              with_weights=has_consistent)
-            p_group = fused.p
-            if has_consistent:
-                # The predictions share one prior: propagate it once, and add each
-                # IMU's input noise through its fusion weight (absent IMUs weigh zero).
-                w = fused.weights[consistent]
-                a_bar = np.einsum("gnij,gnjk->gik", w, ar[c_rows])
-                noise = np.einsum("gnij,gnjk,gnlk->gil", w, qr[c_rows], w)
-                p_group[consistent] = a_bar @ p[c_lanes] @ np.swapaxes(a_bar, -1, -2) + noise
-            x[g_lanes] = fused.x
-            p[g_lanes] = p_group
-        x[in_lanes] = xr[in_rows]
-        p[in_lanes] = pr[in_rows]
-        if (max(map(abs, x[:, 4].tolist())) > PITCH_LIMIT_RAD
-                or (p.reshape(n_lanes, 36)[:, ::7] * inv_var_cap).max() > 1.0):
-            x, p = condition(x, p)
         j = gps_at[k]
         if j >= 0:
-            z = gps.z[j]
-            if init.yaw_reset is not None and j == init.yaw_reset:
-                x[:, 5] = np.arctan2(z[1], z[0])
-                p[:, 5, :] = 0.0
-                p[:, :, 5] = 0.0
-                p[:, 5, 5] = init.yaw_reset_sigma_rad**2
-            if np.isnan(z[2]):
-                res = update(x, p, z[:2], gps.r[j][:2, :2], h2)
-            else:
-                res = update(x, p, z, gps.r[j], h3)
-            x, p = res.x, res.p
-            nis[j] = res.nis
-            if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any():
-                x, p = condition(x, p)
-        hist_x[k] = x
-        hist_var[k] = p.reshape(n_lanes, 36)[:, ::7]
+            nis[j] = state.step(u_rows[k], v_rows[k], valid[k], gps.z[j], gps.r[j],
+                                yaw_reset=j == reset)
+        else:
+            state.step(u_rows[k], v_rows[k], valid[k])
+        hist_x[k] = state.x
+        hist_var[k] = state.p.reshape(n_lanes, 36)[:, ::7]
         if full:
-            hist_full[k] = p[full]
+            hist_full[k] = state.p[full]
 
-    return _collect(specs, lanes, hist_x, hist_var, (full, hist_full), nis,
+    return _collect(specs, state.lanes, hist_x, hist_var, (full, hist_full), nis,
                     dead_reckoning=gps is None)
 
 
