@@ -77,6 +77,15 @@ def gps_on_epochs(epochs: Epochs, gps: GpsVelocities, gps_cfg: dict):
     last = np.ones(len(k), dtype=bool)
     last[:-1] = k[1:] != k[:-1]
     idx, k = idx[last], k[last]
+    r = gps_covariances(gps, gps_cfg, idx)
+    return GpsMeasurements(k, gps.vel_ned[idx].astype(float), r), idx
+
+
+def gps_covariances(gps: GpsVelocities, gps_cfg: dict, idx=None) -> np.ndarray:
+    """R (n, 3, 3) for fixes `idx` (default all): ECEF sigmas rotated to NED at the fix
+    (eq. 8-9) when reported, else the speed accuracy, else gps.speed_accuracy_mps;
+    accuracies are floored at gps.min_speed_accuracy_mps."""
+    idx = np.arange(len(gps)) if idx is None else idx
     default = float(gps_cfg.get("speed_accuracy_mps", 0.3))
     floor = float(gps_cfg.get("min_speed_accuracy_mps", 0.05))
     r = np.empty((len(idx), 3, 3))
@@ -88,7 +97,7 @@ def gps_on_epochs(epochs: Epochs, gps: GpsVelocities, gps_cfg: dict):
             sa = gps.speed_acc[i]
             sa = default if not np.isfinite(sa) or sa <= 0 else max(float(sa), floor)
             r[j] = np.eye(3) * sa**2
-    return GpsMeasurements(k, gps.vel_ned[idx].astype(float), r), idx
+    return r
 
 
 def available_imus(recording: Recording) -> list[int]:

@@ -1,0 +1,215 @@
+"""The estimation half of the live pipeline: live records in, one estimate per epoch out.
+
+Deterministic: the same records in the same order give the same estimates bit for bit,
+however they are split into batches, so a live run and the replay of its recording agree.
+Per record, in arrival order:
+- a ClockBinding updates the aligner; records of a domain not bound yet wait for it;
+- an IMU sample goes, on GPS time, to the streaming epoch builder;
+- a GPS fix waits for the epoch nearest its time of validity (time - gps.delay_s);
+- an attitude reference sample is kept for initialization and scoring.
+The first `initialization.rest_window_s` of epochs are held to initialize the filters
+(estimation/initialization.py), then every epoch steps the bank (estimation/bank.py).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.configuration import Config
+from redimu_gcs.estimate import gps_covariances, gps_on_epochs, resolve_estimators
+from redimu_gcs.estimation.bank import BankState, RowInputs
+from redimu_gcs.estimation.initialization import initial_state
+from redimu_gcs.live_records import AttitudeSample, ClockBinding, GpsFix, ImuSample
+from redimu_gcs.records import AttitudeReference, GpsVelocities
+from redimu_gcs.timing.aligner import Aligner
+from redimu_gcs.timing.epochs import Epochs
+from redimu_gcs.timing.stream_epochs import EpochBuilder
+
+
+@dataclass(frozen=True)
+class EpochEstimate:
+    """Every estimator at one epoch: {name: (state (6,), 1-sigma (6,))}; time_s GPS s;
+    arrival_s: host time the record that completed the epoch arrived (for latency);
+    gps_used: whether a GPS fix updated this epoch."""
+
+    index: int
+    time_s: float
+    estimates: dict
+    arrival_s: float
+    gps_used: bool
+
+
+class LiveEstimator:
+    """Aligns, builds epochs and steps the estimator bank as records arrive."""
+
+    def __init__(self, config: Config, imu_count: int, names: list[str] | None = None,
+                 gps_domain: str | None = None, use_gps: bool = True,
+                 reorder_window_s: float = 0.2):
+        self.config = config
+        self.imu_count = imu_count
+        self.specs = resolve_estimators(names or config.estimators, imu_count)
+        self.gps_domain = gps_domain or config.gps_source
+        self.use_gps = use_gps
+        self.dt = 1.0 / config.epoch_rate_hz
+        self.delay_s = float(config.gps.get("delay_s", 0.0))
+        self.aligner = Aligner()
+        self.builder = EpochBuilder(imu_count, config.epoch_rate_hz,
+                                    reorder_window_s=reorder_window_s)
+        self.counts: Counter = Counter()
+        self._pending: dict[str, list] = {}
+        self._fixes: list[tuple[float, GpsFix]] = []  # (GPS time of validity, fix)
+        self._reference: list[tuple[float, tuple]] = []
+        self._held: list = []  # epochs before initialization
+        self._state: BankState | None = None
+        self._rows: RowInputs | None = None
+        self._origin: float | None = None
+        self._last_arrival = 0.0
+        self._yaw_pending = False
+
+    # records -------------------------------------------------------------------------
+    def process(self, records) -> list[EpochEstimate]:
+        """Take records (in arrival order); return the estimates of the epochs completed."""
+        out: list[EpochEstimate] = []
+        for rec in records:
+            self._last_arrival = rec.arrival_s
+            if isinstance(rec, ClockBinding):
+                self.aligner.add(rec)
+                waiting = self._pending.pop(rec.domain, None)
+                if waiting and self.aligner.model(rec.domain).bound:
+                    for r in waiting:
+                        out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
+                elif waiting:
+                    self._pending[rec.domain] = waiting
+            elif isinstance(rec, (ImuSample, GpsFix, AttitudeSample)):
+                if isinstance(rec, GpsFix):
+                    self.gps_domain = self.gps_domain or rec.domain
+                    if rec.domain != self.gps_domain:
+                        self.counts["secondary_gps"] += 1
+                        continue
+                t, bound = self.aligner.to_gps(rec.domain, rec.local_s)
+                if bound:
+                    out += self._place(rec, t)
+                else:
+                    self._pending.setdefault(rec.domain, []).append(rec)
+                    self.counts["waiting_for_binding"] += 1
+        return out
+
+    def finish(self) -> list[EpochEstimate]:
+        """Emit the epochs still in the reorder window (end of a run)."""
+        out = []
+        for epoch in self.builder.flush():
+            out += self._epoch(epoch)
+        if self._state is None and self._held:
+            out += self._initialize()
+        return out
+
+    def _place(self, rec, t: float) -> list[EpochEstimate]:
+        if isinstance(rec, ImuSample):
+            self.counts["imu"] += 1
+            out = []
+            for epoch in self.builder.add(rec.imu, t, rec.accel, rec.gyro):
+                out += self._epoch(epoch)
+            return out
+        if isinstance(rec, GpsFix):
+            self.counts["gps"] += 1
+            self._fixes.append((t - self.delay_s, rec))
+        else:
+            self._reference.append((t, rec.euler))
+        return []
+
+    # epochs --------------------------------------------------------------------------
+    def _epoch(self, epoch) -> list[EpochEstimate]:
+        if self._origin is None:
+            self._origin = epoch.time_s - epoch.index * self.dt
+        if self._state is None:
+            self._held.append(epoch)
+            if len(self._held) * self.dt >= self.config.initialization.get("rest_window_s", 2.0):
+                return self._initialize()
+            return []
+        return [self._step(epoch)]
+
+    def _initialize(self) -> list[EpochEstimate]:
+        held, self._held = self._held, []
+        epochs = Epochs(np.array([e.time_s for e in held]), self.dt,
+                        np.stack([e.u for e in held]), np.stack([e.count for e in held]))
+        gps = self._gps_so_far()
+        _, used = gps_on_epochs(epochs, gps, self.config.gps)
+        reference = None
+        if self._reference:
+            t = np.array([r[0] for r in self._reference])
+            reference = AttitudeReference(t, np.array([r[1] for r in self._reference]),
+                                          "ATTITUDE", "gps")
+        init, self.init_report = initial_state(epochs, gps, used, reference,
+                                               self.config.initialization, self.config.gps,
+                                               self.use_gps)
+        # Without a reference, yaw comes from the first fast GPS fix, which may come later.
+        self._yaw_pending = init.yaw_reset is not None or (
+            reference is None and self.use_gps)
+        self._state = BankState(self.specs, self.dt, init, dead_reckoning=not self.use_gps)
+        self._rows = RowInputs(self._state.layout, self.config.input_variance(self.imu_count))
+        self._rows.next(held[0].u, held[0].count)
+        out = [EpochEstimate(held[0].index, held[0].time_s, self._state.estimates(),
+                             self._last_arrival, False)]
+        for epoch in held[1:]:
+            out.append(self._step(epoch))
+        return out
+
+    def _gps_so_far(self) -> GpsVelocities:
+        fixes = self._fixes
+        f = [fx for _, fx in fixes]
+        return GpsVelocities(
+            np.array([t + self.delay_s for t, _ in fixes]),
+            np.array([fx.vel_ned for fx in f], dtype=float).reshape(-1, 3),
+            np.array([fx.speed_acc for fx in f], dtype=float),
+            np.array([fx.ecef_sigma or (np.nan,) * 3 for fx in f], dtype=float).reshape(-1, 3),
+            np.array([fx.lat_deg for fx in f], dtype=float),
+            np.array([fx.lon_deg for fx in f], dtype=float),
+            np.array([fx.tow_s for fx in f], dtype=float),
+            np.array([fx.week for fx in f], dtype=np.int32), "gps")
+
+    def _fix_for(self, index: int):
+        """The fix for epoch `index` (the latest whose validity rounds to it); older
+        unused fixes are dropped and counted as late."""
+        chosen = None
+        keep = []
+        for t_valid, fix in self._fixes:
+            k = int(np.rint((t_valid - self._origin) / self.dt))
+            if k == index:
+                chosen = (t_valid, fix)
+            elif k < index:
+                self.counts["gps_late" if k >= 1 else "gps_before_start"] += 1
+            else:
+                keep.append((t_valid, fix))
+        self._fixes = keep
+        return chosen
+
+    def _step(self, epoch) -> EpochEstimate:
+        u, v, ok = self._rows.next(epoch.u, epoch.count)
+        found = self._fix_for(epoch.index) if self.use_gps else None
+        if found is None:
+            self._state.step(u, v, ok)
+        else:
+            _, fix = found
+            z = np.array(fix.vel_ned, dtype=float)
+            r = _gps_covariance(fix, self.config.gps)
+            reset = False
+            if self._yaw_pending and np.hypot(z[0], z[1]) >= self.config.gps.get(
+                    "course_min_speed_mps", 5.0):
+                reset, self._yaw_pending = True, False
+            self._state.step(u, v, ok, z, r, yaw_reset=reset)
+            self.counts["gps_used"] += 1
+        return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(),
+                             self._last_arrival, found is not None)
+
+
+def _gps_covariance(fix: GpsFix, gps_cfg: dict) -> np.ndarray:
+    """R for one fix, by the same rule as the replay path (estimate.gps_on_epochs)."""
+    one = GpsVelocities(np.zeros(1), np.array([fix.vel_ned], dtype=float),
+                        np.array([fix.speed_acc], dtype=float),
+                        np.array([fix.ecef_sigma or (np.nan,) * 3], dtype=float),
+                        np.array([fix.lat_deg]), np.array([fix.lon_deg]),
+                        np.array([fix.tow_s]), np.array([fix.week], dtype=np.int32))
+    return gps_covariances(one, gps_cfg)[0]
