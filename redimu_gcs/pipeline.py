@@ -1,0 +1,220 @@
+"""The threaded live pipeline: reader threads -> ingest queue -> pipeline thread -> sinks.
+
+- Sources (one reader thread each) hand record batches to `ingest()`. Every batch goes
+  first to the raw sinks (the recorder: never dropped) and then to the bounded ingest
+  queue; if the estimation falls that far behind, the batch is dropped from estimation
+  only, and counted.
+- One pipeline thread runs the LiveEstimator (align, epochs, bank) and hands each epoch's
+  estimates to the estimate sinks. A sink that falls behind is decimated (it sees only the
+  newest epochs; the skipped ones are counted), so it never stalls the estimators.
+- `stop(timeout)` closes everything against one deadline: sources first, then the rest of
+  the queue is estimated, then the sinks are flushed and closed.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from redimu_gcs.live_estimator import EpochEstimate, LiveEstimator
+
+
+class Sink:
+    """Something fed by the pipeline. Override what you need; called from its own thread
+    (ThreadedSink) or the pipeline thread."""
+
+    def on_records(self, batch) -> None:  # raw input records, every one
+        pass
+
+    def on_estimates(self, estimates: list[EpochEstimate]) -> None:
+        pass
+
+    def on_health(self, health: PipelineHealth) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class ThreadedSink(Sink):
+    """Runs a slow sink on a thread of its own behind a queue.
+
+    decimate=False (a recorder): every item is delivered, however late. decimate=True (a
+    viewer): when more than `max_pending` estimate batches wait, the oldest are skipped
+    and counted in `skipped_epochs`.
+    """
+
+    def __init__(self, inner: Sink, decimate: bool, max_pending: int = 50):
+        self.inner = inner
+        self.decimate = decimate
+        self.max_pending = max_pending
+        self.skipped_epochs = 0
+        self._items: deque = deque()
+        self._cv = threading.Condition()
+        self._closing = False
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name=f"sink:{type(inner).__name__}",
+                                        daemon=True)
+        self._thread.start()
+
+    def _put(self, kind, payload) -> None:
+        with self._cv:
+            self._items.append((kind, payload))
+            if self.decimate:
+                estimates = [i for i in self._items if i[0] == "estimates"]
+                while len(estimates) > self.max_pending:
+                    oldest = estimates.pop(0)
+                    self._items.remove(oldest)
+                    self.skipped_epochs += len(oldest[1])
+            self._cv.notify()
+
+    def on_records(self, batch) -> None:
+        self._put("records", batch)
+
+    def on_estimates(self, estimates) -> None:
+        self._put("estimates", estimates)
+
+    def on_health(self, health) -> None:
+        self._put("health", health)
+
+    def pending(self) -> int:
+        with self._cv:
+            return len(self._items)
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._items and not self._closing:
+                    self._cv.wait(0.2)
+                if not self._items and self._closing:
+                    return
+                kind, payload = self._items.popleft()
+            try:
+                getattr(self.inner, f"on_{kind}")(payload)
+            except Exception as exc:  # a broken sink must not stop the others
+                self.error = exc
+
+    def close(self, timeout: float | None = 5.0) -> None:
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._thread.join(timeout)
+        self.inner.close()
+
+
+@dataclass
+class PipelineHealth:
+    """What the pipeline measures: latency from a record's arrival to its epoch's estimate
+    leaving the pipeline thread (ms), ingest queue depth, drops."""
+
+    latency_ms: deque = field(default_factory=lambda: deque(maxlen=10000))
+    queue_depth: int = 0
+    queue_depth_max: int = 0
+    dropped_batches: int = 0
+    dropped_records: int = 0
+    epochs: int = 0
+
+    def latency_percentiles(self) -> tuple[float, float]:
+        if not self.latency_ms:
+            return float("nan"), float("nan")
+        lat = np.array(self.latency_ms)
+        return float(np.percentile(lat, 50)), float(np.percentile(lat, 99))
+
+
+class Pipeline:
+    """Links, estimator and sinks running together (see the module doc)."""
+
+    def __init__(self, estimator: LiveEstimator, sinks: list[Sink] = (),
+                 raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic):
+        self.estimator = estimator
+        self.sinks = list(sinks)
+        self.raw_sinks = list(raw_sinks)
+        self.sources: list = []
+        self.health = PipelineHealth()
+        self.counts: Counter = Counter()
+        self.estimates: list[EpochEstimate] = []  # kept for the end-of-run table
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._ingest_lock = threading.Lock()
+        self._clock = clock
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
+        self._stopped = False
+
+    # input ---------------------------------------------------------------------------
+    def ingest(self, batch) -> None:
+        """Called by the sources' reader threads with each batch of records.
+
+        One lock makes the recorder and the estimator see batches in the same order, so a
+        replay of the recording meets them in the order the live run did.
+        """
+        with self._ingest_lock:
+            for sink in self.raw_sinks:
+                sink.on_records(batch)
+            try:
+                self._queue.put_nowait(batch)
+            except queue.Full:
+                self.health.dropped_batches += 1
+                self.health.dropped_records += len(batch)
+
+    def add_source(self, source) -> None:
+        self.sources.append(source)
+
+    def start(self) -> Pipeline:
+        self._thread.start()
+        for s in self.sources:
+            s.start()
+        return self
+
+    # the pipeline thread ---------------------------------------------------------------
+    def _run(self) -> None:
+        next_health = self._clock() + 1.0
+        while not (self._stop.is_set() and self._queue.empty()):
+            try:
+                batch = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                batch = None
+            if batch is not None:
+                self._deliver(self.estimator.process(batch))
+            depth = self._queue.qsize()
+            self.health.queue_depth = depth
+            self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
+            if self._clock() >= next_health:
+                next_health += 1.0
+                for sink in self.sinks:
+                    sink.on_health(self.health)
+        self._deliver(self.estimator.finish())
+
+    def _deliver(self, estimates: list[EpochEstimate]) -> None:
+        if not estimates:
+            return
+        now = self._clock()
+        for e in estimates:
+            self.health.latency_ms.append(1e3 * (now - e.arrival_s))
+        self.health.epochs += len(estimates)
+        self.estimates.extend(estimates)
+        for sink in self.sinks:
+            sink.on_estimates(estimates)
+
+    # stopping --------------------------------------------------------------------------
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop sources, estimate what is queued, flush and close the sinks: all within
+        one deadline. Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        deadline = self._clock() + timeout_s
+        for s in self.sources:
+            s.close(max(0.0, deadline - self._clock()))
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(max(0.0, deadline - self._clock()))
+        for sink in self.sinks + self.raw_sinks:
+            if isinstance(sink, ThreadedSink):
+                sink.close(max(0.1, deadline - self._clock()))
+            else:
+                sink.close()
