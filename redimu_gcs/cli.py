@@ -40,10 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "(Rhudy et al. 2012).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("demo", help="simulate a flight, replay it, print the paper's tables")
+    p = sub.add_parser("demo", help="a simulated flight over real loopback links through the "
+                                    "live pipeline, then the paper's tables")
     p.add_argument("--out", default="recordings",
-                   help="folder for the demo's recording (default: recordings/)")
-    p.add_argument("--duration", type=float, default=300.0, help="flight length in s")
+                   help="folder for the demo's recordings (default: recordings/)")
+    p.add_argument("--duration", type=float, default=240.0, help="flight length in s")
+    p.add_argument("--speed", type=float, default=4.0, help="1 = real time (default 4)")
     p.add_argument("--seed", type=int, default=0)
     _add_common(p)
 

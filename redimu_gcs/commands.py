@@ -261,28 +261,20 @@ def _check_duration(duration: float) -> None:
 
 
 def cmd_demo(args) -> int:
-    from redimu_gcs.drivers.sim.flight import simulate_flight
-    from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+    from redimu_gcs.demo import run_demo
 
     config = load_config(args.config)
     _check_duration(args.duration)
+    if not (np.isfinite(args.speed) and args.speed > 0):
+        raise InputError(f"--speed: expected a positive number, got {args.speed}")
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{out}: cannot create the recording folder: {exc.strerror}") from None
-    n = len(config.imus)
-    sigma = np.array([config.imu(k).sigma for k in range(n)])
-    print(f"demo: simulating a {args.duration:g} s flight with {n} IMUs (seed {args.seed})")
-    flight = simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
-                             imu_sigma=sigma)
-    path = out / f"demo-seed{args.seed}.tlog"
-    _check_writable(str(path))
-    write_flight_tlog(flight, str(path))
-    print(f"demo: wrote {path}; replaying it through the estimators")
-    rec = _read(str(path))
-    print(recording_summary(rec))
-    print()
-    print(format_tables(paper_tables(rec, config)))
+    probe = out / ".write-test"
+    _check_writable(str(probe))
+    probe.unlink(missing_ok=True)
+    run_demo(config, out, args.duration, args.seed, args.speed)
     sys.stdout.flush()
     return 0

@@ -116,8 +116,20 @@ def test_log171_replays_and_reports():
     assert "Table 6" in r.stdout
 
 
-def test_demo_runs_without_flags_into_a_folder(tmp_path):
-    r = run_cli("demo", "--out", tmp_path / "rec", "--duration", "60")
+def test_demo_runs_the_live_pipeline_into_a_folder(tmp_path):
+    r = run_cli("demo", "--out", tmp_path / "rec", "--duration", "60", "--speed", "5")
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "rec" / "demo-seed0.tlog").stat().st_size > 100_000
+    assert (tmp_path / "rec" / "demo-seed0-raw.tlog").stat().st_size > 100_000
+    assert "records dropped from estimation 0" in r.stdout
+    for domain in ("can:redimu-demo: bound by fix2", "mavlink:1: bound by pps",
+                   "serial:imu3: bound by pps"):
+        assert domain in r.stdout
     assert "Table 5" in r.stdout
+
+
+def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    r = run_cli("demo", "--out", blocked / "sub")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and str(blocked) in r.stderr
