@@ -207,6 +207,7 @@ class LinkEmitter:
                 self.sent["pps:serial"] += 1
             if self._mav is not None:
                 self._send_mavlink_pps(t, n)
+                self._send_heartbeat()
         elif kind == "attitude":
             self._send_attitude(n, t)
 
@@ -237,6 +238,15 @@ class LinkEmitter:
         self._mav.send(common.MAVLink_pps_edge_message(
             self.plan.mavlink_clock.local_us(t), self._week, tow_s, 0))
         self.sent["pps:mavlink"] += 1
+
+    def _send_heartbeat(self) -> None:
+        from redimu_gcs.drivers.mavlink_env import common
+
+        # a fixed-wing autopilot, once a second: ground stations wait for it
+        self._mav.send(common.MAVLink_heartbeat_message(
+            common.MAV_TYPE_FIXED_WING, common.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0,
+            common.MAV_STATE_ACTIVE, 3))
+        self.sent["heartbeat:mavlink"] += 1
 
     def _send_gps(self, n, t) -> None:
         gps = self.flight.recording.gps
