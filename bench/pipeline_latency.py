@@ -4,7 +4,7 @@ on the virtual bus, IMU 3-4 MAVLink over UDP) with every default estimator runni
 
     .venv/bin/python bench/pipeline_latency.py [--seconds 60] [--rate 200] [--viewer]
 
-Prints p50 and p99 latency (ms, the first 2 s held for initialization excluded), the
+Prints p50 and p99 latency (ms; the epochs held for initialization are not counted), the
 pipeline thread's CPU share and the process's (sender included). --viewer adds the Rerun
 live sink, saving to a temporary .rrd. Targets: p99 under 5 ms, under half a core.
 """
@@ -67,7 +67,7 @@ def main() -> None:
             time.sleep(0.5)
             wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
         pipe.stop(5.0)
-    lat = np.array(pipe.health.latency_ms)[110:]  # after the initialization burst
+    lat = np.array(pipe.health.latency_ms)
     print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, estimators "
           f"{', '.join(s.name for s in pipe.estimator.specs)}, viewer {args.viewer}")
     print(f"  epochs {pipe.health.epochs}, dropped records {pipe.health.dropped_records}, "

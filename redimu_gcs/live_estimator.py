@@ -28,18 +28,24 @@ from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
 from redimu_gcs.timing.stream_epochs import EpochBuilder
 
+LATE_FIX_S = 0.1
+"""A GPS fix that arrives up to this long (s of GPS time) after its epoch was estimated
+updates the next epoch instead of being lost."""
+
 
 @dataclass(frozen=True)
 class EpochEstimate:
     """Every estimator at one epoch: {name: (state (6,), 1-sigma (6,))}; time_s GPS s;
     arrival_s: host time the record that completed the epoch arrived (for latency);
-    gps_used: whether a GPS fix updated this epoch."""
+    gps_used: whether a GPS fix updated this epoch; initial: one of the epochs held back
+    until the filters were initialized (their latency says nothing of the pipeline)."""
 
     index: int
     time_s: float
     estimates: dict
     arrival_s: float
     gps_used: bool
+    initial: bool = False
 
 
 class LiveEstimator:
@@ -47,7 +53,7 @@ class LiveEstimator:
 
     def __init__(self, config: Config, imu_count: int, names: list[str] | None = None,
                  gps_domain: str | None = None, use_gps: bool = True,
-                 reorder_window_s: float = 0.2):
+                 reorder_window_s: float = 0.2, complete_early: bool = True):
         self.config = config
         self.imu_count = imu_count
         self.specs = resolve_estimators(names or config.estimators, imu_count)
@@ -56,8 +62,11 @@ class LiveEstimator:
         self.dt = 1.0 / config.epoch_rate_hz
         self.delay_s = float(config.gps.get("delay_s", 0.0))
         self.aligner = Aligner()
+        # Finishing epochs as soon as every IMU is past them keeps the latency at a sample
+        # period; a GPS fix that then arrives after its epoch is applied at the next one.
         self.builder = EpochBuilder(imu_count, config.epoch_rate_hz,
-                                    reorder_window_s=reorder_window_s)
+                                    reorder_window_s=reorder_window_s,
+                                    complete_early=complete_early)
         self.counts: Counter = Counter()
         self._pending: dict[str, list] = {}
         self._fixes: list[tuple[float, GpsFix]] = []  # (GPS time of validity, fix)
@@ -67,6 +76,7 @@ class LiveEstimator:
         self._rows: RowInputs | None = None
         self._origin: float | None = None
         self._last_arrival = 0.0
+        self._arrival: dict[int, float] = {}  # epoch -> newest sample arrival (host s)
         self._yaw_pending = False
 
     # records -------------------------------------------------------------------------
@@ -109,6 +119,11 @@ class LiveEstimator:
     def _place(self, rec, t: float) -> list[EpochEstimate]:
         if isinstance(rec, ImuSample):
             self.counts["imu"] += 1
+            origin = self.builder.origin_s
+            if origin is not None:
+                k = int(np.ceil((t - origin - self.builder.tolerance_s) / self.dt))
+                if rec.arrival_s > self._arrival.get(k, -np.inf):
+                    self._arrival[k] = rec.arrival_s
             out = []
             for epoch in self.builder.add(rec.imu, t, rec.accel, rec.gyro):
                 out += self._epoch(epoch)
@@ -152,9 +167,11 @@ class LiveEstimator:
         self._rows = RowInputs(self._state.layout, self.config.input_variance(self.imu_count))
         self._rows.next(held[0].u, held[0].count)
         out = [EpochEstimate(held[0].index, held[0].time_s, self._state.estimates(),
-                             self._last_arrival, False)]
+                             self._last_arrival, False, True)]
         for epoch in held[1:]:
-            out.append(self._step(epoch))
+            e = self._step(epoch)
+            out.append(EpochEstimate(e.index, e.time_s, e.estimates, e.arrival_s, e.gps_used,
+                                     True))
         return out
 
     def _gps_so_far(self) -> GpsVelocities:
@@ -171,19 +188,27 @@ class LiveEstimator:
             np.array([fx.week for fx in f], dtype=np.int32), "gps")
 
     def _fix_for(self, index: int):
-        """The fix for epoch `index` (the latest whose validity rounds to it); older
-        unused fixes are dropped and counted as late."""
-        chosen = None
+        """The fix for epoch `index`: the latest whose validity rounds to it, else the
+        latest that arrived after its own epoch had passed, by at most LATE_FIX_S (applied
+        here, counted as gps_applied_late); older fixes are dropped and counted."""
+        chosen = late = None
         keep = []
         for t_valid, fix in self._fixes:
             k = int(np.rint((t_valid - self._origin) / self.dt))
             if k == index:
                 chosen = (t_valid, fix)
+            elif k < 1:
+                self.counts["gps_before_start"] += 1
+            elif k < index and (index - k) * self.dt <= LATE_FIX_S:
+                late = (t_valid, fix)
             elif k < index:
-                self.counts["gps_late" if k >= 1 else "gps_before_start"] += 1
+                self.counts["gps_late"] += 1
             else:
                 keep.append((t_valid, fix))
         self._fixes = keep
+        if chosen is None and late is not None:
+            self.counts["gps_applied_late"] += 1
+            return late
         return chosen
 
     def _step(self, epoch) -> EpochEstimate:
@@ -201,8 +226,9 @@ class LiveEstimator:
                 reset, self._yaw_pending = True, False
             self._state.step(u, v, ok, z, r, yaw_reset=reset)
             self.counts["gps_used"] += 1
-        return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(),
-                             self._last_arrival, found is not None)
+        arrival = self._arrival.pop(epoch.index, self._last_arrival)
+        return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(), arrival,
+                             found is not None)
 
 
 def _gps_covariance(fix: GpsFix, gps_cfg: dict) -> np.ndarray:

@@ -194,7 +194,8 @@ class Pipeline:
             return
         now = self._clock()
         for e in estimates:
-            self.health.latency_ms.append(1e3 * (now - e.arrival_s))
+            if not e.initial:
+                self.health.latency_ms.append(1e3 * (now - e.arrival_s))
         self.health.epochs += len(estimates)
         self.estimates.extend(estimates)
         for sink in self.sinks:

@@ -55,11 +55,14 @@ class EpochBuilder:
     tolerance_s: tol in s (default 0.4 T, the batch rule with no sample periods known; give
     `epochs.tolerance_for_periods` of the IMUs' periods for the batch default);
     reorder_window_s: how long (s of sample time) an epoch waits for stragglers.
+    complete_early: also finish an epoch as soon as every IMU seen so far has delivered a
+    sample past it (each IMU's own stream arrives in order), so a live estimate need not
+    wait out the window; the window still bounds the wait for a silent IMU.
     Memory holds only the epochs inside the window.
     """
 
     def __init__(self, imu_count: int, rate_hz: float, tolerance_s: float | None = None,
-                 reorder_window_s: float = 0.1):
+                 reorder_window_s: float = 0.1, complete_early: bool = False):
         if imu_count < 1 or not rate_hz > 0 or not reorder_window_s >= 0:
             raise ValueError("EpochBuilder: need imu_count >= 1, rate_hz > 0, "
                              "reorder_window_s >= 0")
@@ -70,6 +73,8 @@ class EpochBuilder:
         if not 0 <= self.tolerance_s < self.dt:
             raise ValueError(f"tolerance_s must be in [0, {self.dt}) s")
         self.reorder_window_s = float(reorder_window_s)
+        self.complete_early = complete_early
+        self._latest = [-math.inf] * self.imu_count
         self.origin_s: float | None = None
         self._pending: list[tuple[int, float, tuple[float, ...]]] = []
         self._earliest = math.inf
@@ -115,6 +120,8 @@ class EpochBuilder:
         if len(values) != 6:
             raise ValueError("an IMU sample needs 3 accel and 3 gyro values")
         self._newest = max(self._newest, t)
+        if t > self._latest[imu]:
+            self._latest[imu] = t
         if self.origin_s is None:
             self._pending.append((imu, t, values))
             self._earliest = min(self._earliest, t)
@@ -124,7 +131,11 @@ class EpochBuilder:
             self._start()
         else:
             self._place(imu, t, values)
-        return self._emit(lambda k: self._epoch_time(k) + self.tolerance_s < self.watermark_s)
+        limit = self.watermark_s
+        if self.complete_early:
+            seen = [t for t in self._latest if t > -math.inf]
+            limit = max(limit, min(seen))
+        return self._emit(lambda k: self._epoch_time(k) + self.tolerance_s < limit)
 
     def add_batch(self, imu, time_s, accel, gyro) -> list[Epoch]:
         """Add samples in their array order: imu (n,), time_s (n,), accel (n, 3), gyro (n, 3)."""
