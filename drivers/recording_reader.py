@@ -14,21 +14,23 @@ _MIN_MAVLINK_SHARE = 0.01  # below this share of valid MAVLink bytes a file is n
 
 
 def read_recording(path: str | os.PathLike) -> Recording:
-    """Read a .tlog or an ArduPilot .bin into a Recording.
+    """Read a .tlog, an ArduPilot .bin or a redimu-gcs .rrd into a Recording.
 
+    An .rrd holds the raw live records (sinks/rrd_recorder.py); they are aligned on GPS
+    time exactly as a live run aligns them (aligned_recording.align_records).
     Raises InputError, with one line naming the file, for a missing file, a
     directory, an empty file, a file that is not a log, or a log with no IMU
-    samples. .rrd replay is not supported yet.
+    samples.
     """
     path = os.fspath(path)
     if os.path.isdir(path):
         raise InputError(f"{path}: is a directory, not a recording")
     head = _read(path, 16)
-    if path.lower().endswith(".rrd") or head.startswith(RRD_MAGIC):
-        raise InputError(f"{path}: .rrd replay is not supported yet")
     if not head:
         raise InputError(f"{path}: empty file")
-    if head.startswith(DATAFLASH_MAGIC):
+    if head.startswith(RRD_MAGIC):
+        rec, expected = _read_rrd(path), "raw IMU records (/raw/imu)"
+    elif head.startswith(DATAFLASH_MAGIC):
         rec, expected = read_dataflash(path), "IMU, IMU2 or IMU3"
     else:
         data = _read(path)
@@ -43,16 +45,24 @@ def read_recording(path: str | os.PathLike) -> Recording:
     return rec
 
 
+def _read_rrd(path: str) -> Recording:
+    from redimu_gcs.aligned_recording import align_records
+    from redimu_gcs.drivers.rrd_reader import read_raw_records
+
+    return align_records(read_raw_records(path), path, imu_count=None).recording
+
+
 def detect_format(path: str | os.PathLike) -> str:
-    """"tlog" or "bin" by content; InputError for what read_recording would refuse up front."""
+    """"tlog", "bin" or "rrd" by content; InputError for what read_recording would refuse
+    up front."""
     path = os.fspath(path)
     if os.path.isdir(path):
         raise InputError(f"{path}: is a directory, not a recording")
     head = _read(path, 16)
     if not head:
         raise InputError(f"{path}: empty file")
-    if path.lower().endswith(".rrd") or head.startswith(RRD_MAGIC):
-        raise InputError(f"{path}: .rrd replay is not supported yet")
+    if head.startswith(RRD_MAGIC):
+        return "rrd"
     return "bin" if head.startswith(DATAFLASH_MAGIC) else "tlog"
 
 

@@ -2,7 +2,9 @@
 
 A tlog's packets go through the MAVLink framer and message mapper of the live driver, with
 each packet's log time stamp as its arrival time; an ArduPilot .bin becomes records on its
-boot clock ("dataflash"), each GPS fix binding that clock to GPS time. Options: `speed`
+boot clock ("dataflash"), each GPS fix binding that clock to GPS time; an .rrd made by the
+recorder (sinks/rrd_recorder.py) gives back its raw records exactly, in their recorded
+order. Options: `speed`
 (1 = as recorded; default: as fast as the consumer takes them), `chunk` (records per batch).
 """
 
@@ -38,7 +40,9 @@ class ReplaySource(Source):
         from redimu_gcs.drivers.recording_reader import detect_format
 
         kind = detect_format(self.path)  # InputError for a missing file or not a log
-        self._batches = self._tlog_batches() if kind == "tlog" else self._bin_batches()
+        batches = {"tlog": self._tlog_batches, "bin": self._bin_batches,
+                   "rrd": self._rrd_batches}
+        self._batches = batches[kind]()
 
     def _read_once(self) -> bool:
         batch = next(self._batches, None)
@@ -104,3 +108,9 @@ class ReplaySource(Source):
         records = [r for _, _, r in out]
         for start in range(0, len(records), self.chunk):
             yield records[start:start + self.chunk]
+
+    def _rrd_batches(self):
+        from redimu_gcs.drivers.rrd_reader import read_raw_records
+
+        records = read_raw_records(self.path)  # read at open: a bad file fails start()
+        return (records[start:start + self.chunk] for start in range(0, len(records), self.chunk))

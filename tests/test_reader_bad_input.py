@@ -63,13 +63,13 @@ def test_not_a_log(tmp_path, content):
     _fails(path, "not a tlog or ArduPilot .bin")
 
 
-def test_rrd_is_not_supported_yet(tmp_path):
+def test_a_broken_rrd_is_one_line(tmp_path):
     path = tmp_path / "run.rrd"
     path.write_bytes(b"RRF2" + bytes(100))
-    _fails(path, r"\.rrd replay is not supported yet")
+    _fails(path, "cannot read the recording")
     renamed = tmp_path / "run.dat"
     renamed.write_bytes(b"RRF2" + bytes(100))
-    _fails(renamed, r"\.rrd replay is not supported yet")
+    _fails(renamed, "cannot read the recording")
 
 
 def test_tlog_without_imu(tmp_path):

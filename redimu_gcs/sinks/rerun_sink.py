@@ -1,0 +1,399 @@
+"""Estimates into Rerun: a whole replay in batches (`log_run`), or live (`RerunLiveSink`).
+
+Paths, timeline and blueprint are those of rerun_layout. Everything goes through
+`send_columns`, a column of many rows per call: a replay costs a few calls per entity
+whatever its length, and the live sink buffers a few epochs per call.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+import numpy as np
+import rerun as rr
+
+from redimu_gcs.estimate import EstimateRun, gps_on_epochs
+from redimu_gcs.live_records import LinkStatus
+from redimu_gcs.records import InputError
+from redimu_gcs.sinks import rerun_layout as layout
+
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+LOOPBACK = "127.0.0.1"
+
+
+# --- opening a stream ---------------------------------------------------------------------
+
+def grpc_url(host: str = LOOPBACK, port: int = DEFAULT_GRPC_PORT) -> str:
+    """The URL a viewer connects to for a gRPC server at host:port."""
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | None = None,
+                          connect: bool | str | None = None, serve: bool = False, *,
+                          serve_web: bool = False, spawn: bool = False,
+                          host: str = LOOPBACK, grpc_port: int = DEFAULT_GRPC_PORT,
+                          web_port: int = DEFAULT_WEB_PORT, blueprint=None,
+                          recording_id: str | None = None) -> rr.RecordingStream:
+    """A RecordingStream with every sink asked for, all at once (Rerun's usual flags).
+
+    save: write an .rrd there (--save); checked writable up front (InputError otherwise).
+    connect: True for the default viewer URL, or a URL (--connect): stream to a viewer.
+    serve: host a gRPC server a viewer can connect to at `grpc_url(host, grpc_port)`
+        (--serve). It binds `host`, 127.0.0.1 by default: rerun-sdk 0.41's
+        GrpcServerSink takes a bind address (rr.serve_grpc always binds 0.0.0.0). Port 0
+        is not usable: the server would report port 0 as its URL.
+    serve_web: also serve the web viewer's files on web_port, connected to that server.
+        rerun-sdk 0.41's serve_web_viewer has no bind address: this HTTP server listens
+        on 0.0.0.0 (every interface). For a web viewer on loopback only, run the CLI
+        instead: `rerun --serve-web --bind 127.0.0.1 --port P --web-viewer-port W`
+        binds both its servers to 127.0.0.1; then pass connect=grpc_url(port=P).
+    spawn: start a native viewer (listening on grpc_port, or grpc_port + 1 with serve) and
+        stream to it. Only with a display: without one the viewer dies and the data is
+        lost silently. --headless is spawn=False.
+    With none of these the stream is disabled: logging costs nearly nothing.
+    blueprint: the default blueprint sent to every sink (also stored in the file).
+    """
+    wanted = bool(save or connect or serve or spawn)
+    rec = rr.RecordingStream(app_id, recording_id=recording_id, default_enabled=wanted)
+    if not wanted:
+        return rec
+    sinks = []
+    if save:
+        _check_writable(os.fspath(save))
+        sinks.append(rr.FileSink(os.fspath(save)))
+    if connect:
+        sinks.append(rr.GrpcSink(grpc_url() if connect is True else connect))
+    if spawn:
+        viewer_port = grpc_port + 1 if serve else grpc_port  # our own server has grpc_port
+        rec.spawn(port=viewer_port, connect=False)
+        sinks.append(rr.GrpcSink(grpc_url(LOOPBACK, viewer_port)))
+    if serve:
+        sinks.append(rr.GrpcServerSink(bind_ip=host, port=grpc_port))
+    rec.set_sinks(*sinks, default_blueprint=blueprint)
+    if serve and serve_web:
+        rr.serve_web_viewer(web_port=web_port, open_browser=False,
+                            connect_to=grpc_url(host, grpc_port))
+    return rec
+
+
+def _check_writable(path: str) -> None:
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as e:
+        raise InputError(f"{path}: cannot write the recording ({e.strerror or e})") from None
+
+
+def add_viewer_arguments(parser) -> None:
+    """--connect [URL], --serve, --serve-web, --save FILE.rrd, --headless on an argparse parser."""
+    parser.add_argument("--connect", nargs="?", const=True, default=None, metavar="URL",
+                        help="stream to a running viewer (default URL: "
+                             f"{grpc_url()})")
+    parser.add_argument("--serve", action="store_true",
+                        help=f"host a gRPC server on {LOOPBACK}:{DEFAULT_GRPC_PORT} for viewers")
+    parser.add_argument("--serve-web", action="store_true",
+                        help="with --serve: also serve the web viewer (listens on 0.0.0.0)")
+    parser.add_argument("--save", metavar="FILE.rrd", default=None, help="write an .rrd file")
+    parser.add_argument("--headless", action="store_true", help="never start a viewer")
+
+
+def open_from_arguments(args, app_id: str = "redimu-gcs", blueprint=None) -> rr.RecordingStream:
+    """The stream `add_viewer_arguments`' flags ask for; a native viewer is started only when
+    no other sink is asked for, --headless is not given and there is a display."""
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    serve = bool(args.serve or args.serve_web)
+    spawn = not (args.headless or args.save or args.connect or serve) and has_display
+    return open_recording_stream(app_id, save=args.save, connect=args.connect, serve=serve,
+                                 serve_web=args.serve_web, spawn=spawn, blueprint=blueprint)
+
+
+# --- columns shared by replay and live -----------------------------------------------------
+
+def _time(time_s) -> rr.TimeColumn:
+    return rr.TimeColumn(layout.TIMELINE, duration=np.asarray(time_s, dtype=float))
+
+
+_SCALARS = rr.Scalars.descriptor_scalars()
+_QUATERNION = rr.Transform3D.descriptor_quaternion()
+
+
+def _index(time_s) -> rr.TimeColumn:
+    return time_s if isinstance(time_s, rr.TimeColumn) else _time(time_s)
+
+
+def send_scalars(rec: rr.RecordingStream, path: str, time_s, values) -> None:
+    """time_s: (n,) s, or a TimeColumn already built (shared by several entities)."""
+    # A ComponentColumn from a prebuilt descriptor costs ~70 µs a call, Scalars.columns ~100.
+    column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(
+        np.asarray(values, dtype=np.float64)))
+    rec.send_columns(path, indexes=[_index(time_s)], columns=[column])
+
+
+def send_attitude(rec: rr.RecordingStream, name: str, time_s, x: np.ndarray) -> None:
+    """x: (E, 6) [vn, ve, vd, roll, pitch, yaw] (m/s, rad) at time_s (E,) (or a TimeColumn)."""
+    x = np.asarray(x, dtype=float)
+    if len(x) == 0:
+        return
+    index = _index(time_s)
+    deg = layout.attitude_deg(x)
+    for i, axis in enumerate(layout.ATTITUDE_AXES):
+        send_scalars(rec, layout.attitude_path(name, axis), index, deg[:, i])
+    q = rr.components.RotationQuatBatch(layout.euler_to_quaternion(x[:, 3:6]))
+    rec.send_columns(layout.vehicle_path(name), indexes=[index],
+                     columns=[rr.ComponentColumn(_QUATERNION, q)])
+
+
+def send_imu(rec: rr.RecordingStream, time_s, imu, accel, gyro) -> None:
+    """Raw IMU samples: imu (n,) index from 0, accel (n, 3) m/s^2, gyro (n, 3) rad/s."""
+    time_s, imu = np.asarray(time_s, dtype=float), np.asarray(imu)
+    for k in np.unique(imu).tolist():
+        rows = imu == k
+        for sensor, values in (("accel", accel), ("gyro", gyro)):
+            v = np.asarray(values, dtype=float)[rows]
+            for i, axis in enumerate(layout.BODY_AXES):
+                send_scalars(rec, layout.imu_path(int(k), sensor, axis), time_s[rows], v[:, i])
+
+
+def track_ned(lat_deg, lon_deg, origin: tuple[float, float]) -> np.ndarray:
+    """(n, 3) north, east, down in m from `origin` (lat, lon deg) on a flat earth (down 0:
+    the fixes carry no height). Good to a few metres over tens of km."""
+    earth_radius_m = 6_371_000.0
+    lat0, lon0 = np.deg2rad(origin)
+    n = (np.deg2rad(lat_deg) - lat0) * earth_radius_m
+    e = (np.deg2rad(lon_deg) - lon0) * earth_radius_m * np.cos(lat0)
+    return np.column_stack([n, e, np.zeros_like(n)])
+
+
+def send_gps(rec: rr.RecordingStream, time_s, vel_ned, lat_deg, lon_deg,
+             origin: tuple[float, float] | None) -> tuple[float, float] | None:
+    """GPS velocity (n, 3) m/s NED, and the track of the fixes with a position.
+
+    Returns the track's origin (the first fix with a position unless `origin` is given).
+    """
+    time_s = np.asarray(time_s, dtype=float)
+    if len(time_s) == 0:
+        return origin
+    vel = np.asarray(vel_ned, dtype=float)
+    for i, axis in enumerate(layout.NED_AXES):
+        send_scalars(rec, layout.gps_velocity_path(axis), time_s, vel[:, i])
+    lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
+    known = np.isfinite(lat) & np.isfinite(lon)
+    if known.any():
+        if origin is None:
+            first = int(np.argmax(known))
+            origin = (float(lat[first]), float(lon[first]))
+        rec.send_columns(layout.GPS_TRACK, indexes=[_time(time_s[known])],
+                         columns=rr.Points3D.columns(
+                             positions=track_ned(lat[known], lon[known], origin)))
+    return origin
+
+
+def send_state_changes(rec: rr.RecordingStream, path: str, time_s, states: list[str],
+                       last: str | None = None) -> str | None:
+    """Log only the rows whose state differs from the one before (and from `last`).
+    Returns the last state."""
+    keep = [i for i, s in enumerate(states) if s != (states[i - 1] if i else last)]
+    if keep:
+        rec.send_columns(path, indexes=[_time(np.asarray(time_s, dtype=float)[keep])],
+                         columns=rr.StateChange.columns(state=[states[i] for i in keep]))
+    return states[-1] if states else last
+
+
+# --- replay ------------------------------------------------------------------------------
+
+def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
+            gps_config: Mapping | None = None, blueprint: bool = True,
+            window_s: float | None = None) -> None:
+    """Log a whole run: estimates, reference, raw IMU, GPS, GPS NIS, IMU presence.
+
+    gps_config: the config's `gps` section the run was made with (its delay_s places each
+    NIS on its epoch; without it the delay is taken as 0). blueprint: also send the
+    default blueprint (plots over the whole run unless window_s is given).
+    """
+    if primary not in run.result.names:
+        raise ValueError(f"primary estimator '{primary}' is not in this run "
+                         f"({', '.join(run.result.names)})")
+    recording, clock = run.recording, run.clock
+    names = run.result.names
+    reference = recording.reference is not None and len(recording.reference) > 0
+    layout.log_world(rec)
+    layout.log_bodies(rec, names, primary, reference)
+    if blueprint:
+        rec.send_blueprint(layout.default_blueprint(names, recording.imu_count, primary,
+                                                    reference, window_s))
+    for name in names:
+        send_attitude(rec, name, run.time_s, run.result.x[name])
+    if reference:
+        ref = recording.reference
+        x = np.zeros((len(ref), 6))
+        x[:, 3:6] = ref.euler_rad
+        send_attitude(rec, layout.REFERENCE, clock.to_gps(ref.time_s), x)
+    imu = recording.imu
+    send_imu(rec, clock.to_gps(imu.time_s), imu.imu, imu.accel, imu.gyro)
+    gps = recording.gps
+    send_gps(rec, clock.to_gps(gps.time_s), gps.vel_ned, gps.lat_deg, gps.lon_deg, None)
+    if run.result.nis:
+        meas, _ = gps_on_epochs(run.epochs, gps, dict(gps_config or {}))
+        t_nis = run.time_s[meas.epoch]
+        for name, nis in run.result.nis.items():
+            if len(nis) == len(t_nis) and len(nis):
+                send_scalars(rec, layout.gps_nis_path(name), t_nis, nis)
+    present = run.epochs.present
+    for k in range(present.shape[1]):
+        send_state_changes(rec, layout.fault_path(k), run.time_s,
+                           np.where(present[:, k], "ok", "missing").tolist())
+
+
+# --- live --------------------------------------------------------------------------------
+
+class RerunLiveSink:
+    """Live estimates into Rerun, buffered: `batch_epochs` epochs go out in one send_columns
+    per entity (one call per epoch would cost ~50 µs per entity).
+
+    Calls without a time stamp (link states, pipeline health) are put at the time of the
+    latest epoch; before the first epoch only their latest value is kept. Not thread-safe:
+    give it one owning thread (the viewer sink's).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, primary: str, imu_count: int = 0,
+                 batch_epochs: int = 10, send_blueprint: bool = True,
+                 window_s: float | None = layout.LIVE_WINDOW_S):
+        self.rec = rec
+        self.primary = primary
+        self.imu_count = imu_count
+        self.batch_epochs = batch_epochs
+        self.window_s = window_s
+        self._send_blueprint = send_blueprint
+        self._names: list[str] | None = None
+        self._epoch_t: list[float] = []
+        self._states: dict[str, list[np.ndarray]] = {}
+        self._nis: dict[str, tuple[list[float], list[float]]] = {}
+        self._scalars: dict[str, tuple[list[float], list[float]]] = {}
+        self._changes: dict[str, tuple[list[float], list[str]]] = {}
+        self._last_state: dict[str, str] = {}
+        self._early_scalars: dict[str, float] = {}
+        self._early_changes: dict[str, str] = {}
+        self._track_origin: tuple[float, float] | None = None
+        self._now: float | None = None
+        self.epochs_logged = 0
+
+    # estimates ---------------------------------------------------------------------------
+    def log_epoch(self, time_s: float, estimates: Mapping[str, np.ndarray],
+                  nis: Mapping[str, float] | None = None) -> None:
+        """One epoch: per estimator its (6,) state [vn, ve, vd, roll, pitch, yaw] (m/s, rad);
+        nis: the GPS NIS of the filters updated at this epoch."""
+        if self._names is None:
+            self._start(list(estimates))
+        t = float(time_s)
+        self._epoch_t.append(t)
+        for name in self._names:
+            self._states[name].append(estimates[name])
+        for name, value in (nis or {}).items():
+            ts, vs = self._nis.setdefault(name, ([], []))
+            ts.append(t)
+            vs.append(float(value))
+        if self._now is None:
+            self._now = t
+            for path, value in self._early_scalars.items():
+                self._scalar(path, value, t)
+            for path, state in self._early_changes.items():
+                self._change(path, state, t)
+        self._now = t
+        if len(self._epoch_t) >= self.batch_epochs:
+            self.flush()
+
+    def _start(self, names: list[str]) -> None:
+        if self.primary not in names:
+            raise ValueError(f"primary estimator '{self.primary}' is not among {names}")
+        self._names = names
+        self._states = {n: [] for n in names}
+        layout.log_world(self.rec)
+        layout.log_bodies(self.rec, names, self.primary)
+        if self._send_blueprint:
+            self.rec.send_blueprint(layout.default_blueprint(
+                names, self.imu_count, self.primary, window_s=self.window_s))
+
+    def set_primary(self, name: str) -> None:
+        """Show `name` as the opaque body (the others become ghosts)."""
+        if self._names is not None and name not in self._names:
+            raise ValueError(f"unknown estimator '{name}' (expected one of {self._names})")
+        self.primary = name
+        if self._names is not None:
+            layout.log_bodies(self.rec, self._names, name)
+
+    # raw inputs, faults, health ------------------------------------------------------------
+    def log_imu(self, time_s, imu, accel, gyro) -> None:
+        """A batch of raw IMU samples (arrays, times on TIMELINE), sent at once."""
+        send_imu(self.rec, time_s, imu, accel, gyro)
+
+    def log_gps(self, time_s, vel_ned, lat_deg, lon_deg) -> None:
+        """A batch of GPS fixes (arrays, times on TIMELINE), sent at once."""
+        self._track_origin = send_gps(self.rec, time_s, vel_ned, lat_deg, lon_deg,
+                                      self._track_origin)
+
+    def log_fault(self, imu: int, state: str, time_s: float | None = None) -> None:
+        """IMU `imu` (index from 0) health: "ok", "missing", "fault"; kept only on change."""
+        self._change(layout.fault_path(imu), state, time_s)
+
+    def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:
+        """A link's state (kept only on change) and its message rate (Hz)."""
+        path = layout.link_path(status.link)
+        self._change(path, status.state, time_s)
+        self._scalar(f"{path}/rate_hz", status.rate_hz, time_s)
+
+    def log_pipeline(self, latency_ms: float, queue_depth: int, dropped: int,
+                     time_s: float | None = None) -> None:
+        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far."""
+        self._scalar(layout.PIPELINE_LATENCY, latency_ms, time_s)
+        self._scalar(layout.PIPELINE_QUEUE_DEPTH, queue_depth, time_s)
+        self._scalar(layout.PIPELINE_DROPPED, dropped, time_s)
+
+    def _scalar(self, path: str, value: float, time_s: float | None) -> None:
+        t = self._now if time_s is None else float(time_s)
+        if t is None:
+            self._early_scalars[path] = float(value)
+            return
+        ts, vs = self._scalars.setdefault(path, ([], []))
+        ts.append(t)
+        vs.append(float(value))
+
+    def _change(self, path: str, state: str, time_s: float | None) -> None:
+        if self._last_state.get(path) == state:
+            return
+        t = self._now if time_s is None else float(time_s)
+        if t is None:
+            self._early_changes[path] = state
+            return
+        self._last_state[path] = state
+        ts, ss = self._changes.setdefault(path, ([], []))
+        ts.append(t)
+        ss.append(state)
+
+    # output --------------------------------------------------------------------------------
+    def flush(self) -> None:
+        """Send everything buffered."""
+        rec = self.rec
+        if self._epoch_t:
+            index = _time(self._epoch_t)
+            for name in self._names:
+                send_attitude(rec, name, index, np.asarray(self._states[name]))
+                self._states[name] = []
+            self.epochs_logged += len(self._epoch_t)
+            self._epoch_t = []
+        for name, (ts, vs) in self._nis.items():
+            if ts:
+                send_scalars(rec, layout.gps_nis_path(name), ts, vs)
+        for path, (ts, vs) in self._scalars.items():
+            if ts:
+                send_scalars(rec, path, ts, vs)
+        for path, (ts, ss) in self._changes.items():
+            if ts:
+                rec.send_columns(path, indexes=[_time(ts)],
+                                 columns=rr.StateChange.columns(state=ss))
+        self._nis, self._scalars, self._changes = {}, {}, {}
+
+    def close(self) -> None:
+        """Send what is buffered (the stream itself is closed by its owner)."""
+        self.flush()

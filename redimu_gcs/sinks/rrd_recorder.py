@@ -1,0 +1,195 @@
+"""The recorder of raw inputs: every live record into an .rrd, so a run can be replayed exactly.
+
+Each record type has its own entity, one column per field (RAW_SCHEMA), logged as
+untyped (AnyValues-style) component columns through send_columns with explicit Arrow
+types: floats as float64, integers as int64, strings as UTF-8, flags as bool, so every value
+reads back bit for bit (drivers/rrd_reader.py). Every row carries
+two indexes: RECORD_INDEX, a sequence numbering the records in the order they were given
+(the exact arrival order, across entities), and ARRIVAL_TIME, arrival_s as a duration (for
+looking at the raw inputs in the viewer only; arrival_s itself is a column).
+
+    /raw/imu       ImuSample        /raw/attitude  AttitudeSample
+    /raw/gps       GpsFix           /raw/link      LinkStatus
+    /raw/binding   ClockBinding     /raw/dropped   Dropped
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from collections.abc import Sequence
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from redimu_gcs.live_records import (
+    AttitudeSample,
+    ClockBinding,
+    Dropped,
+    GpsFix,
+    ImuSample,
+    LinkStatus,
+    LiveRecord,
+)
+
+RECORD_INDEX = "arrival"
+ARRIVAL_TIME = "arrival_time"
+
+# Field kinds: "f" float64, "i" int64, "s" string, a tuple of suffixes: a tuple of float64
+# (one column per suffix), with "?" appended to the tuple: the tuple or None (plus a
+# "<field>_present" bool column, the values NaN when absent).
+_XYZ = ("x", "y", "z")
+_NED = ("n", "e", "d")
+_RPY = ("roll", "pitch", "yaw")
+RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
+    ImuSample: ("/raw/imu", (("imu", "i"), ("local_s", "f"), ("accel", _XYZ), ("gyro", _XYZ),
+                             ("domain", "s"), ("arrival_s", "f"))),
+    GpsFix: ("/raw/gps", (("local_s", "f"), ("vel_ned", _NED), ("speed_acc", "f"),
+                          ("tow_s", "f"), ("week", "i"), ("lat_deg", "f"), ("lon_deg", "f"),
+                          ("domain", "s"), ("arrival_s", "f"), ("ecef_sigma", (*_XYZ, "?")))),
+    ClockBinding: ("/raw/binding", (("domain", "s"), ("local_s", "f"), ("gps_s", "f"),
+                                    ("week", "i"), ("kind", "s"), ("arrival_s", "f"))),
+    AttitudeSample: ("/raw/attitude", (("local_s", "f"), ("euler", _RPY), ("name", "s"),
+                                       ("domain", "s"), ("arrival_s", "f"))),
+    LinkStatus: ("/raw/link", (("link", "s"), ("state", "s"), ("rate_hz", "f"),
+                               ("last_age_s", "f"), ("arrival_s", "f"))),
+    Dropped: ("/raw/dropped", (("link", "s"), ("reason", "s"), ("count", "i"),
+                               ("arrival_s", "f"))),
+}
+
+
+def column_names(field: str, kind) -> list[str]:
+    """The columns one field is stored in."""
+    if isinstance(kind, tuple):
+        optional = kind[-1] == "?"
+        names = [f"{field}_{s}" for s in (kind[:-1] if optional else kind)]
+        return names + ([f"{field}_present"] if optional else [])
+    return [field]
+
+
+_ARROW_TYPES = {"f": pa.float64(), "i": pa.int64(), "s": pa.utf8()}
+
+
+def _columns(records: list, fields) -> list[rr.ComponentColumn]:
+    """One component column per stored column, typed explicitly (no type inference)."""
+    out = []
+
+    def add(name: str, values, arrow_type) -> None:
+        out.append(rr.AnyBatchValue.column(name, pa.array(values, type=arrow_type)))
+
+    for field, kind in fields:
+        values = [getattr(r, field) for r in records]
+        if not isinstance(kind, tuple):
+            add(field, values, _ARROW_TYPES[kind])
+            continue
+        names = column_names(field, kind)
+        optional = kind[-1] == "?"
+        if optional:
+            width = len(kind) - 1
+            add(names[-1], [v is not None for v in values], pa.bool_())
+            values = [(np.nan,) * width if v is None else v for v in values]
+            names = names[:-1]
+        table = np.array(values, dtype=np.float64).reshape(len(records), len(names))
+        for i, name in enumerate(names):
+            add(name, table[:, i], pa.float64())
+    return out
+
+
+class RawRecorder:
+    """Logs every live record given to `record` onto `rec` (whose sinks decide where: an
+    .rrd file, a viewer, or both). Never drops a record: a batch holding a type it does not
+    know raises TypeError (and none of that batch is kept), a failing stream raises.
+
+    Records are buffered and sent together (one send_columns per record type), since a
+    call costs ~0.5 ms whatever its size: when `batch_records` are waiting, or at the first
+    `record` call `flush_interval_s` (s) after the last send, which also flushes the stream
+    to its sinks. So a killed process loses about flush_interval_s of records at most.
+    Thread-safe: `record` may be called from any thread; the order of the calls is the
+    order recorded. `close()` sends the rest, flushes and, when `close_stream`,
+    disconnects the stream, which finalizes the file (footer included).
+    """
+
+    def __init__(self, rec: rr.RecordingStream, close_stream: bool = True,
+                 flush_interval_s: float = 0.5, batch_records: int = 2000):
+        self.rec = rec
+        self.close_stream = close_stream
+        self.flush_interval_s = flush_interval_s
+        self.batch_records = batch_records
+        self.counts: Counter = Counter()  # records sent per entity
+        self._buffer: list[LiveRecord] = []
+        self._next = 0
+        self._lock = threading.Lock()
+        self._closed = False
+        self._last_send = time.monotonic()
+
+    @classmethod
+    def to_file(cls, path, app_id: str = "redimu-gcs", **options) -> RawRecorder:
+        """A recorder writing its own stream to the .rrd at `path` (InputError at once if
+        the path cannot be written)."""
+        from redimu_gcs.sinks.rerun_sink import open_recording_stream
+
+        return cls(open_recording_stream(app_id, save=path), close_stream=True, **options)
+
+    def record(self, records: Sequence[LiveRecord]) -> None:
+        """Take a batch of live records (any mix of types), in the order given."""
+        unknown = next((r for r in records if type(r) not in RAW_SCHEMA), None)
+        if unknown is not None:
+            raise TypeError(f"RawRecorder cannot record a {type(unknown).__name__}")
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("RawRecorder.record after close()")
+            self._buffer.extend(records)
+            due = time.monotonic() - self._last_send >= self.flush_interval_s
+            if due or len(self._buffer) >= self.batch_records:
+                self._send(flush_stream=due)
+
+    def flush(self) -> None:
+        """Send what is buffered and wait until the stream's sinks have it."""
+        with self._lock:
+            self._send(flush_stream=True)
+
+    def _send(self, flush_stream: bool) -> None:
+        groups: dict[type, tuple[list[int], list]] = {}
+        for i, r in enumerate(self._buffer, start=self._next):
+            seq, rows = groups.setdefault(type(r), ([], []))
+            seq.append(i)
+            rows.append(r)
+        for cls, (seq, rows) in groups.items():
+            path, fields = RAW_SCHEMA[cls]
+            arrival = np.array([r.arrival_s for r in rows], dtype=np.float64)
+            self.rec.send_columns(
+                path,
+                indexes=[rr.TimeColumn(RECORD_INDEX, sequence=np.array(seq, dtype=np.int64)),
+                         rr.TimeColumn(ARRIVAL_TIME,
+                                       duration=np.where(np.isfinite(arrival), arrival, 0.0))],
+                columns=_columns(rows, fields))
+            self.counts[path] += len(rows)
+        self._next += len(self._buffer)
+        self._buffer = []
+        self._last_send = time.monotonic()
+        if flush_stream:
+            self.rec.flush()
+
+    @property
+    def recorded(self) -> int:
+        """Records taken so far (sent or buffered)."""
+        with self._lock:
+            return self._next + len(self._buffer)
+
+    def close(self) -> None:
+        """Send the rest and flush; finalize the stream when it is ours. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._send(flush_stream=True)
+            if self.close_stream:
+                self.rec.disconnect()
+
+    def __enter__(self) -> RawRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
