@@ -44,8 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "live pipeline, then the paper's tables")
     p.add_argument("--out", default="recordings",
                    help="folder for the demo's recordings (default: recordings/)")
-    p.add_argument("--duration", type=float, default=240.0, help="flight length in s")
-    p.add_argument("--speed", type=float, default=4.0, help="1 = real time (default 4)")
+    p.add_argument("--duration", type=float, default=220.0, help="flight length in s")
+    p.add_argument("--speed", type=float, default=3.5, help="1 = real time (default 3.5)")
+    from redimu_gcs.sinks.rerun_sink import add_viewer_arguments
+
+    add_viewer_arguments(p)
     p.add_argument("--seed", type=int, default=0)
     _add_common(p)
 

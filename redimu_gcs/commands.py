@@ -50,9 +50,39 @@ def run_summary(run: EstimateRun) -> str:
     return "\n".join(lines)
 
 
+def replay_rrd_live(args, config) -> int:
+    """A recording made by this tool replays through the live estimator, so it gives the
+    estimates of the live run that made it, bit for bit."""
+    from redimu_gcs.drivers.rrd_reader import read_raw_records
+    from redimu_gcs.live_estimator import LiveEstimator
+    from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+
+    records = read_raw_records(args.path)
+    imus = {r.imu for r in records if type(r).__name__ == "ImuSample"}
+    if not imus:
+        raise InputError(f"{args.path}: no IMU samples in the recording")
+    n = max(len(config.imus), max(imus) + 1)
+    # The GPS receiver is chosen as the live run chose it: the configured one, else the
+    # domain of the first fix (the records come in the order the live run saw them).
+    live = LiveEstimator(config, n, parse_estimator_list(args.estimators),
+                         use_gps=not args.no_gps)
+    estimates = live.process(records) + live.finish()
+    print(f"{args.path}\n  {len(records)} raw records, {live.counts['imu']} IMU samples, "
+          f"{live.counts['gps_used']} GPS updates, {len(estimates)} epochs (live path)")
+    if args.export:
+        _check_writable(args.export)
+        rows = write_export(args.export, *estimates_to_columns(estimates))
+        print(f"  wrote {rows} rows to {args.export}")
+    return 0
+
+
 def cmd_replay(args) -> int:
     config = load_config(args.config)
     window = parse_window(args.window)
+    from redimu_gcs.drivers.recording_reader import detect_format
+
+    if detect_format(args.path) == "rrd":
+        return replay_rrd_live(args, config)
     rec = _read(args.path)
     print(recording_summary(rec))
     run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps)
@@ -275,6 +305,6 @@ def cmd_demo(args) -> int:
     probe = out / ".write-test"
     _check_writable(str(probe))
     probe.unlink(missing_ok=True)
-    run_demo(config, out, args.duration, args.seed, args.speed)
+    run_demo(config, out, args.duration, args.seed, args.speed, viewer_args=args)
     sys.stdout.flush()
     return 0

@@ -44,8 +44,37 @@ def free_udp_port() -> int:
 
 
 def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: float,
-             extra_sinks=(), extra_raw_sinks=(), say=print) -> dict:
-    """Run the demo; returns what it measured."""
+             viewer_args=None, say=print) -> dict:
+    """Run the demo; returns what it measured. viewer_args: Rerun's usual flags
+    (--connect/--serve/--save/--headless); the raw inputs and the view always go to
+    OUT/demo-seedN.rrd as well."""
+
+    from redimu_gcs.sinks.export import write_export
+    from redimu_gcs.sinks.pipeline_sinks import (
+        RawRecordSink,
+        RerunViewSink,
+        estimates_to_columns,
+    )
+    from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+    from redimu_gcs.sinks.rrd_recorder import RawRecorder
+
+    rrd_path = out / f"demo-seed{seed}.rrd"
+    args = viewer_args
+    stream = open_recording_stream(
+        "redimu-gcs", save=str(rrd_path),
+        connect=getattr(args, "connect", None),
+        serve=bool(getattr(args, "serve", False) or getattr(args, "serve_web", False)),
+        serve_web=bool(getattr(args, "serve_web", False)))
+    extra_sinks = [ThreadedSink(RerunViewSink(RerunLiveSink(stream, config.primary,
+                                                            len(config.imus))),
+                                decimate=True)]
+    extra_raw_sinks = [ThreadedSink(RawRecordSink(RawRecorder(stream, close_stream=False)),
+                                    decimate=False)]
+    if getattr(args, "save", None):
+        say(f"demo: also saving to {args.save}")
+        extra_save = open_recording_stream("redimu-gcs", save=args.save)
+        extra_raw_sinks.append(ThreadedSink(RawRecordSink(RawRecorder(extra_save)),
+                                            decimate=False))
     flight = simulate_flight(seed=seed, imu_count=len(config.imus), duration_s=duration_s,
                              imu_sigma=np.array([config.imu(k).sigma
                                                  for k in range(len(config.imus))]))
@@ -53,7 +82,7 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
     plan = LinkPlan(can_channel=CAN_CHANNEL, mavlink_target=f"udpout:127.0.0.1:{port}")
     keeper = RecordKeeper()
     raw_tlog = out / f"demo-seed{seed}-raw.tlog"
-    pipe = Pipeline(LiveEstimator(config, len(config.imus), gps_domain="mavlink:1"),
+    pipe = Pipeline(LiveEstimator(config, len(config.imus)),
                     sinks=list(extra_sinks),
                     raw_sinks=[ThreadedSink(keeper, decimate=False), *extra_raw_sinks])
     with LinkEmitter(flight, plan, speed=speed) as emitter:
@@ -81,9 +110,15 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
             time.sleep(0.5)
         finally:
             pipe.stop(5.0)
+    stream.flush()
+    stream.disconnect()
+    live_csv = out / f"demo-seed{seed}-live.csv"
+    write_export(str(live_csv), *estimates_to_columns(pipe.estimates))
     p50, p99 = pipe.health.latency_percentiles()
     say(f"demo: {pipe.health.epochs} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms; "
-        f"records dropped from estimation {pipe.health.dropped_records}; raw tlog {raw_tlog}")
+        f"records dropped from estimation {pipe.health.dropped_records}")
+    say(f"  recording {rrd_path} (open it with: rerun {rrd_path}); raw MAVLink {raw_tlog}; "
+        f"live estimates {live_csv}")
     aligned = align_records(keeper.records, "demo", imu_count=len(config.imus),
                             gps_domain="mavlink:1")
     for name, st in aligned.status.domains.items():

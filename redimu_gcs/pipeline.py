@@ -214,8 +214,14 @@ class Pipeline:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(max(0.0, deadline - self._clock()))
-        for sink in self.sinks + self.raw_sinks:
+        for sink in self.sinks:
             if isinstance(sink, ThreadedSink):
                 sink.close(max(0.1, deadline - self._clock()))
+            else:
+                sink.close()
+        # The recorder never drops: it is drained whatever the deadline (it is fast).
+        for sink in self.raw_sinks:
+            if isinstance(sink, ThreadedSink):
+                sink.close(None)
             else:
                 sink.close()

@@ -116,15 +116,25 @@ def test_log171_replays_and_reports():
     assert "Table 6" in r.stdout
 
 
-def test_demo_runs_the_live_pipeline_into_a_folder(tmp_path):
-    r = run_cli("demo", "--out", tmp_path / "rec", "--duration", "60", "--speed", "5")
+def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path):
+    out = tmp_path / "rec"
+    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "3")
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "rec" / "demo-seed0-raw.tlog").stat().st_size > 100_000
+    assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
     assert "records dropped from estimation 0" in r.stdout
     for domain in ("can:redimu-demo: bound by fix2", "mavlink:1: bound by pps",
                    "serial:imu3: bound by pps"):
         assert domain in r.stdout
     assert "Table 5" in r.stdout
+    rrd = out / "demo-seed0.rrd"
+    rerun = Path(sys.executable).parent / "rerun"
+    verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
+                            text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
+    replayed = tmp_path / "replayed.csv"
+    r2 = run_cli("replay", rrd, "--export", replayed)
+    assert r2.returncode == 0, r2.stderr
+    assert replayed.read_bytes() == (out / "demo-seed0-live.csv").read_bytes()
 
 
 def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):
