@@ -305,6 +305,15 @@ def cmd_demo(args) -> int:
     probe = out / ".write-test"
     _check_writable(str(probe))
     probe.unlink(missing_ok=True)
-    run_demo(config, out, args.duration, args.seed, args.speed, viewer_args=args)
+    import signal
+
+    def terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        run_demo(config, out, args.duration, args.seed, args.speed, viewer_args=args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     sys.stdout.flush()
     return 0

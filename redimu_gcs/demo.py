@@ -70,6 +70,7 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
                                 decimate=True)]
     extra_raw_sinks = [ThreadedSink(RawRecordSink(RawRecorder(stream, close_stream=False)),
                                     decimate=False)]
+    extra_save = None
     if getattr(args, "save", None):
         say(f"demo: also saving to {args.save}")
         extra_save = open_recording_stream("redimu-gcs", save=args.save)
@@ -109,9 +110,14 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
                         f"p99 {p99:.1f} ms, queue {pipe.health.queue_depth}")
             time.sleep(0.5)
         finally:
+            # also on Ctrl-C / SIGTERM: every record received is recorded and the .rrd
+            # is finalized before the exception goes on
             pipe.stop(5.0)
-    stream.flush()
-    stream.disconnect()
+            stream.flush()
+            stream.disconnect()
+            if extra_save is not None:
+                extra_save.flush()
+                extra_save.disconnect()
     live_csv = out / f"demo-seed{seed}-live.csv"
     write_export(str(live_csv), *estimates_to_columns(pipe.estimates))
     p50, p99 = pipe.health.latency_percentiles()

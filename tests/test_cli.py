@@ -1,8 +1,10 @@
 """The command line, end to end: sim -> tlog -> replay/report, exit codes and messages."""
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -143,3 +145,23 @@ def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):
     r = run_cli("demo", "--out", blocked / "sub")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and str(blocked) in r.stderr
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_demo_interrupted_still_finalizes_its_recording(tmp_path, sig):
+    out = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "redimu_gcs", "demo", "--out", str(out),
+                             "--duration", "120", "--speed", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    for line in proc.stdout:
+        if "epochs estimated" in line or time.monotonic() > deadline:
+            break
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    rerun = Path(sys.executable).parent / "rerun"
+    verify = subprocess.run([str(rerun), "rrd", "verify", str(out / "demo-seed0.rrd")],
+                            capture_output=True, text=True, timeout=120)
+    assert verify.returncode == 0, verify.stdout + verify.stderr
