@@ -50,6 +50,9 @@ class LinkPlan:
     mavlink_imus: tuple[int, ...] = (3,)
     mavlink_clock: LinkClock = LinkClock(987.125, 50e-6)
     attitude_rate_hz: float = 25.0
+    silences: tuple[tuple[str, float, float], ...] = ()
+    """(link, start_s, duration_s): nothing is sent on "can", "serial" or "mavlink" then
+    (a cable pulled, a radio out of range)."""
 
     def node_map(self) -> dict[int, int]:
         """{CAN node id: IMU index}, as a receiving CanSource wants it."""
@@ -186,8 +189,18 @@ class LinkEmitter:
                 time.sleep(delay)
             self._send(kind, n, t)
 
+    def _silent(self, link: str, t: float) -> bool:
+        return any(name == link and start <= t < start + length
+                   for name, start, length in self.plan.silences)
+
     def _send(self, kind: str, n: int, t: float) -> None:
         rec, p = self.flight.recording, self.plan
+        if self.plan.silences:
+            link = kind[4:] if kind.startswith("imu:") else {
+                "attitude": "mavlink"}.get(kind)
+            if link is not None and self._silent(link, t):
+                self.sent[f"silenced:{link}"] += 1
+                return
         if kind.startswith("imu:"):
             link = kind[4:]
             k = int(rec.imu.imu[n])
@@ -202,10 +215,10 @@ class LinkEmitter:
         elif kind == "gps":
             self._send_gps(n, t)
         elif kind == "pps":
-            if self._writer is not None:
+            if self._writer is not None and not self._silent("serial", t):
                 self._writer.write_pps(p.serial_clock.local_us(t), self._week, n)
                 self.sent["pps:serial"] += 1
-            if self._mav is not None:
+            if self._mav is not None and not self._silent("mavlink", t):
                 self._send_mavlink_pps(t, n)
                 self._send_heartbeat()
         elif kind == "attitude":
@@ -251,7 +264,7 @@ class LinkEmitter:
     def _send_gps(self, n, t) -> None:
         gps = self.flight.recording.gps
         vel = gps.vel_ned[n]
-        if self._mav is not None:
+        if self._mav is not None and not self._silent("mavlink", t):
             from redimu_gcs.drivers.mavlink_env import common
 
             tow_ms = int(round(gps.tow_s[n] * 1e3))
@@ -262,7 +275,8 @@ class LinkEmitter:
                 float(gps.speed_acc[n]), 1.0, 1.5, 10)
             self._mav.send(msg)
             self.sent["gps:mavlink"] += 1
-        if self._bus is not None and self.plan.gnss_node is not None:
+        if self._bus is not None and self.plan.gnss_node is not None and not self._silent(
+                "can", t):
             import can
 
             from redimu_gcs.drivers.dronecan_codec import (
