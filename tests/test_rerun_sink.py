@@ -5,6 +5,7 @@ import argparse
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -257,6 +258,9 @@ def test_stream_saves_and_serves_on_loopback_at_once(tmp_path):
     rec.flush()
     assert _listening(port) == ["0100007F"]  # 127.0.0.1 only, not 0.0.0.0
     rec.disconnect()
+    deadline = time.monotonic() + 5.0  # the server shuts down on its own thread
+    while _listening(port) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert _listening(port) == []
     entities, _ = read_entities(path)
     assert "/pipeline/latency_ms" in entities
