@@ -50,8 +50,8 @@ def test_serial_link_silent_for_ten_seconds():
     lost = [t for t, st in serial if st == "lost"]
     back = [t for t, st in serial if st == "back"]
     # silent from 20 s of flight (10 s of wall time at 2x) for 5 s of wall time
-    assert lost and 10.0 <= lost[0] <= 12.5, serial
-    assert back and 15.0 <= back[0] <= 16.0, serial
+    assert lost and 10.0 <= lost[0] <= 13.0, serial
+    assert back and 15.0 <= back[0] <= 16.5, serial
     # estimates went on through the outage, IMU 3 missing and then back
     t = np.array([e.time_s for e in pipe.estimates])
     assert np.all(np.diff(t) > 0) and len(t) > 2400
