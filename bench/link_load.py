@@ -10,24 +10,17 @@ plus the pipeline's epochs, late samples and its CPU share.
 
 import argparse
 import queue
-import socket
 import threading
 import time
 
 import numpy as np
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_records import ClockBinding, ImuSample
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.stream_epochs import EpochBuilder
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Pipeline(threading.Thread):
@@ -75,7 +68,7 @@ def main() -> None:
     args = ap.parse_args()
     duration = max(48.0, args.seconds)
     flight = simulate_flight(seed=0, duration_s=duration, imu_rate_hz=args.rate)
-    port = free_port()
+    port = free_udp_port()
     plan = LinkPlan(can_channel="load", can_imus=(0, 1), serial=False,
                     mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
     pipe = Pipeline(4)

@@ -10,7 +10,6 @@ live sink, saving to a temporary .rrd. Targets: p99 under 5 ms, under half a cor
 """
 
 import argparse
-import socket
 import tempfile
 import time
 from pathlib import Path
@@ -19,16 +18,10 @@ import numpy as np
 
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, ThreadedSink
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def viewer_sink(folder: Path):
@@ -49,7 +42,7 @@ def main() -> None:
     args = ap.parse_args()
     config = load_config()
     flight = simulate_flight(seed=0, duration_s=max(48.0, args.seconds), imu_rate_hz=args.rate)
-    port = free_port()
+    port = free_udp_port()
     plan = LinkPlan(can_channel="latency", can_imus=(0, 1), serial=False,
                     mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
     with tempfile.TemporaryDirectory() as tmp:

@@ -23,14 +23,10 @@ def read_recording(path: str | os.PathLike) -> Recording:
     samples.
     """
     path = os.fspath(path)
-    if os.path.isdir(path):
-        raise InputError(f"{path}: is a directory, not a recording")
-    head = _read(path, 16)
-    if not head:
-        raise InputError(f"{path}: empty file")
-    if head.startswith(RRD_MAGIC):
+    kind = detect_format(path)
+    if kind == "rrd":
         rec, expected = _read_rrd(path), "raw IMU records (/raw/imu)"
-    elif head.startswith(DATAFLASH_MAGIC):
+    elif kind == "bin":
         rec, expected = read_dataflash(path), "IMU, IMU2 or IMU3"
     else:
         data = _read(path)

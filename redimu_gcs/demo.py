@@ -9,7 +9,6 @@ are printed for the run.
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 from redimu_gcs.aligned_recording import align_records
 from redimu_gcs.configuration import Config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
@@ -36,11 +35,6 @@ class RecordKeeper(Sink):
     def on_records(self, batch) -> None:
         self.records.extend(batch)
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: float,

@@ -2,7 +2,6 @@
 pseudo-terminal, MAVLink over UDP on 127.0.0.1), through the drivers and the aligner,
 gives the same estimates as the in-memory simulation of the same seed."""
 
-import socket
 import threading
 import time
 
@@ -12,7 +11,7 @@ import pytest
 from redimu_gcs.aligned_recording import align_records
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.estimate import estimate
 
@@ -21,11 +20,6 @@ TOLERANCE_DEG = 1e-3
 about 1e-6 deg; a sample in the wrong epoch or a misaligned GPS fix would move them by
 tenths of a degree."""
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

@@ -1,14 +1,13 @@
 """A link going silent for 10 s and coming back: the pipeline keeps estimating, shows the
 link's state, and recovers within a second of its return."""
 
-import socket
 import time
 
 import numpy as np
 
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.live_records import LinkStatus
@@ -24,9 +23,7 @@ class Links(Sink):
 
 
 def test_serial_link_silent_for_ten_seconds():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_udp_port()
     flight = simulate_flight(seed=4, duration_s=50.0)
     plan = LinkPlan(can_channel="outage", mavlink_target=f"udpout:127.0.0.1:{port}",
                     silences=(("serial", 20.0, 10.0),))

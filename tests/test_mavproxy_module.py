@@ -3,22 +3,16 @@ on 127.0.0.1: estimates are produced and unloading leaves none of our threads be
 
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
 
-
-def free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def send(proc, line):

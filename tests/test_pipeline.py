@@ -1,7 +1,6 @@
 """The threaded pipeline over real links: estimates live, records everything, and a
 replay of what it recorded gives the same estimates bit for bit."""
 
-import socket
 import threading
 import time
 
@@ -10,7 +9,7 @@ import pytest
 
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
@@ -31,11 +30,6 @@ class Memory(Sink):
         time.sleep(self.delay_s)
         self.estimates.extend(estimates)
 
-
-def free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")

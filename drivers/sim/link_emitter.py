@@ -12,6 +12,7 @@ Each link stamps on a clock of its own: local = offset + (1 + drift) t.
 from __future__ import annotations
 
 import heapq
+import socket
 import threading
 import time
 from collections import Counter
@@ -20,6 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redimu_gcs.drivers.sim.flight import SimulatedFlight
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that nothing listens on now (for a link's receiver)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @dataclass(frozen=True)
