@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="FILE.csv", help="write the export CSV")
     p.add_argument("--window", metavar="START:END",
                    help="score against the reference only inside this span (source clock, s)")
+    p.add_argument("--save", metavar="FILE.rrd",
+                   help="log the run to a Rerun recording (estimates, reference, IMU, GPS)")
     _add_common(p)
 
     p = sub.add_parser("report", help="the paper's Tables 4-6 for a recording with a reference")

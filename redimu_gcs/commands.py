@@ -97,7 +97,23 @@ def cmd_replay(args) -> int:
         rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
                             run.result.sigma)
         print(f"  wrote {rows} rows to {args.export}")
+    if getattr(args, "save", None):
+        _save_run(run, config, args.save)
     return 0
+
+
+def _save_run(run, config, path: str) -> None:
+    """The whole run into an .rrd, in batches (send_columns)."""
+    from redimu_gcs.sinks.rerun_sink import log_run, open_recording_stream
+
+    primary = config.primary if config.primary in run.result.names else run.result.names[0]
+    stream = open_recording_stream("redimu-gcs", save=path)
+    try:
+        log_run(stream, run, primary, gps_config=config.gps)
+    finally:
+        stream.flush()
+        stream.disconnect()
+    print(f"  saved the run to {path} (open it with: rerun {path})")
 
 
 def _check_writable(path: str) -> None:

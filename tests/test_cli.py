@@ -165,3 +165,18 @@ def test_demo_interrupted_still_finalizes_its_recording(tmp_path, sig):
     verify = subprocess.run([str(rerun), "rrd", "verify", str(out / "demo-seed0.rrd")],
                             capture_output=True, text=True, timeout=120)
     assert verify.returncode == 0, verify.stdout + verify.stderr
+
+
+def test_replay_saves_the_run_to_an_rrd(sim_tlog, tmp_path):
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "run.rrd"
+    assert main(["replay", str(sim_tlog), "--save", str(rrd)]) == 0
+    entities = {c.entity_path for c in RrdReader(str(rrd)).stream()}
+    assert {"/attitude/m1/roll", "/attitude/imu1/roll"} <= entities, sorted(entities)[:20]
+    rerun = Path(sys.executable).parent / "rerun"
+    verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
+                            text=True, timeout=120)
+    assert verify.returncode == 0, verify.stderr
+    r = run_cli("replay", sim_tlog, "--save", tmp_path / "missing" / "x.rrd")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
