@@ -1,15 +1,38 @@
-"""Latency of the live pipeline: from a sample's receipt to its epoch's estimate leaving
-the pipeline thread for the sinks, at four IMUs x 200 Hz over real links (IMU 1-2 DroneCAN
-on the virtual bus, IMU 3-4 MAVLink over UDP) with every default estimator running.
+"""Latency of the live pipeline at four IMUs x 200 Hz over real links (IMU 1-2 DroneCAN on
+the virtual bus, IMU 3-4 MAVLink over UDP), every default estimator running.
 
-    .venv/bin/python bench/pipeline_latency.py [--seconds 60] [--rate 200] [--viewer]
+    .venv/bin/python bench/pipeline_latency.py [--seconds 48] [--runs 3] [--rate 200]
+        [--no-viewer] [--peer-rule] [--switch-interval S]
 
-Prints p50 and p99 latency (ms; the epochs held for initialization are not counted), the
-pipeline thread's CPU share and the process's (sender included). --viewer adds the Rerun
-live sink, saving to a temporary .rrd. Targets: p99 under 5 ms, under half a core.
+Latency of an epoch runs from the host arrival time (the driver's stamp) of the newest
+sample the epoch uses, its last needed sample, to:
+- "to sinks": the moment the pipeline thread hands its estimates to the sinks (what
+  PipelineHealth.latency_ms measures);
+- "viewer": the moment the Rerun live sink has passed them to the recording stream
+  (send_columns returned; the sink buffers `batch_epochs` epochs per call, so this
+  includes the buffering).
+It is split, per epoch, into: completion wait (last needed sample's arrival to the arrival
+of the record that completed the epoch: the epoch rule), reader hand-off (that arrival to
+the reader's ingest() call: decoding and batching in the reader thread), queue (ingest()
+to the pipeline thread starting on that record: the records ahead of it, waiting for the
+GIL), processing (to the estimates handed to the sinks: alignment, epoch, bank step;
+"processing cpu" is the pipeline thread's CPU time for it, which load does not inflate).
+The epochs held for initialization are not counted.
+
+Each run is one flight with the viewer sink (saving to a temporary .rrd) and one without,
+in turn; the figures are medians over the runs, with the ratio of the viewer run to the
+run without it (the peer measured alongside). --peer-rule adds a third run per round with
+the old completion rule (an epoch waits until every IMU is past it) as a second peer.
+CPU: the pipeline thread's own share of a core (from /proc), and the whole process's
+(sender, readers and viewer included). The sender runs in the same process and competes
+for the GIL, as it would not on a real bench. Mention the machine's load with the figures.
+Targets (issue 4): p99 to sinks under 5 ms, pipeline thread under half a core.
 """
 
 import argparse
+import os
+import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -21,53 +44,230 @@ from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.pipeline import Pipeline, ThreadedSink
+from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
 
 
-def viewer_sink(folder: Path):
+class Stamps(Sink):
+    """The first estimate sink: when each epoch was handed to the sinks (host s)."""
+
+    def __init__(self, clock):
+        self.clock = clock
+        self.handed: dict[int, float] = {}
+
+    def on_estimates(self, estimates) -> None:
+        now = self.clock()
+        for e in estimates:
+            self.handed[e.index] = now
+
+
+def viewer_sink(folder: Path, logged: dict, clock):
     import rerun as rr
 
+    from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
     from redimu_gcs.sinks.rerun_sink import RerunLiveSink
 
     rec = rr.RecordingStream("redimu-gcs-bench")
     rec.save(str(folder / "bench.rrd"))
-    return ThreadedSink(RerunLiveSink(rec, "m1"), decimate=True)
+    live = RerunLiveSink(rec, "m1", imu_count=4)
+    waiting: list[int] = []
+    flush = live.flush
+
+    def timed_flush():  # stamps the epochs a send_columns batch carried once it returns
+        flush()
+        now = clock()
+        for k in waiting:
+            logged[k] = now
+        waiting.clear()
+
+    live.flush = timed_flush
+    view = RerunViewSink(live)
+    on_estimates = view.on_estimates
+
+    def track(estimates):
+        waiting.extend(e.index for e in estimates)
+        on_estimates(estimates)
+
+    view.on_estimates = track
+    return ThreadedSink(view, decimate=True), rec
+
+
+def thread_cpu_s(native_id: int) -> float:
+    """CPU time (s) a thread of this process has used, from /proc."""
+    try:
+        stat = Path(f"/proc/self/task/{native_id}/stat").read_text()
+    except FileNotFoundError:  # the thread has ended
+        return float("nan")
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def instrument(pipe: Pipeline, clock) -> dict:
+    """Stamps taken in the bench (the product is unchanged): when each record reached
+    ingest() and when the pipeline thread began processing it, and which record completed
+    each epoch. Returns {epoch: (completing record's arrival, its ingest, its start)} and
+    {epoch: pipeline thread CPU s spent on its completing record}."""
+    ingested: dict[int, float] = {}  # id(record) -> ingest() time
+    done: dict[int, tuple[float, float, float]] = {}
+    ingest, est = pipe.ingest, pipe.estimator
+    process, poll = est.process, est.builder.poll
+    current = {"ingest": np.nan, "start": np.nan, "epochs": []}
+    cpu: dict[int, float] = {}
+
+    def timed_ingest(batch):
+        now = clock()
+        for rec in batch:
+            ingested[id(rec)] = now
+        ingest(batch)
+
+    def timed_process(records):
+        current["start"] = clock()
+        current["ingest"] = np.nan
+        for rec in records:
+            current["ingest"] = ingested.pop(id(rec), np.nan)
+        cpu0, waiting = time.thread_time(), list(current["epochs"])
+        out = process(records)
+        if out:  # CPU the pipeline thread spent on the record that completed these epochs
+            for k in current["epochs"][len(waiting):]:
+                cpu[k] = time.thread_time() - cpu0
+        current["epochs"] = []
+        return out
+
+    def timed_poll():  # every epoch the builder finishes goes through poll()
+        out = poll()
+        for e in out:
+            done[e.index] = (est._last_arrival, current["ingest"], current["start"])
+            current["epochs"].append(e.index)
+        return out
+
+    pipe.ingest, est.process, est.builder.poll = timed_ingest, timed_process, timed_poll
+    return done, cpu
+
+
+def run(flight, rate, viewer: bool, early: bool, tmp: Path) -> dict:
+    config = load_config()
+    clock = time.monotonic
+    port = free_udp_port()
+    plan = LinkPlan(can_channel=f"latency{port}", can_imus=(0, 1), serial=False,
+                    mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
+    stamps, logged = Stamps(clock), {}
+    sinks: list = [stamps]
+    if viewer:
+        view, rec = viewer_sink(tmp, logged, clock)
+        sinks.append(view)
+    estimator = LiveEstimator(config, 4, gps_domain="mavlink:1")
+    if not early:
+        estimator.builder.expect_next = False
+    pipe = Pipeline(estimator, sinks=sinks)
+    done, cpu_s = instrument(pipe, clock)
+    pipe.add_source(open_source(f"can:virtual:{plan.can_channel}", pipe.ingest,
+                                {"node_map": plan.node_map(), "gnss_node": 20}))
+    pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
+    pipe.start()
+    time.sleep(0.3)
+    with LinkEmitter(flight, plan, speed=1.0) as emitter:
+        wall0, cpu0 = clock(), time.process_time()
+        pipe_cpu0 = thread_cpu_s(pipe._thread.native_id)
+        emitter.start()
+        emitter.join()
+        time.sleep(0.5)
+        wall, cpu = clock() - wall0, time.process_time() - cpu0
+        pipe_cpu = thread_cpu_s(pipe._thread.native_id) - pipe_cpu0
+    pipe.stop(5.0)
+    if viewer:
+        rec.flush()
+    rows = []
+    for e in pipe.estimates:
+        if e.initial or e.index not in done or e.index not in stamps.handed:
+            continue
+        completing, ingested, start = done[e.index]
+        handed = stamps.handed[e.index]
+        rows.append((e.arrival_s, completing, ingested, start, handed,
+                     logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan)))
+    a = np.array(rows).T * 1e3
+    return {
+        "to sinks": a[4] - a[0],
+        "viewer": a[5] - a[0],
+        "completion wait": a[1] - a[0],
+        "reader hand-off": a[2] - a[1],
+        "queue": a[3] - a[2],
+        "processing": a[4] - a[3],
+        "processing cpu": a[6],
+        "pipeline cpu": pipe_cpu / wall,
+        "process cpu": cpu / wall,
+        "epochs": len(pipe.estimates),
+        "dropped": pipe.health.dropped_records,
+        "queue max": pipe.health.queue_depth_max,
+        "skipped": sum(s.skipped_epochs for s in sinks if isinstance(s, ThreadedSink)),
+    }
+
+
+def percentiles(values: np.ndarray) -> tuple[float, float]:
+    v = values[np.isfinite(values)]
+    return (float(np.percentile(v, 50)), float(np.percentile(v, 99))) if len(v) else (
+        float("nan"), float("nan"))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=60.0, help="flight length, s (>= 48)")
+    ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
+    ap.add_argument("--runs", type=int, default=3, help="rounds (each: viewer, no viewer)")
     ap.add_argument("--rate", type=float, default=200.0, help="IMU rate, Hz")
-    ap.add_argument("--viewer", action="store_true", help="add the Rerun live sink")
+    ap.add_argument("--no-viewer", action="store_true", help="only the runs without viewer")
+    ap.add_argument("--peer-rule", action="store_true",
+                    help="also run the old completion rule (every IMU past the epoch)")
+    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                    help="sys.setswitchinterval for the run (Python's default: 0.005 s)")
     args = ap.parse_args()
-    config = load_config()
+    if args.switch_interval is not None:
+        sys.setswitchinterval(args.switch_interval)
     flight = simulate_flight(seed=0, duration_s=max(48.0, args.seconds), imu_rate_hz=args.rate)
-    port = free_udp_port()
-    plan = LinkPlan(can_channel="latency", can_imus=(0, 1), serial=False,
-                    mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
+    kinds = [("no viewer", False, True)]
+    if not args.no_viewer:
+        kinds.insert(0, ("viewer", True, True))
+    if args.peer_rule:
+        kinds.append(("old rule, no viewer", False, False))
+    results: dict[str, list[dict]] = {k[0]: [] for k in kinds}
+    load = []
     with tempfile.TemporaryDirectory() as tmp:
-        sinks = [viewer_sink(Path(tmp))] if args.viewer else []
-        pipe = Pipeline(LiveEstimator(config, 4, gps_domain="mavlink:1"), sinks=sinks)
-        pipe.add_source(open_source("can:virtual:latency", pipe.ingest,
-                                    {"node_map": plan.node_map(), "gnss_node": 20}))
-        pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
-        pipe.start()
-        time.sleep(0.3)
-        with LinkEmitter(flight, plan, speed=1.0) as emitter:
-            wall0, cpu0 = time.monotonic(), time.process_time()
-            emitter.start()
-            emitter.join()
-            time.sleep(0.5)
-            wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
-        pipe.stop(5.0)
-    lat = np.array(pipe.health.latency_ms)
-    print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, estimators "
-          f"{', '.join(s.name for s in pipe.estimator.specs)}, viewer {args.viewer}")
-    print(f"  epochs {pipe.health.epochs}, dropped records {pipe.health.dropped_records}, "
-          f"max queue depth {pipe.health.queue_depth_max}")
-    print(f"  latency p50 {np.percentile(lat, 50):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms,"
-          f" max {lat.max():.1f} ms")
-    print(f"  process CPU {100 * cpu / wall:.0f}% of a core (sender and receivers included)")
+        for i in range(args.runs):
+            for name, viewer, early in kinds:
+                load.append(os.getloadavg()[0])
+                results[name].append(run(flight, args.rate, viewer, early, Path(tmp)))
+                r = results[name][-1]
+                p50, p99 = percentiles(r["to sinks"])
+                print(f"  run {i + 1} {name}: to sinks p50 {p50:.2f} ms p99 {p99:.2f} ms, "
+                      f"pipeline thread {100 * r['pipeline cpu']:.0f}% of a core", flush=True)
+    print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, every default estimator; "
+          f"medians of {args.runs} runs; load average (1 min) during the runs "
+          f"{min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores; nice {os.nice(0)}, "
+          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms")
+    med = {}
+    for name, _, _ in kinds:
+        rs = results[name]
+        print(f"{name}: epochs {rs[0]['epochs']}, dropped records "
+              f"{max(r['dropped'] for r in rs)}, max queue depth "
+              f"{max(r['queue max'] for r in rs)}, viewer epochs skipped "
+              f"{max(r['skipped'] for r in rs)}")
+        for part in ("to sinks", "viewer", "completion wait", "reader hand-off", "queue",
+                     "processing", "processing cpu"):
+            if part == "viewer" and name != "viewer":
+                continue
+            p = [percentiles(r[part]) for r in rs]
+            p50, p99 = statistics.median(x[0] for x in p), statistics.median(x[1] for x in p)
+            med[name, part] = (p50, p99)
+            print(f"  {part:16s} p50 {p50:7.2f} ms   p99 {p99:7.2f} ms")
+        for part in ("pipeline cpu", "process cpu"):
+            med[name, part] = statistics.median(r[part] for r in rs)
+            print(f"  {part:16s} {100 * med[name, part]:5.1f}% of a core")
+    if ("viewer", "to sinks") in med:
+        v, n = med["viewer", "to sinks"], med["no viewer", "to sinks"]
+        cpu = med["viewer", "pipeline cpu"] / med["no viewer", "pipeline cpu"]
+        print(f"viewer / no viewer, to sinks: p50 x{v[0] / n[0]:.2f}, p99 x{v[1] / n[1]:.2f}; "
+              f"pipeline cpu x{cpu:.2f}")
+    if args.peer_rule:
+        o, n = med["old rule, no viewer", "to sinks"], med["no viewer", "to sinks"]
+        print(f"early completion / old rule, to sinks: p50 x{n[0] / o[0]:.2f}, "
+              f"p99 x{n[1] / o[1]:.2f}")
 
 
 if __name__ == "__main__":

@@ -57,3 +57,23 @@ initialization:
 estimators:
   run: []                        # empty: every single IMU plus m1, m2, m3
   primary: m1
+
+imu_models:                      # datasheet random walks (paper Table 1), for `calibrate`
+  ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0}
+  ADIS16355: {accel_random_walk_mps_per_sqrt_h: 2.0, gyro_random_walk_deg_per_sqrt_h: 4.2}
+
+fdi:                             # fault detection and isolation (docs/fdi.md)
+  window_s: 0.5                  # residuals against the others' consensus averaged this long
+  confirm_s: 0.2                 # the worst IMU must fail this long before it is isolated
+  readmit_s: 5.0                 # an isolated IMU agrees this long before it is fused again
+  recover_s: 0.5                 # after a dropout: agreement this long before healthy
+  timeout_s: 0.1                 # no sample this long: stale
+  stuck_s: 0.25                  # identical samples this long: stuck
+  accel_tolerance_mps2: 0.15     # disagreement healthy IMUs show anyway (turn-on bias, ...)
+  gyro_tolerance_dps: 0.5
+  tolerance_fraction: 0.015      # ... plus this fraction of the signal (scale, misalignment)
+  suspect_level: 16.0            # excess statistic T (chi-square-like, 3 axes)
+  fault_level: 40.0
+  clear_level: 9.0
+  noise_level: 6.0               # residual variance this many times its usual level
+  learn_s: 20.0                  # time constant of the usual level, learned while healthy

@@ -53,3 +53,7 @@ initialization:
 estimators:
   run: []
   primary: m1
+
+fdi:                             # a multirotor's vibration (measured on log171, docs/fdi.md)
+  accel_tolerance_mps2: 2.0      # healthy IMUs disagree by up to 1.4 m/s^2 over 0.5 s
+  noise_level: 30.0              # vibration bursts raise a residual variance 12x its usual

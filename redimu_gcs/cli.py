@@ -33,6 +33,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
                    help="configuration YAML (default: the embedded config/default.yaml)")
 
 
+def _add_events(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--events", metavar="FILE.csv",
+                   help="write every IMU health change (fault detection) as a CSV: "
+                        "time_s,imu,state,reason")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="redimu-gcs",
@@ -44,8 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
                                     "live pipeline, then the paper's tables")
     p.add_argument("--out", default="recordings",
                    help="folder for the demo's recordings (default: recordings/)")
-    p.add_argument("--duration", type=float, default=220.0, help="flight length in s")
-    p.add_argument("--speed", type=float, default=3.5, help="1 = real time (default 3.5)")
+    p.add_argument("--duration", type=float, default=60.0,
+                   help="flight length in s (default 60, at least 48)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="1 = real time (default: the pipeline keeps up with four IMUs at "
+                        "real time on a small machine; faster may fall behind and say so)")
     from redimu_gcs.sinks.rerun_sink import add_viewer_arguments
 
     add_viewer_arguments(p)
@@ -57,26 +66,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
     p.add_argument("--no-gps", action="store_true", help="dead reckoning: no GPS updates")
     p.add_argument("--export", metavar="FILE.csv", help="write the export CSV")
+    _add_events(p)
     p.add_argument("--window", metavar="START:END",
                    help="score against the reference only inside this span (source clock, s)")
     p.add_argument("--save", metavar="FILE.rrd",
                    help="log the run to a Rerun recording (estimates, reference, IMU, GPS)")
+    p.add_argument("--speed", metavar="X",
+                   help="replay paced on the recording's clock: 1 = real time "
+                        "(default: as fast as possible)")
+    add_viewer_arguments(p, save=False)
+    p.add_argument("--auto-noise", action="store_true",
+                   help="IMU sigmas from the recording's stationary stretch before takeoff "
+                        "(Allan deviation) instead of the configuration's")
     _add_common(p)
 
     p = sub.add_parser("report", help="the paper's Tables 4-6 for a recording with a reference")
     p.add_argument("path")
     p.add_argument("--window", metavar="START:END",
                    help="score only inside this span (source clock, s), e.g. 83:228")
+    p.add_argument("--auto-noise", action="store_true",
+                   help="IMU sigmas from the recording's stationary stretch before takeoff "
+                        "(Allan deviation) instead of the configuration's")
     _add_common(p)
 
-    p = sub.add_parser("live", help="read the configured links, align them on GPS time, "
-                                    "then estimate")
+    p = sub.add_parser("calibrate", help="IMU noise from a static recording (Allan deviation): "
+                                         "a noise YAML for --config, a table, the curves")
+    p.add_argument("path")
+    p.add_argument("--out", metavar="FILE.yaml",
+                   help="the noise YAML to write (default: PATH's name + -noise.yaml, here)")
+    p.add_argument("--window", metavar="START:END",
+                   help="use only this static span (source clock, s)")
+    add_viewer_arguments(p)
+    _add_common(p)
+
+    p = sub.add_parser("live", help="read the configured links and estimate live, "
+                                    "recording everything")
     p.add_argument("--duration", type=float, default=None,
-                   help="stop after this many s (default: at Ctrl-C)")
+                   help="stop after this many s (default: at Ctrl-C or SIGTERM)")
     p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
-    p.add_argument("--export", metavar="FILE.csv", help="write the export CSV at the end")
+    p.add_argument("--export", metavar="FILE.csv",
+                   help="write the live estimates as the export CSV at the end")
+    _add_events(p)
     p.add_argument("--link", action="append", default=[], metavar="URL",
                    help="read this link too, e.g. serial:/dev/pts/5 (repeatable)")
+    p.add_argument("--out", default="recordings",
+                   help="folder for the run's .rrd and raw tlogs (default: recordings/)")
+    add_viewer_arguments(p)
     _add_common(p)
 
     p = sub.add_parser("sim", help="simulate a flight: write it as a tlog, or send it in "
@@ -100,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault, e.g. bias:imu=2,start=100,axis=3,size=0.035 "
                         "(kinds: stuck, bias, noise, dropout, saturation; repeatable)")
+    p.add_argument("--static", action="store_true",
+                   help="no flight: the vehicle rests level (a static test for calibrate)")
     _add_common(p)
     return parser
 

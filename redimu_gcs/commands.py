@@ -50,30 +50,17 @@ def run_summary(run: EstimateRun) -> str:
     return "\n".join(lines)
 
 
-def replay_rrd_live(args, config) -> int:
-    """A recording made by this tool replays through the live estimator, so it gives the
-    estimates of the live run that made it, bit for bit."""
-    from redimu_gcs.drivers.rrd_reader import read_raw_records
-    from redimu_gcs.live_estimator import LiveEstimator
-    from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
-
-    records = read_raw_records(args.path)
-    imus = {r.imu for r in records if type(r).__name__ == "ImuSample"}
-    if not imus:
-        raise InputError(f"{args.path}: no IMU samples in the recording")
-    n = max(len(config.imus), max(imus) + 1)
-    # The GPS receiver is chosen as the live run chose it: the configured one, else the
-    # domain of the first fix (the records come in the order the live run saw them).
-    live = LiveEstimator(config, n, parse_estimator_list(args.estimators),
-                         use_gps=not args.no_gps)
-    estimates = live.process(records) + live.finish()
-    print(f"{args.path}\n  {len(records)} raw records, {live.counts['imu']} IMU samples, "
-          f"{live.counts['gps_used']} GPS updates, {len(estimates)} epochs (live path)")
-    if args.export:
-        _check_writable(args.export)
-        rows = write_export(args.export, *estimates_to_columns(estimates))
-        print(f"  wrote {rows} rows to {args.export}")
-    return 0
+def parse_speed(text: str | None) -> float | None:
+    """--speed X: a positive number (1 = real time); None: as fast as possible."""
+    if text is None:
+        return None
+    try:
+        speed = float(text)
+    except ValueError:
+        speed = float("nan")
+    if not (np.isfinite(speed) and speed > 0):
+        raise InputError(f"--speed: expected a positive number (1 = real time), got '{text}'")
+    return speed
 
 
 def cmd_replay(args) -> int:
@@ -81,39 +68,97 @@ def cmd_replay(args) -> int:
     window = parse_window(args.window)
     from redimu_gcs.drivers.recording_reader import detect_format
 
+    speed = parse_speed(args.speed)
     if detect_format(args.path) == "rrd":
-        return replay_rrd_live(args, config)
+        from redimu_gcs.live_command import replay_rrd
+
+        if getattr(args, "auto_noise", False):
+            config = _auto_noise(_read(args.path), config)
+        return replay_rrd(args, config, speed)
+    if args.export:
+        _check_writable(args.export)
+    events = getattr(args, "events", None)
+    if events:
+        _check_writable(events)
     rec = _read(args.path)
     print(recording_summary(rec))
-    run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps)
+    if getattr(args, "auto_noise", False):
+        config = _auto_noise(rec, config)
+    viewing = bool(getattr(args, "connect", None) or getattr(args, "serve", False)
+                   or getattr(args, "serve_web", False))
+    fdi = bool(events or getattr(args, "save", None) or viewing or speed is not None)
+    run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps,
+                   fdi=fdi)
     print(run_summary(run))
+    if run.health is not None:
+        report_health(run.time_s, run.health.events, events)
     if rec.reference is not None and len(rec.reference):
         print(f"  against {rec.reference.name}: s(roll) s(pitch) s_m, deg")
         for name, s in scores(run, window).items():
             print(f"    {name:<12}{s.sigma_roll_deg:7.2f}{s.sigma_pitch_deg:9.2f}"
                   f"{s.sigma_m_deg:8.2f}")
     if args.export:
-        _check_writable(args.export)
         rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
                             run.result.sigma)
         print(f"  wrote {rows} rows to {args.export}")
-    if getattr(args, "save", None):
-        _save_run(run, config, args.save)
+    if getattr(args, "save", None) or viewing or speed is not None:
+        _save_run(run, config, getattr(args, "save", None), args if viewing else None, speed)
     return 0
 
 
-def _save_run(run, config, path: str) -> None:
-    """The whole run into an .rrd, in batches (send_columns)."""
-    from redimu_gcs.sinks.rerun_sink import log_run, open_recording_stream
+MAX_EVENT_LINES = 40
+
+
+def report_health(time_s, events, path: str | None = None, say=print) -> None:
+    """Print the fault detection's state changes (the first MAX_EVENT_LINES; an IMU's
+    first `healthy` is not news) and write them all to `path` (--events)."""
+    from redimu_gcs.sinks.events import event_rows, format_event, write_events
+
+    started: set[int] = set()
+    news = []
+    for e, imu, state, reason in events:
+        if imu not in started:
+            if state == "suspect" and reason.startswith("first samples"):
+                continue
+            started.add(imu)
+            if state == "healthy":
+                continue
+        news.append((e, imu, state, reason))
+    faulty = sorted({imu + 1 for _, imu, state, _ in events if state == "faulty"})
+    say(f"  fault detection: {len(news)} state changes"
+        + (f"; isolated IMU {', '.join(map(str, faulty))}" if faulty else "; nobody isolated"))
+    for e, imu, state, reason in news[:MAX_EVENT_LINES]:
+        say(format_event(time_s[e], imu, state, reason))
+    if len(news) > MAX_EVENT_LINES:
+        say(f"  ... {len(news) - MAX_EVENT_LINES} more" + (f" in {path}" if path else
+                                                            " (--events FILE writes them all)"))
+    if path:
+        rows = write_events(path, event_rows(time_s, events))
+        say(f"  wrote {rows} events to {path}")
+
+
+def _save_run(run, config, path: str | None, viewer_args=None,
+              speed: float | None = None) -> None:
+    """The whole run into an .rrd (path) and/or a viewer (Rerun's flags), in batches
+    (send_columns); with speed, paced on the recording's clock (1 = real time)."""
+    from redimu_gcs.live_command import StopRequest
+    from redimu_gcs.live_run import open_view_stream
+    from redimu_gcs.sinks.rerun_sink import log_run
 
     primary = config.primary if config.primary in run.result.names else run.result.names[0]
-    stream = open_recording_stream("redimu-gcs", save=path)
-    try:
-        log_run(stream, run, primary, gps_config=config.gps)
-    finally:
-        stream.flush()
-        stream.disconnect()
-    print(f"  saved the run to {path} (open it with: rerun {path})")
+    stream = open_view_stream(path, viewer_args)
+    with StopRequest() as request:
+        try:
+            log_run(stream, run, primary, gps_config=config.gps, speed=speed,
+                    stop=lambda: request.signal is not None)
+        finally:
+            if stream.is_enabled():
+                stream.flush()
+                stream.disconnect()
+    if request.signal is not None:
+        raise KeyboardInterrupt
+    if path:
+        print(f"  saved the run to {path} (open it with: rerun {path})")
 
 
 def _check_writable(path: str) -> None:
@@ -132,9 +177,24 @@ def cmd_report(args) -> int:
     window = parse_window(args.window)
     rec = _read(args.path)
     print(recording_summary(rec))
+    if getattr(args, "auto_noise", False):
+        config = _auto_noise(rec, config)
     print()
     print(format_tables(paper_tables(rec, config, window)))
     return 0
+
+
+def _auto_noise(rec: Recording, config):
+    """--auto-noise: the IMU sigmas from the stationary stretch before takeoff."""
+    from redimu_gcs.calibrate_command import auto_noise_config
+
+    return auto_noise_config(rec, config)
+
+
+def cmd_calibrate(args) -> int:
+    from redimu_gcs.calibrate_command import cmd_calibrate as calibrate
+
+    return calibrate(args)
 
 
 def _simulate(args, config):
@@ -157,7 +217,8 @@ def _simulate(args, config):
     try:
         return simulate_flight(seed=args.seed, imu_count=n, duration_s=args.duration,
                                imu_sigma=sigma, gps_rate_hz=args.gps_rate,
-                               gps_outages=tuple(outages), faults=tuple(faults))
+                               gps_outages=tuple(outages), faults=tuple(faults),
+                               static=getattr(args, "static", False))
     except (ValueError, TypeError) as exc:
         raise InputError(f"sim: {exc}") from None
 
@@ -244,61 +305,9 @@ def _send_on_links(flight, args) -> None:
 
 
 def cmd_live(args) -> int:
-    import signal
-    import time
-    from dataclasses import replace
+    from redimu_gcs.live_command import run_live
 
-    from redimu_gcs.aligned_recording import align_records
-    from redimu_gcs.configuration import LinkConfig
-    from redimu_gcs.live_session import LiveSession
-
-    config = load_config(args.config)
-    extra = tuple(LinkConfig(url, {}) for url in args.link)
-    config = replace(config, links=config.links + extra)
-    if not config.links:
-        raise InputError(f"{config.path}: no links configured (see config/hil-bench.yaml)")
-    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
-        raise InputError(f"--duration: expected a positive number, got {args.duration}")
-    session = LiveSession(config.links)
-
-    def terminate(signum, frame):
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, terminate)
-    start = time.monotonic()
-    try:
-        with session:
-            print("live: " + ", ".join(link.url for link in config.links), flush=True)
-            try:
-                while args.duration is None or time.monotonic() - start < args.duration:
-                    time.sleep(1.0)
-                    print(f"  {time.monotonic() - start:6.1f} s  {session.status_line()}",
-                          flush=True)
-            except KeyboardInterrupt:
-                print("live: stopping")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-    aligned = align_records(session.collector.records(), "live",
-                            imu_count=len(config.imus), gps_domain=config.gps_source)
-    for name, st in aligned.status.domains.items():
-        state = f"bound by {st.basis}" if st.bound else f"NOT bound: times from {st.basis}"
-        print(f"  clock {name}: {state} ({st.bindings} bindings)")
-    for key, n in sorted(aligned.dropped.items()):
-        print(f"  dropped {n} {key}")
-    rec = aligned.recording
-    if len(rec.imu) == 0:
-        raise InputError("live: no IMU samples were received on any link")
-    run = estimate(rec, config, parse_estimator_list(args.estimators))
-    print(run_summary(run))
-    if rec.reference is not None and len(rec.reference):
-        for name, s in scores(run, None).items():
-            print(f"    {name:<12}{s.sigma_roll_deg:7.2f}{s.sigma_pitch_deg:9.2f}"
-                  f"{s.sigma_m_deg:8.2f}")
-    if args.export:
-        _check_writable(args.export)
-        write_export(args.export, run.time_s, run.result.names, run.result.x, run.result.sigma)
-        print(f"  wrote {args.export}")
-    return 0
+    return run_live(args)
 
 
 def _check_duration(duration: float) -> None:

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from redimu_gcs.estimation.fdi import FdiSettings
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records import InputError
 
@@ -21,6 +22,9 @@ SIGMA_RATE_HZ = 50.0
 
 _NUM = "number"
 _VEC3 = "vec3"
+IMU_MODEL_SCHEMA = {"accel_random_walk_mps_per_sqrt_h": _NUM,
+                    "gyro_random_walk_deg_per_sqrt_h": _NUM}
+"""A datasheet's random walks (paper Table 1), for `calibrate`'s comparison (eq. 7)."""
 SCHEMA = {
     "epoch_rate_hz": _NUM,
     "imus": [{
@@ -53,6 +57,7 @@ SCHEMA = {
     "fdi": dict,
     "viewer": dict,
     "recording": dict,
+    "imu_models": {str: IMU_MODEL_SCHEMA},  # any model name
 }
 POSITIVE = {
     "gps": ("speed_accuracy_mps", "min_speed_accuracy_mps", "course_min_speed_mps"),
@@ -96,6 +101,7 @@ class Config:
     raw: dict
     links: tuple[LinkConfig, ...] = ()
     gps_source: str | None = None
+    fdi: FdiSettings = FdiSettings()
 
     def imu(self, index: int) -> ImuConfig:
         """The configuration of IMU `index` (from 0): the entry with that id, else the entry
@@ -113,6 +119,11 @@ class Config:
         """
         rows = [self.imu(k).sigma for k in range(imu_count)]
         return np.array(rows) ** 2 * (self.epoch_rate_hz / SIGMA_RATE_HZ)
+
+    def input_ranges(self, imu_count: int) -> np.ndarray:
+        """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""
+        return np.array([[self.imu(k).accel_range_mps2] * 3 + [self.imu(k).gyro_range_rps] * 3
+                         for k in range(imu_count)])
 
 
 def _check(value, schema, where: str, path: str) -> None:
@@ -145,10 +156,11 @@ def _check(value, schema, where: str, path: str) -> None:
         if not isinstance(value, dict):
             fail(f"expected a mapping, got {type(value).__name__}")
         for key, item in value.items():
-            if key not in schema:
+            named = key if key in schema else str if isinstance(key, str) else None
+            if named not in schema:
                 fail_key = f"{where}.{key}" if where else str(key)
                 raise InputError(f"{path}: unknown key '{fail_key}'")
-            _check(item, schema[key], f"{where}.{key}" if where else key, path)
+            _check(item, schema[named], f"{where}.{key}" if where else key, path)
 
 
 def _extend(raw: dict, name: str) -> dict:
@@ -242,6 +254,10 @@ def load_config(path: str | None = None) -> Config:
             raise InputError(f"{name}: links[{i}].url: expected a connection string such as "
                              "mavlink:udpin:127.0.0.1:14550")
         links.append(LinkConfig(url, {k: v for k, v in item.items() if k != "url"}))
+    try:
+        fdi = FdiSettings.from_mapping(raw.get("fdi"))
+    except ValueError as exc:
+        raise InputError(f"{name}: {exc}") from None
     return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
                   dict(raw["initialization"]), list(est.get("run", [])),
-                  est.get("primary", "m1"), raw, tuple(links), raw.get("gps_source"))
+                  est.get("primary", "m1"), raw, tuple(links), raw.get("gps_source"), fdi)

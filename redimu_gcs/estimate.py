@@ -10,6 +10,7 @@ import numpy as np
 
 from redimu_gcs.configuration import Config
 from redimu_gcs.estimation.bank import BankResult, GpsMeasurements, run_bank
+from redimu_gcs.estimation.fdi import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.initialization import InitialReport, initial_state
 from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
@@ -35,26 +36,37 @@ class EstimateRun:
     init: InitialReport
     gps_used: int
     use_gps: bool
+    health: HealthHistory | None = None
+
+
+def mounting_rotations(config: Config, imu_count: int) -> dict[int, np.ndarray]:
+    """{IMU index: (3, 3) rotation from its axes to the body's} for the IMUs not mounted
+    straight. mounting_rpy_deg is the 3-2-1 rotation (roll, pitch, yaw, deg):
+    v_body = Rz(yaw) Ry(pitch) Rx(roll) v_imu."""
+    out = {}
+    for k in range(imu_count):
+        rpy = config.imu(k).mounting_rpy_deg
+        if any(rpy):
+            out[k] = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float)))
+    return out
+
+
+def rotate_rows(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """rot @ v for each row of v (..., 3), written out so that one sample and a whole
+    array round the same way (the live path and the replay agree bit for bit)."""
+    return v[..., 0:1] * rot[:, 0] + v[..., 1:2] * rot[:, 1] + v[..., 2:3] * rot[:, 2]
 
 
 def to_body_frame(samples: ImuSamples, config: Config, imu_count: int) -> ImuSamples:
-    """Rotate each IMU's samples from its own axes to the body frame.
-
-    mounting_rpy_deg is the 3-2-1 rotation (roll, pitch, yaw, deg) taking the IMU's axes to
-    the body's: v_body = Rz(yaw) Ry(pitch) Rx(roll) v_imu. IMUs mounted straight are
-    left untouched (bit for bit).
-    """
+    """Rotate each IMU's samples from its own axes to the body frame (mounting_rotations).
+    IMUs mounted straight are left untouched (bit for bit)."""
     accel, gyro = samples.accel, samples.gyro
-    for k in range(imu_count):
-        rpy = config.imu(k).mounting_rpy_deg
-        if not any(rpy):
-            continue
+    for k, rot in mounting_rotations(config, imu_count).items():
         if accel is samples.accel:
             accel, gyro = accel.copy(), gyro.copy()
-        rot = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float)))
         rows = samples.imu == k
-        accel[rows] = accel[rows] @ rot.T
-        gyro[rows] = gyro[rows] @ rot.T
+        accel[rows] = rotate_rows(rot, accel[rows])
+        gyro[rows] = rotate_rows(rot, gyro[rows])
     if accel is samples.accel:
         return samples
     return ImuSamples(samples.imu, samples.time_s, accel, gyro, samples.domain)
@@ -100,6 +112,14 @@ def gps_covariances(gps: GpsVelocities, gps_cfg: dict, idx=None) -> np.ndarray:
     return r
 
 
+def health_monitor(config: Config, imu_count: int) -> HealthMonitor:
+    """The fault detection for `imu_count` IMUs with the configured noise, ranges and
+    thresholds."""
+    return HealthMonitor(imu_count, 1.0 / config.epoch_rate_hz,
+                         config.input_variance(imu_count), config.input_ranges(imu_count),
+                         config.fdi)
+
+
 def available_imus(recording: Recording) -> list[int]:
     """IMU indices (from 0) that have at least one sample."""
     counts = np.bincount(recording.imu.imu.astype(np.int64), minlength=recording.imu_count)
@@ -137,8 +157,12 @@ def resolve_estimators(names: list[str] | None, imu_count: int,
 
 
 def estimate(recording: Recording, config: Config, names: list[str] | None = None,
-             use_gps: bool = True, specs: list[EstimatorSpec] | None = None) -> EstimateRun:
-    """Run the named estimators (default: every single IMU plus m1, m2, m3) on a recording."""
+             use_gps: bool = True, specs: list[EstimatorSpec] | None = None,
+             fdi: bool = False) -> EstimateRun:
+    """Run the named estimators (default: every single IMU plus m1, m2, m3) on a recording.
+
+    The fault detection runs when a fault-tolerant estimator asks for it, or with fdi=True
+    (its history is then in `EstimateRun.health`)."""
     n_imu = recording.imu_count
     if n_imu == 0 or len(recording.imu) == 0:
         raise InputError(f"{recording.path}: no IMU samples")
@@ -152,9 +176,13 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
     init, report = initial_state(epochs, recording.gps, used, recording.reference,
                                  config.initialization, config.gps, use_gps)
+    health = None
+    if fdi or any(s.tolerant for s in specs):
+        health = monitor_epochs(health_monitor(config, n_imu), epochs.u, epochs.count)
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
-                      config.input_variance(n_imu), init)
+                      config.input_variance(n_imu), init,
+                      None if health is None else health.admitted)
     delay = float(config.gps.get("delay_s", 0.0))
     clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
     return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
-                       report, len(used) if use_gps else 0, use_gps)
+                       report, len(used) if use_gps else 0, use_gps, health)

@@ -19,8 +19,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.configuration import Config
-from redimu_gcs.estimate import gps_covariances, gps_on_epochs, resolve_estimators
+from redimu_gcs.estimate import (
+    gps_covariances,
+    gps_on_epochs,
+    health_monitor,
+    mounting_rotations,
+    resolve_estimators,
+    rotate_rows,
+)
 from redimu_gcs.estimation.bank import BankState, RowInputs
+from redimu_gcs.estimation.fdi import HealthStep
 from redimu_gcs.estimation.initialization import initial_state
 from redimu_gcs.live_records import AttitudeSample, ClockBinding, GpsFix, ImuSample
 from redimu_gcs.records import AttitudeReference, GpsVelocities
@@ -28,6 +36,9 @@ from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
 from redimu_gcs.timing.stream_epochs import EpochBuilder
 
+NEXT_FIX_FRACTION = 0.97
+"""The next GPS fix is taken to be valid no sooner than this fraction of the shortest fix
+spacing so far after the newest fix (early epoch completion waits for it)."""
 LATE_FIX_S = 0.1
 """A GPS fix that arrives up to this long (s of GPS time) after its epoch was estimated
 updates the next epoch instead of being lost."""
@@ -38,7 +49,8 @@ class EpochEstimate:
     """Every estimator at one epoch: {name: (state (6,), 1-sigma (6,))}; time_s GPS s;
     arrival_s: host time the record that completed the epoch arrived (for latency);
     gps_used: whether a GPS fix updated this epoch; initial: one of the epochs held back
-    until the filters were initialized (their latency says nothing of the pipeline)."""
+    until the filters were initialized (their latency says nothing of the pipeline);
+    health: every IMU's fault-detection state at this epoch."""
 
     index: int
     time_s: float
@@ -46,6 +58,7 @@ class EpochEstimate:
     arrival_s: float
     gps_used: bool
     initial: bool = False
+    health: HealthStep | None = None
 
 
 class LiveEstimator:
@@ -62,6 +75,10 @@ class LiveEstimator:
         self.dt = 1.0 / config.epoch_rate_hz
         self.delay_s = float(config.gps.get("delay_s", 0.0))
         self.aligner = Aligner()
+        self.monitor = health_monitor(config, imu_count)
+        self._nonfinite = np.zeros(imu_count, dtype=np.int64)  # since the last epoch
+        self._disorder_seen = np.zeros(imu_count, dtype=np.int64)
+        self._mounting = mounting_rotations(config, imu_count)
         # Finishing epochs as soon as every IMU is past them keeps the latency at a sample
         # period; a GPS fix that then arrives after its epoch is applied at the next one.
         self.builder = EpochBuilder(imu_count, config.epoch_rate_hz,
@@ -78,6 +95,8 @@ class LiveEstimator:
         self._last_arrival = 0.0
         self._arrival: dict[int, float] = {}  # epoch -> newest sample arrival (host s)
         self._yaw_pending = False
+        self._fix_newest = -np.inf  # GPS time of validity (s) of the newest fix
+        self._fix_gap = np.inf  # shortest spacing between fixes so far (s)
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
@@ -116,6 +135,10 @@ class LiveEstimator:
             out += self._initialize()
         return out
 
+    def waiting_for_binding(self) -> dict[str, int]:
+        """Records held back per clock domain that has no binding to GPS time yet."""
+        return {domain: len(recs) for domain, recs in self._pending.items() if recs}
+
     def _place(self, rec, t: float) -> list[EpochEstimate]:
         if isinstance(rec, ImuSample):
             self.counts["imu"] += 1
@@ -124,16 +147,45 @@ class LiveEstimator:
                 k = int(np.ceil((t - origin - self.builder.tolerance_s) / self.dt))
                 if rec.arrival_s > self._arrival.get(k, -np.inf):
                     self._arrival[k] = rec.arrival_s
+            accel, gyro = rec.accel, rec.gyro
+            if not (np.isfinite(accel).all() and np.isfinite(gyro).all()):
+                # never into the filters; the fault detection reports it
+                self.counts["imu_non_finite"] += 1
+                if 0 <= rec.imu < self.imu_count:
+                    self._nonfinite[rec.imu] += 1
+                return []
+            rot = self._mounting.get(rec.imu)
+            if rot is not None:
+                accel = rotate_rows(rot, np.asarray(accel, dtype=float))
+                gyro = rotate_rows(rot, np.asarray(gyro, dtype=float))
             out = []
-            for epoch in self.builder.add(rec.imu, t, rec.accel, rec.gyro):
+            for epoch in self.builder.add(rec.imu, t, accel, gyro):
                 out += self._epoch(epoch)
             return out
         if isinstance(rec, GpsFix):
             self.counts["gps"] += 1
             self._fixes.append((t - self.delay_s, rec))
-        else:
-            self._reference.append((t, rec.euler))
+            return self._hold_for_next_fix(t - self.delay_s)
+        self._reference.append((t, rec.euler))
         return []
+
+    def _hold_for_next_fix(self, t_valid: float) -> list[EpochEstimate]:
+        """The builder finishes an epoch as soon as no IMU can add to it; a fix that comes in
+        time must still update its own epoch. So the epochs the next fix may round to
+        (it is due NEXT_FIX_FRACTION of the shortest fix spacing after the newest fix) wait
+        for it, or for every IMU to be past them. Returns the epochs this fix released."""
+        if not self.use_gps:
+            return []
+        if t_valid > self._fix_newest:
+            if self._fix_newest > -np.inf:
+                self._fix_gap = min(self._fix_gap, t_valid - self._fix_newest)
+            self._fix_newest = t_valid
+        gap = self._fix_gap if self._fix_gap < np.inf else 0.0
+        self.builder.hold_after_s = self._fix_newest + NEXT_FIX_FRACTION * gap - 0.5 * self.dt
+        out = []
+        for epoch in self.builder.poll():
+            out += self._epoch(epoch)
+        return out
 
     # epochs --------------------------------------------------------------------------
     def _epoch(self, epoch) -> list[EpochEstimate]:
@@ -165,13 +217,15 @@ class LiveEstimator:
             reference is None and self.use_gps)
         self._state = BankState(self.specs, self.dt, init, dead_reckoning=not self.use_gps)
         self._rows = RowInputs(self._state.layout, self.config.input_variance(self.imu_count))
-        self._rows.next(held[0].u, held[0].count)
+        health = self._monitor(held[0])
+        self._rows.next(held[0].u, held[0].count, health.admitted)
+        self._state.admitted = health.admitted
         out = [EpochEstimate(held[0].index, held[0].time_s, self._state.estimates(),
-                             self._last_arrival, False, True)]
+                             self._last_arrival, False, True, health)]
         for epoch in held[1:]:
             e = self._step(epoch)
             out.append(EpochEstimate(e.index, e.time_s, e.estimates, e.arrival_s, e.gps_used,
-                                     True))
+                                     True, e.health))
         return out
 
     def _gps_so_far(self) -> GpsVelocities:
@@ -211,11 +265,21 @@ class LiveEstimator:
             return late
         return chosen
 
+    def _monitor(self, epoch):
+        """The fault detection's step for one epoch, with what only the live path sees:
+        non-finite samples dropped and samples out of time order (late, duplicate)."""
+        c = self.builder.counts
+        disorder = c.late + c.duplicate + c.invalid
+        fresh, self._disorder_seen = disorder - self._disorder_seen, disorder
+        bad, self._nonfinite = self._nonfinite, np.zeros(self.imu_count, dtype=np.int64)
+        return self.monitor.step(epoch.u, epoch.count, bad, fresh)
+
     def _step(self, epoch) -> EpochEstimate:
-        u, v, ok = self._rows.next(epoch.u, epoch.count)
+        health = self._monitor(epoch)
+        u, v, ok = self._rows.next(epoch.u, epoch.count, health.admitted)
         found = self._fix_for(epoch.index) if self.use_gps else None
         if found is None:
-            self._state.step(u, v, ok)
+            self._state.step(u, v, ok, admitted=health.admitted)
         else:
             _, fix = found
             z = np.array(fix.vel_ned, dtype=float)
@@ -224,11 +288,11 @@ class LiveEstimator:
             if self._yaw_pending and np.hypot(z[0], z[1]) >= self.config.gps.get(
                     "course_min_speed_mps", 5.0):
                 reset, self._yaw_pending = True, False
-            self._state.step(u, v, ok, z, r, yaw_reset=reset)
+            self._state.step(u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted)
             self.counts["gps_used"] += 1
         arrival = self._arrival.pop(epoch.index, self._last_arrival)
         return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(), arrival,
-                             found is not None)
+                             found is not None, health=health)
 
 
 def _gps_covariance(fix: GpsFix, gps_cfg: dict) -> np.ndarray:

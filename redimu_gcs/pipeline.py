@@ -5,8 +5,9 @@
   queue; if the estimation falls that far behind, the batch is dropped from estimation
   only, and counted.
 - One pipeline thread runs the LiveEstimator (align, epochs, bank) and hands each epoch's
-  estimates to the estimate sinks. A sink that falls behind is decimated (it sees only the
-  newest epochs; the skipped ones are counted), so it never stalls the estimators.
+  estimates to the estimate sinks as soon as the record completing it is processed. A
+  sink that falls behind is decimated (it sees only the newest epochs; the skipped ones
+  are counted), so it never stalls the estimators.
 - `stop(timeout)` closes everything against one deadline: sources first, then the rest of
   the queue is estimated, then the sinks are flushed and closed.
 """
@@ -109,8 +110,9 @@ class ThreadedSink(Sink):
 
 @dataclass
 class PipelineHealth:
-    """What the pipeline measures: latency from a record's arrival to its epoch's estimate
-    leaving the pipeline thread (ms), ingest queue depth, drops."""
+    """What the pipeline measures: latency (ms) from the host arrival time of the newest
+    sample an epoch uses to its estimates being handed to the sinks (for a ThreadedSink,
+    queued to its thread), ingest queue depth, drops."""
 
     latency_ms: deque = field(default_factory=lambda: deque(maxlen=10000))
     queue_depth: int = 0
@@ -130,8 +132,10 @@ class Pipeline:
     """Links, estimator and sinks running together (see the module doc)."""
 
     def __init__(self, estimator: LiveEstimator, sinks: list[Sink] = (),
-                 raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic):
+                 raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic,
+                 lossless: bool = False):
         self.estimator = estimator
+        self.lossless = lossless
         self.sinks = list(sinks)
         self.raw_sinks = list(raw_sinks)
         self.sources: list = []
@@ -150,11 +154,15 @@ class Pipeline:
         """Called by the sources' reader threads with each batch of records.
 
         One lock makes the recorder and the estimator see batches in the same order, so a
-        replay of the recording meets them in the order the live run did.
+        replay of the recording meets them in the order the live run did. `lossless` (a
+        replay, whose source can wait): a full queue blocks the source instead of dropping.
         """
         with self._ingest_lock:
             for sink in self.raw_sinks:
                 sink.on_records(batch)
+            if self.lossless:
+                self._queue.put(batch)
+                return
             try:
                 self._queue.put_nowait(batch)
             except queue.Full:
@@ -179,7 +187,13 @@ class Pipeline:
             except queue.Empty:
                 batch = None
             if batch is not None:
-                self._deliver(self.estimator.process(batch))
+                # Record by record: an epoch's estimates leave as soon as the record that
+                # completes it is processed, not after the rest of its batch (a reader's
+                # batch can hold many epochs). The estimates do not depend on the split.
+                for record in batch:
+                    estimates = self.estimator.process((record,))
+                    if estimates:
+                        self._deliver(estimates)
             depth = self._queue.qsize()
             self.health.queue_depth = depth
             self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
@@ -188,6 +202,16 @@ class Pipeline:
                 for sink in self.sinks:
                     sink.on_health(self.health)
         self._deliver(self.estimator.finish())
+
+    @property
+    def estimating(self) -> bool:
+        """Whether the pipeline thread is still at work (after stop(): past its deadline,
+        on batches still queued: `backlog_batches`)."""
+        return self._thread.is_alive()
+
+    @property
+    def backlog_batches(self) -> int:
+        return self._queue.qsize()
 
     def _deliver(self, estimates: list[EpochEstimate]) -> None:
         if not estimates:

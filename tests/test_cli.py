@@ -120,7 +120,7 @@ def test_log171_replays_and_reports():
 
 def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path):
     out = tmp_path / "rec"
-    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "3")
+    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "1")
     assert r.returncode == 0, r.stderr
     assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
     assert "records dropped from estimation 0" in r.stdout

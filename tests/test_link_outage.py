@@ -29,7 +29,7 @@ def test_serial_link_silent_for_ten_seconds():
                     silences=(("serial", 20.0, 10.0),))
     links = Links()
     pipe = Pipeline(LiveEstimator(load_config(), 4), raw_sinks=[ThreadedSink(links, False)])
-    with LinkEmitter(flight, plan, speed=2.0) as emitter:
+    with LinkEmitter(flight, plan, speed=1.0) as emitter:
         pipe.add_source(open_source("can:virtual:outage", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
         pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
@@ -39,16 +39,17 @@ def test_serial_link_silent_for_ten_seconds():
         time.sleep(0.3)
         start = time.monotonic()
         emitter.start()
-        assert emitter.join(60)
+        assert emitter.join(120)
         time.sleep(0.5)
         pipe.stop(5.0)
     assert emitter.sent["silenced:serial"] > 400
     serial = [(t - start, r.state) for t, r in links.states if r.link.startswith("serial")]
     lost = [t for t, st in serial if st == "lost"]
     back = [t for t, st in serial if st == "back"]
-    # silent from 20 s of flight (10 s of wall time at 2x) for 5 s of wall time
-    assert lost and 10.0 <= lost[0] <= 13.0, serial
-    assert back and 15.0 <= back[0] <= 16.5, serial
+    # silent from 20 s of flight (real time) for 10 s; lost after the 1 s timeout, and
+    # back within a second of the link's return (its status is read once a second)
+    assert lost and 20.0 <= lost[0] <= 23.0, serial
+    assert back and 30.0 <= back[0] <= 31.5, serial
     # estimates went on through the outage, IMU 3 missing and then back
     t = np.array([e.time_s for e in pipe.estimates])
     assert np.all(np.diff(t) > 0) and len(t) > 2400

@@ -32,9 +32,9 @@ def test_mavproxy_runs_the_pipeline_and_unloads_cleanly(tmp_path):
         flight = simulate_flight(seed=2, duration_s=50.0)
         plan = LinkPlan(can_channel=None, serial=False, mavlink_imus=(0, 1, 2, 3),
                         mavlink_target=f"udpout:127.0.0.1:{port}")
-        with LinkEmitter(flight, plan, speed=3.0) as emitter:
+        with LinkEmitter(flight, plan, speed=1.0) as emitter:
             emitter.start()
-            assert emitter.join(60)
+            assert emitter.join(120)
         time.sleep(2.0)
         send(proc, "redimu status")
         send(proc, f"redimu record start {tmp_path / 'rec.tlog'}")

@@ -41,7 +41,7 @@ def live_run():
     rec_sink, view_sink = ThreadedSink(recorder, decimate=False), ThreadedSink(viewer, True, 5)
     pipe = Pipeline(LiveEstimator(CONFIG, 4, gps_domain="mavlink:1"), sinks=[view_sink],
                     raw_sinks=[rec_sink])
-    with LinkEmitter(flight, plan, speed=3.0) as emitter:
+    with LinkEmitter(flight, plan, speed=1.0) as emitter:
         pipe.add_source(open_source("can:virtual:pipe-test", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
         pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
@@ -50,7 +50,7 @@ def live_run():
         pipe.start()
         time.sleep(0.3)
         emitter.start()
-        assert emitter.join(60)
+        assert emitter.join(120)
         time.sleep(0.5)
         pipe.stop(5.0)
     return flight, pipe, recorder, viewer, view_sink

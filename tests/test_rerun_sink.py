@@ -147,7 +147,7 @@ def test_replay_entities_rows_and_values(run, run_file):
         assert np.array_equal(column(entities, p, "Scalars:scalars"), nis, equal_nan=True)
     for k in range(est.recording.imu_count):  # IMU presence, logged on change only
         states = [row[0] for row in entities[layout.fault_path(k)]["StateChange:state"]]
-        assert states[0] == "ok" and all(a != b for a, b in zip(states, states[1:]))
+        assert states[0] == "healthy" and all(a != b for a, b in zip(states, states[1:]))
     assert {layout.WORLD, layout.body_path("m3"), layout.body_path("reference")} <= static
     assert RrdReader(path).blueprints()
     assert verify(path).returncode == 0
@@ -194,8 +194,8 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
         if k == 12:
             sink.log_link_status(LinkStatus(link, "lost", 0.0, 2.0, 9.0))
             sink.log_link_status(LinkStatus(link, "lost", 0.0, 3.0, 10.0))
-            sink.log_fault(1, "fault")
-            sink.log_fault(1, "fault")
+            sink.log_fault(1, "faulty")
+            sink.log_fault(1, "faulty")
             sink.log_pipeline(1.0, 7, 2)
     sink.close()
     rec.disconnect()
@@ -208,7 +208,7 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     link_states = entities[layout.link_path(link)]
     assert [s[0] for s in link_states["StateChange:state"]] == ["up", "lost"]
     assert link_states["time"] == ns([times[0], times[12]]).tolist()
-    assert [s[0] for s in entities[layout.fault_path(1)]["StateChange:state"]] == ["fault"]
+    assert [s[0] for s in entities[layout.fault_path(1)]["StateChange:state"]] == ["faulty"]
     latency = entities[layout.PIPELINE_LATENCY]
     assert column(entities, layout.PIPELINE_LATENCY, "Scalars:scalars").tolist() == [2.5, 1.0]
     assert latency["time"] == ns([times[0], times[12]]).tolist()

@@ -171,3 +171,95 @@ def test_every_sample_is_used_once_late_duplicate_or_invalid(scenario, dup_fract
     np.testing.assert_array_equal(total, c.used)
     assert [e.index for e in out] == list(range(len(out)))
     assert c.duplicate.sum() <= copies.sum()
+
+
+def live_stream(samples, imu_count, **kw):
+    """Each sample through add(); returns the epochs and, per epoch, the position in the
+    stream of the sample whose add() emitted it."""
+    b = EpochBuilder(imu_count, RATE_HZ, **kw)
+    out, emitted_by = [], []
+    for n, (i, t, a, g) in enumerate(zip(samples.imu, samples.time_s, samples.accel,
+                                          samples.gyro)):
+        got = b.add(i, t, a, g)
+        out += got
+        emitted_by += [n] * len(got)
+    rest = b.flush()
+    return stack_epochs(out + rest, imu_count, RATE_HZ), emitted_by, b
+
+
+def test_early_completion_emits_an_epoch_with_its_last_sample_not_the_next_one():
+    # 4 IMUs at 200 Hz in phase, as the simulator sends them: epoch k (tol 8 ms) ends with
+    # the samples at t_k + 5 ms; the next ones (t_k + 10 ms) belong to epoch k + 1.
+    samples = imu_streams([200] * 4, [0.0] * 4, 3.0, seed=2, jitter_s=0.0)
+    tol = 0.4 / RATE_HZ
+    early, by, b = live_stream(samples, 4, tolerance_s=tol, reorder_window_s=0.2,
+                               complete_early=True)
+    assert_same_epochs(early, build_epochs(samples, 4, RATE_HZ, tolerance_s=tol))
+    assert b.counts.late.sum() == 0
+    last_used = np.searchsorted(samples.time_s, early.time_s + tol, side="right") - 1
+    by = np.array(by)
+    after_start = by > by[0]  # the first epochs wait for the origin (the window)
+    assert after_start.sum() > 100
+    np.testing.assert_array_equal(by[after_start], last_used[:len(by)][after_start])
+    old, by_old, _ = live_stream(samples, 4, tolerance_s=tol, reorder_window_s=0.2,
+                                 complete_early=True, expect_next=False)
+    assert_same_epochs(old, early)
+    by_old = np.array(by_old)
+    after_start = by_old > by_old[0]
+    assert (by_old[after_start] == last_used[:len(by_old)][after_start] + 4).all()  # a sample
+
+
+@settings(max_examples=60, deadline=None)
+@given(scenarios(), st.floats(0.0, 0.1))
+def test_early_completion_with_each_imu_in_order_gives_the_batch_epochs(scenario, spread):
+    # Each IMU's own stream in order (one link each), the IMUs interleaved in any way
+    # within the window, time-stamp jitter well under a quarter of a sample period.
+    n_imu, rates, phases, duration, window, seed = scenario
+    # Every IMU is seen (its first sample, at most 20 ms in, has arrived) before the
+    # window lets the epochs start: early completion counts only the IMUs seen.
+    window = max(window, 0.05)
+    samples = imu_streams(rates, phases, duration, seed, jitter_s=20e-6)
+    if len(samples) == 0:
+        return
+    rng = np.random.default_rng(seed)
+    delay = np.zeros(len(samples))
+    for k in range(n_imu):  # one transport delay per IMU: its own order is kept
+        delay[samples.imu == k] = rng.uniform(0.0, 0.999) * min(window - 0.025, spread)
+    order = np.argsort(samples.time_s + delay, kind="stable")
+    tol = jitter_tolerance(samples, n_imu, 1.0 / RATE_HZ)
+    early, b = stream(samples, n_imu, order, tolerance_s=tol, reorder_window_s=window,
+                      complete_early=True)
+    assert_same_epochs(early, build_epochs(samples, n_imu, RATE_HZ))
+    assert b.counts.late.sum() == 0
+
+
+def test_epochs_after_hold_wait_for_every_imu_then_poll_releases_them():
+    b = EpochBuilder(1, RATE_HZ, tolerance_s=0.008, reorder_window_s=0.0,
+                     complete_early=True)
+    b.hold_after_s = 100.04  # e.g. a GPS fix may still come for the epoch at 100.06
+    out = []
+    for i in range(14):  # 200 Hz from t = 100 to 100.065, the last sample of epoch 100.06
+        out += b.add(0, 100.0 + 0.005 * i, (float(i), 0, 0), (0, 0, 0))
+    # epoch 100.06 is predicted complete but held; the ones before left early
+    assert [round(e.time_s, 3) for e in out] == [100.0, 100.02, 100.04]
+    b.hold_after_s = np.inf
+    released = b.poll()
+    assert [round(e.time_s, 3) for e in released] == [100.06]
+    assert released[0].count[0] == 4
+    b.hold_after_s = 100.07
+    for t in (100.07, 100.075, 100.08, 100.085):  # epoch 100.08 ends at 100.088: held
+        assert b.add(0, t, (0, 0, 0), (0, 0, 0)) == []
+    past = b.add(0, 100.09, (0, 0, 0), (0, 0, 0))  # the IMU is past it: it goes
+    assert [round(e.time_s, 3) for e in past] == [100.08]
+
+
+def test_a_sample_sooner_than_its_stream_promised_is_counted_late():
+    # The price of completing early: a stream whose spacing suddenly shrinks.
+    b = EpochBuilder(1, RATE_HZ, tolerance_s=0.004, reorder_window_s=0.0,
+                     complete_early=True)
+    out = []
+    for i in range(7):  # 100 Hz to 100.06, the last sample due in epoch 3 (to 100.064)
+        out += b.add(0, 100.0 + 0.01 * i, (1, 0, 0), (0, 0, 0))
+    assert len(out) == 4 and out[-1].count[0] == 2
+    b.add(0, 100.063, (9, 0, 0), (0, 0, 0))  # inside epoch 3, which is gone
+    assert b.counts.late.tolist() == [1]

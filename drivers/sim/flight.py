@@ -18,7 +18,7 @@ from redimu_gcs.records import AttitudeReference, ImuSamples, ReadStats, Recordi
 from .faults import BiasStep, Dropout, Fault, NoiseBurst, Saturation, Stuck, apply_faults
 from .gps import GpsModel, simulate_gps
 from .imu_errors import ImuErrorDraw, ImuErrorModel, corrupt
-from .trajectory import FlightPlan, Truth, build_truth
+from .trajectory import FlightPlan, Truth, build_truth, static_truth
 
 DOMAIN = "sim"
 REFERENCE_RATE_HZ = 50.0
@@ -82,6 +82,7 @@ def simulate_flight(
     gps: GpsModel | None = None,
     plan: FlightPlan | None = None,
     truth_rate_hz: float = 1000.0,
+    static: bool = False,
 ) -> SimulatedFlight:
     """Simulate a flight and what its sensors report.
 
@@ -95,10 +96,13 @@ def simulate_flight(
       ranges are filled from imu_sigma and Table 1.
     gps: a full GPS model; give it or gps_rate_hz/gps_outages, not both.
     plan: the flight plan; None: the default, shrunk to fit short durations.
+    static: no flight: the vehicle rests level at the plan's start point (a static test);
+      the recording then has no attitude reference.
     """
     if imu_count < 1:
         raise ValueError(f"imu_count must be at least 1, not {imu_count}")
-    truth = build_truth(duration_s, plan, truth_rate_hz)
+    truth = (static_truth(duration_s, plan) if static
+             else build_truth(duration_s, plan, truth_rate_hz))
     imus = _imu_configs(imu_count, imu_sigma, imu_rate_hz, imu_phase_s, imu_errors, noiseless,
                         truth_rate_hz)
     gps_model = _gps_model(gps, gps_rate_hz, tuple(map(tuple, gps_outages)), noiseless)
@@ -128,9 +132,11 @@ def simulate_flight(
 
     gps_fixes = simulate_gps(truth, gps_model, _stream(seed, 1), DOMAIN)
     ref_t = np.arange(int(np.floor(duration_s * REFERENCE_RATE_HZ + 1e-9)) + 1) / REFERENCE_RATE_HZ
-    reference = AttitudeReference(ref_t, truth.sample(ref_t).euler_rad, "truth", DOMAIN)
+    # A static test has nothing to score, and its tlog is read faster without ATTITUDE.
+    reference = None if static else AttitudeReference(ref_t, truth.sample(ref_t).euler_rad,
+                                                      "truth", DOMAIN)
     stats = ReadStats(read=Counter(imu_sample=len(imu), gps_velocity=len(gps_fixes),
-                                   attitude_reference=len(reference)))
+                                   attitude_reference=len(reference) if reference else 0))
     recording = Recording(f"sim:seed={seed}", imu, gps_fixes, reference, stats, imu_count)
     params = SimParams(seed, duration_s, imus, gps_model, faults, noiseless,
                        truth.plan, truth_rate_hz)

@@ -463,3 +463,19 @@ def _evaluate(sch: _Schedule, duration_s: float, rate_hz: float) -> Truth:
     phases = tuple(p for p in sch.phases if p.start_s < duration_s)
     return Truth(t, euler, yaw, k["vel_ned"], pos, lat, lon, alt, k["accel"], k["gyro"],
                  phases, plan)
+
+
+def static_truth(duration_s: float, plan: FlightPlan | None = None) -> Truth:
+    """The truth of a vehicle at rest for `duration_s` s: level, heading the plan's runway,
+    at its start point (a static test, for `calibrate`). Every signal is constant, so a
+    one-second grid is exact for window means and sampling."""
+    plan = plan or FlightPlan()
+    n = max(2, int(np.ceil(duration_s)) + 1)
+    t = np.linspace(0.0, duration_s, n)
+    zeros = np.zeros((n, 3))
+    yaw = np.full(n, np.deg2rad(plan.runway_heading_deg))
+    euler = np.column_stack([np.zeros(n), np.zeros(n), wrap_angle(yaw)])
+    accel = np.tile(-GRAVITY_NED, (n, 1))
+    return Truth(t, euler, yaw, zeros, zeros.copy(), np.full(n, plan.lat0_deg),
+                 np.full(n, plan.lon0_deg), np.full(n, plan.alt0_m), accel, zeros.copy(),
+                 (Phase("rest", 0.0, duration_s),), plan)

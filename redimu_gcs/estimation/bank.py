@@ -5,6 +5,10 @@ stacked into one batch so each epoch costs a handful of numpy calls, whatever th
 number of estimators. Method 3 has no state of its own: it fuses the single-IMU
 filters' outputs after the run (paper Fig. 3), so it costs one vectorized fusion.
 
+Fault-tolerant estimators (`m1f`, ...) are the same lanes fed, epoch by epoch, only by the
+IMUs the fault detection admits (an `admitted` mask per epoch); Method 3's `m3f` fuses only
+the admitted single-IMU filters, which keep running on every IMU as shadow lanes.
+
 Dead reckoning: with no update there is no single posterior for Method 2 to share,
 so each IMU's prediction chain continues from its own previous prediction and Method 2
 reduces to Method 3, as the paper says (Section IV.B).
@@ -103,6 +107,7 @@ class _Layout:
     lane_imus: list[tuple[int, ...]]
     row_lane: np.ndarray  # prediction row -> lane
     row_imu: np.ndarray  # prediction row -> IMU index, -1 for a fused (Method 1) input
+    row_tolerant: np.ndarray  # prediction row -> fed only by admitted IMUs
     input_rows: np.ndarray  # rows whose prediction is the lane's new state
     input_lanes: np.ndarray
     group_rows: np.ndarray  # (G2, nmax) rows of each Method 2 lane, padded with -1
@@ -110,16 +115,22 @@ class _Layout:
     group_consistent: np.ndarray  # (G2,) bool, True for m2c
 
 
+def lane_key(spec: EstimatorSpec) -> tuple:
+    """The key of the stateful filter an estimator reads (Method 3 reads single lanes)."""
+    return (spec.kind, spec.imus) + (("f",) if spec.tolerant else ())
+
+
 def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     lanes: dict[tuple, int] = {}
-    keys, kind, imus = [], [], []
+    keys, kind, imus, tolerant = [], [], [], []
 
-    def lane(key, k, members):
+    def lane(key, k, members, tol=False):
         if key not in lanes:
             lanes[key] = len(kind)
             keys.append(key)
             kind.append(k)
             imus.append(members)
+            tolerant.append(tol)
         return lanes[key]
 
     for s in specs:
@@ -127,22 +138,25 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
             for i in s.imus:
                 lane(("single", (i,)), "input", (i,))
         elif s.kind == "m1":
-            lane(("m1", s.imus), "input", s.imus)
+            lane(lane_key(s), "input", s.imus, s.tolerant)
         else:
-            lane((s.kind, s.imus), s.kind, s.imus)
+            lane(lane_key(s), s.kind, s.imus, s.tolerant)
     row_lane, row_imu, input_rows, input_lanes, groups, g_lanes, g_cons = [], [], [], [], [], [], []
+    row_tol = []
     for li, (k, members) in enumerate(zip(kind, imus, strict=True)):
         if k == "input":
             input_rows.append(len(row_lane))
             input_lanes.append(li)
             row_lane.append(li)
             row_imu.append(members[0] if keys[li][0] == "single" else -1)
+            row_tol.append(tolerant[li])
         else:
             rows = []
             for i in members:
                 rows.append(len(row_lane))
                 row_lane.append(li)
                 row_imu.append(i)
+                row_tol.append(tolerant[li])
             groups.append(rows)
             g_lanes.append(li)
             g_cons.append(k == "m2c")
@@ -151,6 +165,7 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     for gi, rows in enumerate(groups):
         group_rows[gi, : len(rows)] = rows
     return lanes, _Layout(kind, imus, np.array(row_lane), np.array(row_imu),
+                          np.array(row_tol, dtype=bool),
                           np.array(input_rows, dtype=np.int64),
                           np.array(input_lanes, dtype=np.int64),
                           group_rows, np.array(g_lanes, dtype=np.int64),
@@ -186,9 +201,13 @@ def _forward_fill(u: np.ndarray, present: np.ndarray):
     return held, gap
 
 
-def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
-    """Per epoch and prediction row: the input, its variance and whether the IMU is present."""
+def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray,
+                admitted: np.ndarray | None = None):
+    """Per epoch and prediction row: the input, its variance and whether the IMU is present.
+
+    admitted (E, N) bool: the IMUs the fault-tolerant rows may use at each epoch."""
     present = epochs.present
+    usable = present if admitted is None else present & admitted
     held, gap = _forward_fill(epochs.u, present)  # (E, N, 6), (E, N)
     inflate = np.where(gap > 1, HELD_VARIANCE_FACTOR, 1.0)  # (E, N)
     n_rows = len(layout.row_lane)
@@ -201,12 +220,13 @@ def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray):
         if i >= 0:
             u_rows[:, r] = held[:, i]
             v_rows[:, r] = input_var[i] * inflate[:, i, None]
-            valid[:, r] = present[:, i]
+            valid[:, r] = (usable if layout.row_tolerant[r] else present)[:, i]
         else:
             members = list(layout.lane_imus[layout.row_lane[r]])
+            mask = (usable if layout.row_tolerant[r] else present)[:, members]
             u_eq, v_eq = fuse_inputs(held[:, members], np.broadcast_to(
-                input_var[members], (e, len(members), 6)), present[:, members])
-            none = ~present[:, members].any(axis=1)
+                input_var[members], (e, len(members), 6)), mask)
+            none = ~mask.any(axis=1)
             fill, none_gap = _forward_fill(u_eq[:, None, :], ~none[:, None])
             u_rows[:, r] = np.where(none[:, None], fill[:, 0], u_eq)
             v_all = 1.0 / (1.0 / input_var[members]).sum(axis=0)
@@ -238,12 +258,15 @@ class RowInputs:
         self._single = np.array([r for r in rows if layout.row_imu[r] >= 0], dtype=np.int64)
         self._single_imu = layout.row_imu[self._single]
         self._groups = [g[g >= 0] for g in layout.group_rows]
+        self._tolerant_single = self._single[layout.row_tolerant[self._single]]
 
-    def next(self, u: np.ndarray, count: np.ndarray):
+    def next(self, u: np.ndarray, count: np.ndarray, admitted: np.ndarray | None = None):
         """Row inputs for one epoch: u (N, 6) mean input per IMU (NaN where absent),
-        count (N,) samples averaged. Returns (u_rows (R, 6), v_rows (R, 6), valid (R,))."""
+        count (N,) samples averaged, admitted (N,) bool: the IMUs the fault-tolerant rows
+        may use (None: all). Returns (u_rows (R, 6), v_rows (R, 6), valid (R,))."""
         lay = self.layout
         present = count > 0
+        usable = present if admitted is None else present & admitted
         self.held[present] = u[present]
         self.gap = np.where(present, 0, np.minimum(self.gap + 1, NEVER))
         inflate = np.where(self.gap > 1, HELD_VARIANCE_FACTOR, 1.0)
@@ -255,11 +278,13 @@ class RowInputs:
         u_rows[self._single] = self.held[i]
         v_rows[self._single] = self.input_var[i] * inflate[i, None]
         valid[self._single] = present[i]
+        if len(self._tolerant_single):
+            valid[self._tolerant_single] = usable[lay.row_imu[self._tolerant_single]]
         for r in self._fused:
             members = list(lay.lane_imus[lay.row_lane[r]])
-            u_eq, v_eq = fuse_inputs(self.held[members], self.input_var[members],
-                                     present[members])
-            if present[members].any():
+            mask = (usable if lay.row_tolerant[r] else present)[members]
+            u_eq, v_eq = fuse_inputs(self.held[members], self.input_var[members], mask)
+            if mask.any():
                 self._fused_held[r] = u_eq
                 self._fused_gap[r] = 0
                 u_rows[r], v_rows[r] = u_eq, v_eq
@@ -319,16 +344,20 @@ class BankState:
         self._in_lanes, self._in_rows = _as_slice(lay.input_lanes), _as_slice(lay.input_rows)
         self._has_groups, self._has_consistent = bool(len(g_rows)), bool(len(self._c_lanes))
         self.full_lanes = _m3_lanes(specs, self.lanes, dead_reckoning)
+        self.admitted: np.ndarray | None = None
 
     def step(self, u_rows: np.ndarray, v_rows: np.ndarray, valid: np.ndarray,
              gps_z: np.ndarray | None = None, gps_r: np.ndarray | None = None,
-             yaw_reset: bool = False) -> np.ndarray | None:
+             yaw_reset: bool = False, admitted: np.ndarray | None = None) -> np.ndarray | None:
         """Predict with one epoch's row inputs, then update with a GPS fix if given.
 
         u_rows, v_rows (R, 6), valid (R,) from RowInputs / _row_inputs; gps_z (3,) NED
         m/s (z[2] NaN: horizontal only), gps_r (3, 3); yaw_reset: set every filter's yaw
-        to the fix's course first. Returns the GPS NIS per lane, or None without a fix.
+        to the fix's course first; admitted (N,) bool: the IMUs the fault-tolerant Method 3
+        fuses (the rows already carry it for the other methods). Returns the GPS NIS per
+        lane, or None without a fix.
         """
+        self.admitted = admitted
         x, p = self.x, self.p
         lay = self.layout
         xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),
@@ -377,10 +406,13 @@ class BankState:
         for s in self.specs:
             if _as_m3(s, self.dead_reckoning):
                 idx = [self.lanes[("single", (i,))] for i in s.imus]
-                fused = fuse_estimates(self.x[None, idx], self.p[None, idx])
+                mask = None
+                if s.tolerant and self.admitted is not None:
+                    mask = _fallback_all(self.admitted[list(s.imus)][None])
+                fused = fuse_estimates(self.x[None, idx], self.p[None, idx], mask)
                 out[s.name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
                 continue
-            li = self.lanes.get((s.kind, s.imus), self.lanes.get(("single", s.imus)))
+            li = self.lanes.get(lane_key(s), self.lanes.get(("single", s.imus)))
             out[s.name] = (self.x[li].copy(), np.sqrt(var[li]))
         return out
 
@@ -389,17 +421,24 @@ _H3, _H2 = measurement_matrix(3), measurement_matrix(2)
 _INV_VAR_CAP = 1.0 / _VAR_CAP
 
 
+def _fallback_all(mask: np.ndarray) -> np.ndarray:
+    """A (E, n) source mask where a row with no source at all uses every source."""
+    return np.where(mask.any(axis=-1, keepdims=True), mask, True)
+
+
 def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | None,
-             input_var: np.ndarray, init: InitialState) -> BankResult:
+             input_var: np.ndarray, init: InitialState,
+             admitted: np.ndarray | None = None) -> BankResult:
     """Run every estimator of `specs` over `epochs`.
 
     input_var: (N, 6) each IMU's input variances (diag Q). gps None or empty: dead
-    reckoning (prediction only).
+    reckoning (prediction only). admitted (E, N) bool: the IMUs the fault detection admits
+    at each epoch, for the fault-tolerant estimators (None: every IMU).
     """
     gps = gps if gps is not None and len(gps) else None
     state = BankState(specs, epochs.dt, init, dead_reckoning=gps is None)
     n_ep, n_lanes = len(epochs), state.n_lanes
-    u_rows, v_rows, valid = _row_inputs(state.layout, epochs, input_var)
+    u_rows, v_rows, valid = _row_inputs(state.layout, epochs, input_var, admitted)
     # Full covariances are kept only for the filters Method 3 fuses afterwards; every
     # other filter keeps its variances (the memory of a long replay is E x lanes x 6).
     full = state.full_lanes
@@ -426,7 +465,7 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
             hist_full[k] = state.p[full]
 
     return _collect(specs, state.lanes, hist_x, hist_var, (full, hist_full), nis,
-                    dead_reckoning=gps is None)
+                    dead_reckoning=gps is None, admitted=admitted)
 
 
 def _as_m3(spec: EstimatorSpec, dead_reckoning: bool) -> bool:
@@ -440,17 +479,22 @@ def _m3_lanes(specs, lanes, dead_reckoning) -> list[int]:
                    for i in s.imus})
 
 
-def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning) -> BankResult:
+def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning,
+             admitted=None) -> BankResult:
     out_x, out_s, out_nis = {}, {}, {}
     full_lanes, hist_full = full
     for s in specs:
         if _as_m3(s, dead_reckoning):
             idx = [full_lanes.index(lanes[("single", (i,))]) for i in s.imus]
-            fused = fuse_estimates(hist_x[:, [full_lanes[i] for i in idx]], hist_full[:, idx])
+            mask = None
+            if s.tolerant and admitted is not None:
+                mask = _fallback_all(admitted[:, list(s.imus)])
+            fused = fuse_estimates(hist_x[:, [full_lanes[i] for i in idx]], hist_full[:, idx],
+                                   mask)
             out_x[s.name] = fused.x
             out_s[s.name] = np.sqrt(np.maximum(fused.p[:, _DIAG, _DIAG], 0.0))
             continue
-        li = lanes.get((s.kind, s.imus), lanes.get(("single", s.imus)))
+        li = lanes.get(lane_key(s), lanes.get(("single", s.imus)))
         out_x[s.name] = hist_x[:, li]
         out_s[s.name] = np.sqrt(hist_var[:, li])
         out_nis[s.name] = nis[:, li]

@@ -3,21 +3,27 @@
 `imu1` ... `imuN`: a single-IMU EKF (numbered from 1 as in the paper).
 `m1`, `m2`, `m3`: the paper's Methods 1-3 over all IMUs; `m1:1+2+4`: over a subset.
 `m2c`: Method 2 with a consistent covariance (see docs/method2.md).
+`m1f`, `m2f`, `m2cf`, `m3f` (and `m1f:1+2+3`): the same methods fault-tolerant, fed only
+by the IMUs the fault detection admits (estimation/fdi.py), the single-IMU filters running
+on as shadow lanes.
 """
 
 from dataclasses import dataclass
 from itertools import combinations
 
 METHODS = ("m1", "m2", "m2c", "m3")
+TOLERANT_SUFFIX = "f"
 
 
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """One estimator: its name, its kind ('single' or a method) and its IMUs (0-based)."""
+    """One estimator: its name, its kind ('single' or a method), its IMUs (0-based), and
+    whether it fuses only the IMUs the fault detection admits (tolerant)."""
 
     name: str
     kind: str
     imus: tuple[int, ...]
+    tolerant: bool = False
 
 
 class EstimatorNameError(ValueError):
@@ -30,19 +36,22 @@ def parse_estimator(name: str, imu_count: int) -> EstimatorSpec:
     if text.startswith("imu"):
         k = _imu_number(text[3:], name, imu_count)
         return EstimatorSpec(f"imu{k}", "single", (k - 1,))
-    method, _, subset = text.partition(":")
+    label, _, subset = text.partition(":")
+    tolerant = label.endswith(TOLERANT_SUFFIX) and label[:-1] in METHODS
+    method = label[:-1] if tolerant else label
     if method not in METHODS:
         raise EstimatorNameError(
-            f"unknown estimator '{name}' (expected imuK, {', '.join(METHODS)} or METHOD:1+2+...)")
+            f"unknown estimator '{name}' (expected imuK, {', '.join(METHODS)}, a method with "
+            f"'{TOLERANT_SUFFIX}' for fault-tolerant, or METHOD:1+2+...)")
     if not subset:
-        return EstimatorSpec(text, method, tuple(range(imu_count)))
+        return EstimatorSpec(label, method, tuple(range(imu_count)), tolerant)
     numbers = sorted({_imu_number(part, name, imu_count) for part in subset.split("+")})
     if len(numbers) < 2:
         raise EstimatorNameError(f"estimator '{name}' must fuse two or more IMUs")
-    canonical = f"{method}:" + "+".join(str(k) for k in numbers)
+    canonical = f"{label}:" + "+".join(str(k) for k in numbers)
     if len(numbers) == imu_count:
-        canonical = method
-    return EstimatorSpec(canonical, method, tuple(k - 1 for k in numbers))
+        canonical = label
+    return EstimatorSpec(canonical, method, tuple(k - 1 for k in numbers), tolerant)
 
 
 def _imu_number(text: str, name: str, imu_count: int) -> int:

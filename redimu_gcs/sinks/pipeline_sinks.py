@@ -17,6 +17,8 @@ class RerunViewSink(Sink):
     def on_estimates(self, estimates) -> None:
         for e in estimates:
             self.live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()})
+            if e.health is not None:
+                self.live.log_health(e.time_s, e.health)
 
     def on_health(self, health: PipelineHealth) -> None:
         p50, _ = health.latency_percentiles()
@@ -25,6 +27,42 @@ class RerunViewSink(Sink):
 
     def close(self) -> None:
         self.live.close()
+
+
+class HealthEventSink(Sink):
+    """Fault-detection state changes as they happen: to the console (an IMU's start-up is
+    not news) and, with `path`, every one to the events CSV (--events), flushed per row."""
+
+    def __init__(self, say=print, path: str | None = None):
+        from redimu_gcs.sinks.events import EventLog
+
+        self.say = say
+        self.log = EventLog(path) if path else None
+        self._started: set[int] = set()
+        self.changes = 0
+
+    def on_estimates(self, estimates) -> None:
+        from redimu_gcs.sinks.events import format_event
+
+        for e in estimates:
+            if e.health is None:
+                continue
+            for imu, state, reason in e.health.changes:
+                self.changes += 1
+                if self.log is not None:
+                    self.log.add(e.time_s, imu, state, reason)
+                if imu not in self._started:
+                    if state == "suspect" and reason.startswith("first samples"):
+                        continue
+                    self._started.add(imu)
+                    if state == "healthy":
+                        continue
+                if self.say is not None:
+                    self.say(format_event(e.time_s, imu, state, reason))
+
+    def close(self) -> None:
+        if self.log is not None:
+            self.log.close()
 
 
 class RawRecordSink(Sink):

@@ -6,10 +6,15 @@ Entity paths (one function or constant each, so no other module spells a path):
     /world/vehicle/<estimator>/body          static body geometry (opaque for the primary)
     /attitude/<estimator>/{roll,pitch,yaw}   Scalars, deg; yaw in (-180, 180]
     /imu/<k>/{accel,gyro}/{x,y,z}            Scalars, m/s^2 and rad/s, body FRD
-    /residuals/<k>/{accel,gyro}/{x,y,z}      per-IMU residuals (reserved)
-    /residuals/<k>/statistic                 their normalised statistic (reserved)
+    /residuals/<k>/{accel,gyro}              IMU k's windowed residual against the consensus
+                                             of the others, Scalars x,y,z (m/s^2, deg/s)
+    /residuals/<k>/statistic                 its excess statistic T, Scalars accel,gyro
+                                             (fault at fdi.fault_level)
+    /residuals/<k>/noise                     its residual spread over its usual level,
+                                             Scalars accel,gyro (estimation/fdi.py)
     /residuals/gps_nis/<estimator>           GPS normalised innovation squared per filter
-    /faults/<k>                              StateChange, logged only when it changes
+    /faults/<k>                              StateChange (healthy, suspect, faulty, stale,
+                                             missing), logged only when it changes
     /gps/velocity/{n,e,d}                    Scalars, m/s NED
     /gps/track                               Points3D, m NED from the first fix with a position
     /pipeline/{latency_ms,queue_depth,dropped}  Scalars
@@ -28,6 +33,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from redimu_gcs.estimation.fdi import STATES
+
 TIMELINE = "time"
 REFERENCE = "reference"
 WORLD = "/world"
@@ -39,7 +46,8 @@ GPS_TRACK = "/gps/track"
 PIPELINE_LATENCY = "/pipeline/latency_ms"
 PIPELINE_QUEUE_DEPTH = "/pipeline/queue_depth"
 PIPELINE_DROPPED = "/pipeline/dropped"
-FAULT_STATES = ("ok", "missing", "fault")
+FAULT_STATES = STATES
+FAULT_COLORS = ((60, 180, 60), (240, 170, 30), (214, 39, 40), (150, 110, 190), (150, 150, 150))
 LINK_STATES = ("up", "back", "lost")
 LIVE_WINDOW_S = 30.0
 
@@ -66,12 +74,19 @@ def imu_path(imu: int, sensor: str, axis: str) -> str:
     return f"/imu/{imu + 1}/{sensor}/{axis}"
 
 
-def residual_path(imu: int, sensor: str, axis: str) -> str:
-    return f"/residuals/{imu + 1}/{sensor}/{axis}"
+def residual_path(imu: int, sensor: str) -> str:
+    """Three series (x, y, z) in one entity: one send per IMU and sensor."""
+    return f"/residuals/{imu + 1}/{sensor}"
 
 
 def residual_statistic_path(imu: int) -> str:
+    """Two series: accel, gyro."""
     return f"/residuals/{imu + 1}/statistic"
+
+
+def residual_noise_path(imu: int) -> str:
+    """Two series: accel, gyro."""
+    return f"/residuals/{imu + 1}/noise"
 
 
 def gps_nis_path(estimator: str) -> str:
@@ -232,8 +247,7 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
         name="faults and links", origin="/", contents=["/faults/**", "/pipeline/links/**"],
         defaults=[rr.StateConfiguration(
             values=[*FAULT_STATES, *LINK_STATES],
-            colors=[(60, 180, 60), (240, 170, 30), (214, 39, 40),
-                    (60, 180, 60), (120, 200, 120), (214, 39, 40)])],
+            colors=[*FAULT_COLORS, (60, 180, 60), (120, 200, 120), (214, 39, 40)])],
         time_ranges=scroll)
     imus = [imu_view(k, s) for k in range(imu_count) for s in IMU_SENSORS]
     return rrb.Blueprint(

@@ -8,12 +8,14 @@ whatever its length, and the live sink buffers a few epochs per call.
 from __future__ import annotations
 
 import os
+import uuid
 from collections.abc import Mapping
 
 import numpy as np
 import rerun as rr
 
 from redimu_gcs.estimate import EstimateRun, gps_on_epochs
+from redimu_gcs.estimation.fdi import HEALTHY, MISSING, HealthStep, state_series
 from redimu_gcs.live_records import LinkStatus
 from redimu_gcs.records import InputError
 from redimu_gcs.sinks import rerun_layout as layout
@@ -40,41 +42,49 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
 
     save: write an .rrd there (--save); checked writable up front (InputError otherwise).
     connect: True for the default viewer URL, or a URL (--connect): stream to a viewer.
+        The viewer may go away and come back: the stream returned is then a
+        `rerun_viewers.ViewerStream` (the other sinks on a RecordingStream of their own,
+        the viewer reconnected on a timer; its `state` and `disconnects` say how it goes).
     serve: host a gRPC server a viewer can connect to at `grpc_url(host, grpc_port)`
         (--serve). It binds `host`, 127.0.0.1 by default: rerun-sdk 0.41's
         GrpcServerSink takes a bind address (rr.serve_grpc always binds 0.0.0.0). Port 0
         is not usable: the server would report port 0 as its URL.
-    serve_web: also serve the web viewer's files on web_port, connected to that server.
-        rerun-sdk 0.41's serve_web_viewer has no bind address: this HTTP server listens
-        on 0.0.0.0 (every interface). For a web viewer on loopback only, run the CLI
-        instead: `rerun --serve-web --bind 127.0.0.1 --port P --web-viewer-port W`
-        binds both its servers to 127.0.0.1; then pass connect=grpc_url(port=P).
+    serve_web: also serve the web viewer's files on `host`:web_port (None: a free port),
+        connected to that server: a `rerun_viewers.WebViewer` (the rerun CLI in a child
+        process, since rerun-sdk 0.41's serve_web_viewer can only listen on 0.0.0.0),
+        kept as the stream's `web_viewer`; its `url` is the page to open (the served
+        gRPC URL is kept as `served_url`; `rerun_viewers.viewer_lines` words both).
     spawn: start a native viewer (listening on grpc_port, or grpc_port + 1 with serve) and
         stream to it. Only with a display: without one the viewer dies and the data is
         lost silently. --headless is spawn=False.
     With none of these the stream is disabled: logging costs nearly nothing.
     blueprint: the default blueprint sent to every sink (also stored in the file).
     """
-    wanted = bool(save or connect or serve or spawn)
+    from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
+
+    wanted = bool(save or serve or spawn)
+    if connect and recording_id is None:
+        recording_id = str(uuid.uuid4())  # the viewer's stream and this one: one recording
     rec = rr.RecordingStream(app_id, recording_id=recording_id, default_enabled=wanted)
-    if not wanted:
-        return rec
     sinks = []
     if save:
         _check_writable(os.fspath(save))
         sinks.append(rr.FileSink(os.fspath(save)))
-    if connect:
-        sinks.append(rr.GrpcSink(grpc_url() if connect is True else connect))
     if spawn:
         viewer_port = grpc_port + 1 if serve else grpc_port  # our own server has grpc_port
         rec.spawn(port=viewer_port, connect=False)
         sinks.append(rr.GrpcSink(grpc_url(LOOPBACK, viewer_port)))
     if serve:
         sinks.append(rr.GrpcServerSink(bind_ip=host, port=grpc_port))
-    rec.set_sinks(*sinks, default_blueprint=blueprint)
-    if serve and serve_web:
-        rr.serve_web_viewer(web_port=web_port, open_browser=False,
-                            connect_to=grpc_url(host, grpc_port))
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=blueprint)
+    if connect:
+        rec = ViewerStream(rec, grpc_url() if connect is True else connect, app_id,
+                           recording_id, blueprint)
+    if serve:
+        rec.served_url = grpc_url(host, grpc_port)
+        if serve_web:
+            rec.web_viewer = WebViewer(rec.served_url, host, web_port or None)
     return rec
 
 
@@ -86,16 +96,19 @@ def _check_writable(path: str) -> None:
         raise InputError(f"{path}: cannot write the recording ({e.strerror or e})") from None
 
 
-def add_viewer_arguments(parser) -> None:
-    """--connect [URL], --serve, --serve-web, --save FILE.rrd, --headless on an argparse parser."""
+def add_viewer_arguments(parser, save: bool = True) -> None:
+    """--connect [URL], --serve, --serve-web, --save FILE.rrd, --headless on an argparse parser
+    (save=False: without --save, for a command whose --save means something else)."""
     parser.add_argument("--connect", nargs="?", const=True, default=None, metavar="URL",
                         help="stream to a running viewer (default URL: "
                              f"{grpc_url()})")
     parser.add_argument("--serve", action="store_true",
                         help=f"host a gRPC server on {LOOPBACK}:{DEFAULT_GRPC_PORT} for viewers")
     parser.add_argument("--serve-web", action="store_true",
-                        help="with --serve: also serve the web viewer (listens on 0.0.0.0)")
-    parser.add_argument("--save", metavar="FILE.rrd", default=None, help="write an .rrd file")
+                        help="also serve the web viewer on 127.0.0.1 (prints the page to open)")
+    if save:
+        parser.add_argument("--save", metavar="FILE.rrd", default=None,
+                            help="write an .rrd file")
     parser.add_argument("--headless", action="store_true", help="never start a viewer")
 
 
@@ -205,12 +218,17 @@ def send_state_changes(rec: rr.RecordingStream, path: str, time_s, states: list[
 
 def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             gps_config: Mapping | None = None, blueprint: bool = True,
-            window_s: float | None = None) -> None:
+            window_s: float | None = None, speed: float | None = None,
+            slice_wall_s: float = 0.2, stop=None) -> None:
     """Log a whole run: estimates, reference, raw IMU, GPS, GPS NIS, IMU presence.
 
     gps_config: the config's `gps` section the run was made with (its delay_s places each
     NIS on its epoch; without it the delay is taken as 0). blueprint: also send the
     default blueprint (plots over the whole run unless window_s is given).
+    speed: None logs everything at once; else the run is logged paced on its own clock
+    (1 = real time), a slice of `slice_wall_s` wall time after another, as a live run
+    would be (a viewer watching sees it unfold); stop: a callable, checked between
+    slices, that ends a paced run early when it returns True.
     """
     if primary not in run.result.names:
         raise ValueError(f"primary estimator '{primary}' is not in this run "
@@ -220,33 +238,107 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
     reference = recording.reference is not None and len(recording.reference) > 0
     layout.log_world(rec)
     layout.log_bodies(rec, names, primary, reference)
-    if blueprint:
-        rec.send_blueprint(layout.default_blueprint(names, recording.imu_count, primary,
-                                                    reference, window_s))
-    for name in names:
-        send_attitude(rec, name, run.time_s, run.result.x[name])
+    if blueprint and rec.is_enabled():  # a disabled stream (a paced replay shown nowhere)
+        rec.send_blueprint(layout.default_blueprint(      # refuses a blueprint
+            names, recording.imu_count, primary, reference,
+            window_s if speed is None else (window_s or layout.LIVE_WINDOW_S)))
+    t_epoch = np.asarray(run.time_s, dtype=float)
+    imu, gps = recording.imu, recording.gps
+    t_imu, t_gps = clock.to_gps(imu.time_s), clock.to_gps(gps.time_s)
     if reference:
         ref = recording.reference
-        x = np.zeros((len(ref), 6))
-        x[:, 3:6] = ref.euler_rad
-        send_attitude(rec, layout.REFERENCE, clock.to_gps(ref.time_s), x)
-    imu = recording.imu
-    send_imu(rec, clock.to_gps(imu.time_s), imu.imu, imu.accel, imu.gyro)
-    gps = recording.gps
-    send_gps(rec, clock.to_gps(gps.time_s), gps.vel_ned, gps.lat_deg, gps.lon_deg, None)
+        t_ref = clock.to_gps(ref.time_s)
+        x_ref = np.zeros((len(ref), 6))
+        x_ref[:, 3:6] = ref.euler_rad
+    nis_series = []
     if run.result.nis:
         meas, _ = gps_on_epochs(run.epochs, gps, dict(gps_config or {}))
-        t_nis = run.time_s[meas.epoch]
-        for name, nis in run.result.nis.items():
-            if len(nis) == len(t_nis) and len(nis):
-                send_scalars(rec, layout.gps_nis_path(name), t_nis, nis)
+        t_nis = t_epoch[meas.epoch]
+        nis_series = [(name, np.asarray(nis)) for name, nis in run.result.nis.items()
+                      if len(nis) == len(t_nis) and len(nis)]
     present = run.epochs.present
-    for k in range(present.shape[1]):
-        send_state_changes(rec, layout.fault_path(k), run.time_s,
-                           np.where(present[:, k], "ok", "missing").tolist())
+    health = run.health
+    if health is not None:
+        states = state_series(health.events, len(t_epoch), present.shape[1])
+    else:  # no fault detection in this run: presence only
+        states = [np.where(present[:, k], HEALTHY, MISSING) for k in range(present.shape[1])]
+    last_state: list[str | None] = [None] * len(states)
+    origin = None
+
+    def span(lo: float, hi: float) -> None:
+        nonlocal origin
+        e = (t_epoch >= lo) & (t_epoch < hi)
+        if e.any():
+            index = _time(t_epoch[e])
+            for name in names:
+                send_attitude(rec, name, index, run.result.x[name][e])
+            for k, st in enumerate(states):
+                last_state[k] = send_state_changes(rec, layout.fault_path(k), t_epoch[e],
+                                                   st[e].tolist(), last_state[k])
+            if health is not None:
+                send_health(rec, index, health.residual[e], health.statistic[e],
+                            health.noise[e])
+        if reference:
+            r = (t_ref >= lo) & (t_ref < hi)
+            if r.any():
+                send_attitude(rec, layout.REFERENCE, t_ref[r], x_ref[r])
+        m = (t_imu >= lo) & (t_imu < hi)
+        if m.any():
+            send_imu(rec, t_imu[m], imu.imu[m], imu.accel[m], imu.gyro[m])
+        g = (t_gps >= lo) & (t_gps < hi)
+        if g.any():
+            origin = send_gps(rec, t_gps[g], gps.vel_ned[g], gps.lat_deg[g], gps.lon_deg[g],
+                              origin)
+        for name, nis in nis_series:
+            n = (t_nis >= lo) & (t_nis < hi)
+            if n.any():
+                send_scalars(rec, layout.gps_nis_path(name), t_nis[n], nis[n])
+
+    if speed is None or len(t_epoch) == 0:
+        span(-np.inf, np.inf)
+        return
+    import time
+
+    t0, wall0 = float(t_epoch[0]), time.monotonic()
+    span(-np.inf, t0)  # what comes before the first epoch
+    step = slice_wall_s * speed
+    lo = t0
+    while lo <= t_epoch[-1] and not (stop is not None and stop()):
+        hi = lo + step
+        delay = wall0 + (hi - t0) / speed - time.monotonic()
+        while delay > 0 and not (stop is not None and stop()):
+            time.sleep(min(delay, 0.1))
+            delay = wall0 + (hi - t0) / speed - time.monotonic()
+        span(lo, hi if hi <= t_epoch[-1] else np.inf)
+        lo = hi
+
+
+def send_series(rec: rr.RecordingStream, path: str, time_s, values) -> None:
+    """Several series in one entity: values (n, m), m scalars per row."""
+    values = np.asarray(values, dtype=np.float64)
+    n, m = values.shape
+    column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values.ravel())
+                                ).partition([m] * n)
+    rec.send_columns(path, indexes=[_index(time_s)], columns=[column])
+
+
+def send_health(rec: rr.RecordingStream, index, residual, statistic, noise) -> None:
+    """FDI series of epochs at `index`: residual (E, N, 6) m/s^2 and rad/s (shown in deg/s),
+    statistic and noise (E, N, 2) for the accel and gyro triads; four sends per IMU."""
+    residual = np.asarray(residual, dtype=float)
+    for k in range(residual.shape[1]):
+        send_series(rec, layout.residual_path(k, "accel"), index, residual[:, k, :3])
+        send_series(rec, layout.residual_path(k, "gyro"), index,
+                    np.rad2deg(residual[:, k, 3:]))
+        send_series(rec, layout.residual_statistic_path(k), index, np.asarray(statistic)[:, k])
+        send_series(rec, layout.residual_noise_path(k), index, np.asarray(noise)[:, k])
 
 
 # --- live --------------------------------------------------------------------------------
+
+HEALTH_BATCH_FACTOR = 3
+"""The live view sends the fault-detection series every this many estimate batches."""
+
 
 class RerunLiveSink:
     """Live estimates into Rerun, buffered: `batch_epochs` epochs go out in one send_columns
@@ -276,6 +368,7 @@ class RerunLiveSink:
         self._early_scalars: dict[str, float] = {}
         self._early_changes: dict[str, str] = {}
         self._track_origin: tuple[float, float] | None = None
+        self._health: dict[str, list] = {}
         self._now: float | None = None
         self.epochs_logged = 0
 
@@ -302,7 +395,7 @@ class RerunLiveSink:
                 self._change(path, state, t)
         self._now = t
         if len(self._epoch_t) >= self.batch_epochs:
-            self.flush()
+            self.flush(final=False)
 
     def _start(self, names: list[str]) -> None:
         if self.primary not in names:
@@ -334,8 +427,20 @@ class RerunLiveSink:
                                       self._track_origin)
 
     def log_fault(self, imu: int, state: str, time_s: float | None = None) -> None:
-        """IMU `imu` (index from 0) health: "ok", "missing", "fault"; kept only on change."""
+        """IMU `imu` (index from 0) health (estimation/fdi.py STATES); kept only on change."""
         self._change(layout.fault_path(imu), state, time_s)
+
+    def log_health(self, time_s: float, step: HealthStep) -> None:
+        """One epoch's fault detection: every IMU's state (on change), residuals (m/s^2,
+        deg/s), excess statistic and noise score."""
+        t = float(time_s)
+        buf = self._health.setdefault("t", [])
+        buf.append(t)
+        self._health.setdefault("residual", []).append(step.residual)
+        self._health.setdefault("statistic", []).append(step.statistic)
+        self._health.setdefault("noise", []).append(step.noise)
+        for k, state in enumerate(step.states):
+            self._change(layout.fault_path(k), state, t)
 
     def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:
         """A link's state (kept only on change) and its message rate (Hz)."""
@@ -345,10 +450,16 @@ class RerunLiveSink:
 
     def log_pipeline(self, latency_ms: float, queue_depth: int, dropped: int,
                      time_s: float | None = None) -> None:
-        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far."""
+        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far;
+        streaming to a viewer that may come and go (a ViewerStream), its state ("up",
+        "lost", "back") and how often it was lost, under the viewer's link."""
         self._scalar(layout.PIPELINE_LATENCY, latency_ms, time_s)
         self._scalar(layout.PIPELINE_QUEUE_DEPTH, queue_depth, time_s)
         self._scalar(layout.PIPELINE_DROPPED, dropped, time_s)
+        if hasattr(self.rec, "disconnects"):  # a ViewerStream: the viewer's link too
+            path = layout.link_path(f"viewer {self.rec.url}")
+            self._change(path, self.rec.state, time_s)
+            self._scalar(f"{path}/disconnects", self.rec.disconnects, time_s)
 
     def _scalar(self, path: str, value: float, time_s: float | None) -> None:
         t = self._now if time_s is None else float(time_s)
@@ -372,8 +483,9 @@ class RerunLiveSink:
         ss.append(state)
 
     # output --------------------------------------------------------------------------------
-    def flush(self) -> None:
-        """Send everything buffered."""
+    def flush(self, final: bool = True) -> None:
+        """Send everything buffered (final=False: the fault-detection series wait for
+        HEALTH_BATCH_FACTOR batches, they are many entities)."""
         rec = self.rec
         if self._epoch_t:
             index = _time(self._epoch_t)
@@ -392,6 +504,12 @@ class RerunLiveSink:
             if ts:
                 rec.send_columns(path, indexes=[_time(ts)],
                                  columns=rr.StateChange.columns(state=ss))
+        if len(self._health.get("t", ())) >= (self.batch_epochs * HEALTH_BATCH_FACTOR
+                                              if not final else 1):
+            h = self._health
+            send_health(rec, _time(h["t"]), np.stack(h["residual"]), np.stack(h["statistic"]),
+                        np.stack(h["noise"]))
+            self._health = {}
         self._nis, self._scalars, self._changes = {}, {}, {}
 
     def close(self) -> None:

@@ -49,20 +49,36 @@ class SampleCounts:
     invalid: np.ndarray
 
 
+NEXT_SAMPLE_FRACTION = 0.75
+"""An IMU's next sample is taken to come at least this fraction of its shortest gap so far
+after its newest one (complete_early with expect_next)."""
+MIN_GAPS = 4
+"""Gaps an IMU must have shown before its next sample is predicted."""
+
+
 class EpochBuilder:
     """Averages aligned IMU samples onto epochs at rate_hz (see the module docstring).
 
     tolerance_s: tol in s (default 0.4 T, the batch rule with no sample periods known; give
     `epochs.tolerance_for_periods` of the IMUs' periods for the batch default);
     reorder_window_s: how long (s of sample time) an epoch waits for stragglers.
-    complete_early: also finish an epoch as soon as every IMU seen so far has delivered a
-    sample past it (each IMU's own stream arrives in order), so a live estimate need not
-    wait out the window; the window still bounds the wait for a silent IMU.
+    complete_early: also finish an epoch as soon as no IMU seen so far can still deliver a
+    sample for it (each IMU's own stream arrives in order), so a live estimate need not
+    wait out the window; the window still bounds the wait for a silent IMU. An IMU is
+    past epoch k once it has delivered a sample after t_k + tol, or, with expect_next
+    (the default), once its next sample is due after t_k + tol: its newest time plus
+    NEXT_SAMPLE_FRACTION of the shortest gap between its consecutive samples so far
+    (after MIN_GAPS gaps). So an epoch need not wait a sample period for the sample after
+    it; a sample that comes sooner than that (a stream whose spacing shrinks by more than
+    a quarter) finds its epoch gone and is counted late. Epochs stamped after
+    `hold_after_s` (set by the caller, e.g. while a GPS fix for them may still come; then
+    call `poll`) are not finished on that prediction, only once every IMU is past them.
     Memory holds only the epochs inside the window.
     """
 
     def __init__(self, imu_count: int, rate_hz: float, tolerance_s: float | None = None,
-                 reorder_window_s: float = 0.1, complete_early: bool = False):
+                 reorder_window_s: float = 0.1, complete_early: bool = False,
+                 expect_next: bool = True):
         if imu_count < 1 or not rate_hz > 0 or not reorder_window_s >= 0:
             raise ValueError("EpochBuilder: need imu_count >= 1, rate_hz > 0, "
                              "reorder_window_s >= 0")
@@ -74,7 +90,12 @@ class EpochBuilder:
             raise ValueError(f"tolerance_s must be in [0, {self.dt}) s")
         self.reorder_window_s = float(reorder_window_s)
         self.complete_early = complete_early
+        self.expect_next = expect_next
         self._latest = [-math.inf] * self.imu_count
+        self._gap = [math.inf] * self.imu_count  # shortest gap between consecutive samples
+        self._gaps = [0] * self.imu_count
+        self._due = [-math.inf] * self.imu_count  # no further sample before this time
+        self.hold_after_s = math.inf
         self.origin_s: float | None = None
         self._pending: list[tuple[int, float, tuple[float, ...]]] = []
         self._earliest = math.inf
@@ -120,8 +141,14 @@ class EpochBuilder:
         if len(values) != 6:
             raise ValueError("an IMU sample needs 3 accel and 3 gyro values")
         self._newest = max(self._newest, t)
-        if t > self._latest[imu]:
+        latest = self._latest[imu]
+        if t > latest:
             self._latest[imu] = t
+            if latest > -math.inf:
+                self._gap[imu] = min(self._gap[imu], t - latest)
+                self._gaps[imu] += 1
+            self._due[imu] = (t + NEXT_SAMPLE_FRACTION * self._gap[imu]
+                              if self._gaps[imu] >= MIN_GAPS else t)
         if self.origin_s is None:
             self._pending.append((imu, t, values))
             self._earliest = min(self._earliest, t)
@@ -131,11 +158,25 @@ class EpochBuilder:
             self._start()
         else:
             self._place(imu, t, values)
+        return self.poll()
+
+    def poll(self) -> list[Epoch]:
+        """The epochs finished now (after `hold_after_s` was moved), in order."""
+        if self.origin_s is None:
+            return []
         limit = self.watermark_s
+        due = limit
         if self.complete_early:
-            seen = [t for t in self._latest if t > -math.inf]
-            limit = max(limit, min(seen))
-        return self._emit(lambda k: self._epoch_time(k) + self.tolerance_s < limit)
+            limit = max(limit, min(t for t in self._latest if t > -math.inf))
+            due = max(limit, min(t for t in self._due if t > -math.inf)) if (
+                self.expect_next) else limit
+        tol, hold = self.tolerance_s, self.hold_after_s
+
+        def finished(k: int) -> bool:
+            t = self._epoch_time(k)
+            return t + tol < limit or (t + tol < due and t <= hold)
+
+        return self._emit(finished)
 
     def add_batch(self, imu, time_s, accel, gyro) -> list[Epoch]:
         """Add samples in their array order: imu (n,), time_s (n,), accel (n, 3), gyro (n, 3)."""

@@ -1,0 +1,327 @@
+"""`redimu-gcs calibrate PATH` and `--auto-noise`: IMU noise from static data (paper III.B).
+
+calibrate: a static recording's Allan deviation for every axis of every IMU, the noise terms
+read from it, the datasheet comparison (Table 1 through eq. 7, as Table 3), a YAML noise
+block that `--config` accepts, and the curves in the Rerun viewer.
+--auto-noise: the same sigmas from a flight log's stationary stretch before takeoff, put in
+place of the configuration's for `replay` and `report`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from redimu_gcs.cli import parse_window
+from redimu_gcs.configuration import SIGMA_RATE_HZ, Config, load_config
+from redimu_gcs.estimation.allan import (
+    random_walk_per_sqrt_h,
+    wideband_sigma_from_random_walk,
+)
+from redimu_gcs.estimation.imu_noise import AXES, ImuNoise, imu_noise, imus_with_samples
+from redimu_gcs.estimation.paper import G0
+from redimu_gcs.estimation.stationary import (
+    StationaryTest,
+    StationaryWindows,
+    Stretch,
+    preflight_stretch,
+    stationary_windows,
+)
+from redimu_gcs.records import InputError, Recording
+
+MIN_TAUS = 4
+"""The noise fit needs this many octave averaging times: at least 17 samples."""
+MIN_SAMPLES = 2 * 2 ** (MIN_TAUS - 1) + 1
+MIN_STATIONARY_SHARE = 0.95
+"""calibrate refuses a recording whose windows are stationary less often than this."""
+MIN_STRETCH_S = 5.0
+"""--auto-noise needs a stationary stretch at least this long before takeoff."""
+SAMPLE_TIME_S = 1.0 / SIGMA_RATE_HZ
+
+
+def stationary_test(config: Config) -> StationaryTest:
+    init = config.initialization
+    return StationaryTest(gyro_dps=float(init.get("rest_gyro_dps", 3.0)),
+                          accel_tolerance_mps2=float(init.get("rest_accel_tolerance_mps2", 0.5)))
+
+
+def _read(path: str) -> Recording:
+    from redimu_gcs.drivers.recording_reader import read_recording
+
+    return read_recording(path)
+
+
+# --- calibrate -----------------------------------------------------------------------------
+
+def cmd_calibrate(args) -> int:
+    started = time.perf_counter()
+    config = load_config(args.config)
+    window = parse_window(args.window)
+    out = args.out or f"{Path(args.path).stem}-noise.yaml"
+    _check_writable(out)
+    rec = _read(args.path)
+    t = rec.imu.time_s
+    span = window or (float(t[0]), float(t[-1]) + 1e-6)
+    windows = stationary_windows(rec.imu, rec.imu_count, stationary_test(config), span)
+    _require_static(args.path, windows)
+    noises = calibrate_imus(rec, span, args.path)
+    print(f"{args.path}: {len(rec.imu)} IMU samples, {len(noises)} IMUs, static from "
+          f"{span[0]:.2f} s to {min(span[1], float(t[-1])):.2f} s")
+    print(format_noise_table(noises, config))
+    Path(out).write_text(noise_yaml(config, noises, rec.path, span, out))
+    print(f"wrote the noise block to {out} (use it with --config {out})")
+    _log_to_viewer(args, noises, config)
+    print(f"calibrate took {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+def _require_static(path: str, windows: StationaryWindows) -> None:
+    share = float(np.mean(windows.stationary))
+    if share >= MIN_STATIONARY_SHARE:
+        return
+    moving = windows.runs(False)
+    first = f"first from {moving[0][0]:.1f} s to {moving[0][1]:.1f} s" if moving else ""
+    raise InputError(f"{path}: not a static recording: moving in {100 * (1 - share):.0f}% of "
+                     f"the {windows.window_s:g} s windows, {first} (give --window START:END "
+                     "on a static part, or use replay/report --auto-noise on a flight log)")
+
+
+def calibrate_imus(rec: Recording, span, path: str) -> list[ImuNoise]:
+    """Every IMU with samples, over span [start_s, end_s); InputError when there is none or
+    one has too few samples for the fit."""
+    ks = imus_with_samples(rec.imu, rec.imu_count)
+    if not ks:
+        raise InputError(f"{path}: no IMU samples")
+    noises = []
+    for k in ks:
+        rows = (rec.imu.imu == k) & (rec.imu.time_s >= span[0]) & (rec.imu.time_s < span[1])
+        n = int(rows.sum())
+        if n < MIN_SAMPLES:
+            raise InputError(f"{path}: too short for an Allan deviation: IMU {k + 1} has {n} "
+                             f"samples in {span[0]:g} s to {span[1]:g} s; the fit needs "
+                             f"{MIN_TAUS} averaging times (at least {MIN_SAMPLES} samples)")
+        noises.append(imu_noise(rec.imu, k, span, SAMPLE_TIME_S))
+    return noises
+
+
+def _check_writable(path: str) -> None:
+    """Before the work: the output's folder exists and the file can be written (without
+    creating it, so a failed run leaves nothing behind)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: folder {folder} does not exist")
+    target = Path(path) if Path(path).exists() else folder
+    if Path(path).is_dir() or not os.access(target, os.W_OK):
+        raise InputError(f"{path}: cannot write the noise YAML here")
+
+
+# --- the table -----------------------------------------------------------------------------
+
+def datasheet_sigma(config: Config, model: str):
+    """(accel m/s^2, gyro rad/s) wide-band sigma at T_s = 0.02 s from the model's datasheet
+    random walks in `imu_models` (eq. 7), or None when the model is not listed."""
+    entry = config.raw.get("imu_models", {}).get(model)
+    if entry is None:
+        return None
+    vrw = entry.get("accel_random_walk_mps_per_sqrt_h")
+    arw = entry.get("gyro_random_walk_deg_per_sqrt_h")
+    for key, value in (("accel_random_walk_mps_per_sqrt_h", vrw),
+                       ("gyro_random_walk_deg_per_sqrt_h", arw)):
+        if value is not None and not value > 0:
+            raise InputError(f"{config.path}: imu_models.{model}.{key}: must be positive")
+    accel = None if vrw is None else float(wideband_sigma_from_random_walk(vrw, SAMPLE_TIME_S))
+    gyro = (None if arw is None else
+            float(np.deg2rad(wideband_sigma_from_random_walk(arw, SAMPLE_TIME_S))))
+    return accel, gyro
+
+
+def _bias_text(noise: ImuNoise, a: int) -> str:
+    b, tau = noise.terms.bias_instability[a], noise.terms.bias_tau_s[a]
+    value = b / G0 * 1e3 if a < 3 else np.rad2deg(b) * 3600.0
+    mark = "<" if noise.terms.bias_at_edge[a] else " "
+    return f"{mark}{value:9.4g} {'mg   ' if a < 3 else 'deg/h'} at {tau:7.1f} s"
+
+
+def _walk_text(noise: ImuNoise, a: int) -> str:
+    k = noise.terms.rate_random_walk[a]
+    if not np.isfinite(k):
+        return "    not seen"
+    value = k * 60.0 if a < 3 else np.rad2deg(k) * 3600.0 * 60.0
+    return f"{value:12.4g}"
+
+
+def format_noise_table(noises: list[ImuNoise], config: Config) -> str:
+    """Per IMU and axis: the paper's wide-band sigma (config units), the random walk N,
+    bias instability, rate random walk, and the datasheet's sigma (eq. 7, Table 3)."""
+    lines = ["Allan deviation noise terms (sigma_wb: the -1/2 line at T_s = 0.02 s, per sample "
+             "at 50 Hz as Table 2;",
+             "  N: velocity/angle random walk; B: bias instability ('<': the curve still falls "
+             "at its longest tau);",
+             "  K: rate random walk, accel m/s^2/sqrt(h), gyro deg/h/sqrt(h); datasheet: Table 1 "
+             "random walk through eq. 7)"]
+    for noise in noises:
+        imu = config.imu(noise.imu)
+        tau = noise.curve.tau_s
+        gaps = f"{noise.gaps} gaps" if noise.gaps else "no gaps"
+        lines += ["", f"IMU {noise.imu + 1} ({imu.model}): {noise.sample_count} samples at "
+                  f"{noise.rate_hz:g} Hz over {noise.duration_s:.1f} s, {gaps}; taus "
+                  f"{tau[0]:g} s to {tau[-1]:g} s; sigma_wb good to about "
+                  f"{100 * noise.sigma_relative_error:.2g}%",
+                  f"  {'axis':<5}{'sigma_wb':>14}  {'N':>20}  {'B':>25}  {'K':>12}  "
+                  "datasheet sigma_wb"]
+        sheet = datasheet_sigma(config, imu.model)
+        rw = random_walk_per_sqrt_h(noise.terms.white)
+        for a, axis in enumerate(AXES):
+            s = noise.sigma[a]
+            if a < 3:
+                wb, n = f"{s / G0:10.6f} g   ", f"{rw[a]:10.4f} m/s/sqrt(h)"
+                ds = sheet[0] / G0 if sheet and sheet[0] is not None else None
+            else:
+                wb, n = f"{np.rad2deg(s):10.4f} deg/s", f"{np.rad2deg(rw[a]):10.4f} deg/sqrt(h)"
+                ds = np.rad2deg(sheet[1]) if sheet and sheet[1] is not None else None
+            ds_text = (f"{ds:.4g} (measured {s / (ds * G0 if a < 3 else np.deg2rad(ds)):.2f}x)"
+                       if ds is not None else "(model not in imu_models)")
+            lines.append(f"  {axis:<5}{wb:>14}  {n:>20}  {_bias_text(noise, a):>25}  "
+                         f"{_walk_text(noise, a):>12}  {ds_text}")
+    return "\n".join(lines)
+
+
+# --- the YAML noise block ------------------------------------------------------------------
+
+def _extends_target(config: Config, out: str) -> str:
+    if config.path == "config/default.yaml":  # the embedded default's name
+        return "default"
+    base = os.path.abspath(config.path)
+    try:
+        return os.path.relpath(base, os.path.dirname(os.path.abspath(out)))
+    except ValueError:  # another drive
+        return base
+
+
+def _sig(x: float) -> float:
+    return float(f"{x:.6g}")
+
+
+def calibrated_imus(config: Config, sigmas: dict[int, np.ndarray]) -> list[dict]:
+    """The configuration's `imus` entries with the calibrated sigmas (k: (6,) SI) in place;
+    an IMU the configuration lacks gets the entry it falls back to, renamed."""
+    entries = {}
+    for k in sorted(sigmas):
+        base = config.imu(k)
+        entries[k] = {
+            "id": k, "name": base.name if base.id == k else f"IMU {k + 1}",
+            "model": base.model, "mounting_rpy_deg": [float(v) for v in base.mounting_rpy_deg],
+            "sigma": {"accel_g": [_sig(v / G0) for v in sigmas[k][:3]],
+                      "gyro_dps": [_sig(np.rad2deg(v)) for v in sigmas[k][3:]]},
+            "range": {"accel_g": _sig(base.accel_range_mps2 / G0),
+                      "gyro_dps": _sig(np.rad2deg(base.gyro_range_rps))},
+        }
+    for i, item in enumerate(config.raw["imus"]):
+        k = item.get("id", i)
+        if k not in entries:
+            entries[k] = item
+    return [entries[k] for k in sorted(entries)]
+
+
+def noise_yaml(config: Config, noises: list[ImuNoise], source: str, span, out: str) -> str:
+    """A configuration that `extends` the one calibrated with and replaces its `imus`."""
+    head = [f"# IMU noise from a static recording: redimu-gcs calibrate {source}",
+            f"# span {span[0]:.2f} s to {span[1]:.2f} s; sigma = the Allan -1/2 line at "
+            "T_s = 0.02 s (per sample at 50 Hz)."]
+    for n in noises:
+        head.append(f"# IMU {n.imu + 1}: {n.sample_count} samples at {n.rate_hz:g} Hz, "
+                    f"sigma good to about {100 * n.sigma_relative_error:.2g}%")
+    body = {"extends": _extends_target(config, out),
+            "imus": calibrated_imus(config, {n.imu: n.sigma for n in noises})}
+    return "\n".join(head) + "\n" + yaml.safe_dump(body, sort_keys=False,
+                                                   default_flow_style=None)
+
+
+def _log_to_viewer(args, noises: list[ImuNoise], config: Config) -> None:
+    wanted = (args.save or args.connect or args.serve or args.serve_web
+              or (not args.headless and (os.environ.get("DISPLAY")
+                                         or os.environ.get("WAYLAND_DISPLAY"))))
+    if not wanted:
+        return
+    from redimu_gcs.sinks.allan_rerun import allan_blueprint, log_allan
+    from redimu_gcs.sinks.rerun_sink import open_from_arguments
+
+    stream = open_from_arguments(args, "redimu-gcs-calibrate",
+                                 blueprint=allan_blueprint([n.imu for n in noises]))
+    try:
+        log_allan(stream, noises, [config.imu(n.imu).model for n in noises])
+    finally:
+        stream.flush()
+        stream.disconnect()
+    if args.save:
+        print(f"saved the Allan curves to {args.save} (open it with: rerun {args.save})")
+
+
+# --- --auto-noise ----------------------------------------------------------------------------
+
+def auto_noise_config(rec: Recording, config: Config) -> Config:
+    """The configuration with each IMU's sigmas from the stationary stretch before takeoff;
+    prints the stretch, what it limits, and how in-flight noise compares. InputError when
+    there is no stretch of MIN_STRETCH_S."""
+    windows = stationary_windows(rec.imu, rec.imu_count, stationary_test(config))
+    stretch = preflight_stretch(windows)
+    if stretch is None or stretch.duration_s < MIN_STRETCH_S:
+        found = "none" if stretch is None else f"only {stretch.duration_s:.1f} s"
+        raise InputError(f"{rec.path}: --auto-noise: no stationary stretch of "
+                         f"{MIN_STRETCH_S:g} s before takeoff ({found})")
+    span = (stretch.start_s, stretch.end_s)
+    noises = calibrate_imus(rec, span, rec.path)
+    print(auto_noise_summary(rec, stretch, noises, config))
+    sigmas = {n.imu: n.sigma for n in noises}
+    imus = [replace(config.imu(k), id=k, sigma=sigmas[k]) for k in sorted(sigmas)]
+    others = [imu for imu in config.imus if imu.id not in sigmas]
+    return replace(config, imus=sorted(imus + others, key=lambda imu: imu.id))
+
+
+def flight_noise(rec: Recording, k: int, start_s: float) -> np.ndarray:
+    """(6,) robust first-difference noise of IMU k after start_s: 1.4826 MAD(diff) / sqrt(2)
+    (m/s^2, rad/s); the same estimate as the Allan deviation at one sample, robust to the
+    spikes of a crash."""
+    rows = (rec.imu.imu == k) & (rec.imu.time_s >= start_s)
+    y = np.hstack([rec.imu.accel[rows], rec.imu.gyro[rows]])
+    if len(y) < 3:
+        return np.full(6, np.nan)
+    d = np.diff(y, axis=0)
+    return 1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0) / np.sqrt(2.0)
+
+
+def auto_noise_summary(rec: Recording, stretch: Stretch, noises: list[ImuNoise],
+                       config: Config) -> str:
+    n = min(x.sample_count for x in noises)
+    longest = min(x.curve.tau_s[-1] for x in noises)
+    err_long = max(x.curve.relative_error[-1] for x in noises)
+    takeoff = (f"takeoff at {stretch.takeoff_s:.1f} s" if np.isfinite(stretch.takeoff_s)
+               else "no takeoff seen")
+    lines = [f"  auto-noise: stationary stretch {stretch.start_s:.1f} s to {stretch.end_s:.1f} s "
+             f"({stretch.duration_s:.1f} s, {takeoff}), {n} samples per IMU",
+             f"    limits: each sigma is good to about +-{100 / np.sqrt(2 * n):.1f}% "
+             f"(1/sqrt(2N)); the Allan curve reaches only {longest:.1f} s (+-{100 * err_long:.0f}% "
+             "there), so bias instability and rate random walk are not resolved"]
+    ratios = []
+    for x in noises:
+        s = x.sigma
+        lines.append(f"    IMU {x.imu + 1}: accel {', '.join(f'{v / G0:.5f}' for v in s[:3])} g, "
+                     f"gyro {', '.join(f'{np.rad2deg(v):.4f}' for v in s[3:])} deg/s "
+                     f"(config: {config.imu(x.imu).sigma[0] / G0:.5f} g, "
+                     f"{np.rad2deg(config.imu(x.imu).sigma[3]):.4f} deg/s on x)")
+        if np.isfinite(stretch.takeoff_s):
+            ratios.append(np.nanmedian(flight_noise(rec, x.imu, stretch.takeoff_s) / s))
+    if ratios and np.isfinite(ratios).any():
+        lo, hi = np.nanmin(ratios), np.nanmax(ratios)
+        seen = f"after takeoff the IMUs' sample-to-sample noise is {lo:.2g}-{hi:.2g}x these"
+        if hi < 2.0:
+            lines.append(f"    {seen} static sigmas: the flight adds little noise")
+        else:
+            lines.append(f"    {seen} static sigmas (vibration): a static stretch gives the "
+                         "sensors' noise floor, not the noise the filter sees in flight")
+    return "\n".join(lines)

@@ -1,0 +1,48 @@
+"""Each IMU's input against a robust consensus of the others (leave-one-out).
+
+For IMU k the consensus is made of the other admitted IMUs present at the epoch:
+- three or more others: their per-axis median (one faulty IMU among them cannot drag it);
+- one or two others: their inverse-variance weighted mean (the noise model's weights).
+
+The residual r_k = u_k - c_k has variance v_k = var_k + var(c_k), with var(c_k) = 1 / sum(1 /
+var_j) for the weighted mean and pi/2 times that for the median (the median's efficiency
+for Gaussian noise). Pure: arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MEDIAN_VARIANCE_FACTOR = np.pi / 2
+"""Variance of a median of n Gaussian values against that of their mean (large-n limit)."""
+
+
+def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: np.ndarray):
+    """Residuals of every present IMU against the consensus of the usable others.
+
+    u (N, 6) epoch inputs (m/s^2, rad/s; body FRD), var (N, 6) their variances,
+    usable (N,) bool: IMUs allowed into a consensus (admitted and present), present (N,)
+    bool: IMUs to compute a residual for. Returns (residual (N, 6), variance (N, 6),
+    consensus (N, 6)), NaN where an IMU is absent or has no usable other.
+    """
+    n = u.shape[0]
+    others = usable[None, :] & ~np.eye(n, dtype=bool)  # (k, j): j may judge k
+    m = others.sum(axis=1)  # (N,)
+    info = np.where(others[:, :, None], 1.0 / var[None], 0.0)  # (N, N, 6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean_var = 1.0 / info.sum(axis=1)
+        mean = (info * np.where(usable[:, None], u, 0.0)[None]).sum(axis=1) * mean_var
+    cons, c_var = mean, mean_var
+    robust = m >= 3
+    if robust.any():
+        # median per axis over the others: NaNs sort last, so the middle of the first m
+        ordered = np.sort(np.where(others[:, :, None], u[None], np.nan), axis=1)
+        rows = np.arange(n)
+        med = 0.5 * (ordered[rows, (m - 1) // 2] + ordered[rows, m // 2])  # (N, 6)
+        cons = np.where(robust[:, None], med, mean)
+        c_var = np.where(robust[:, None], MEDIAN_VARIANCE_FACTOR * mean_var, mean_var)
+    ok = (present & (m > 0))[:, None]
+    cons = np.where(ok, cons, np.nan)
+    res = np.where(ok, u - cons, np.nan)
+    res_var = np.where(ok, var + c_var, np.nan)
+    return res, res_var, cons

@@ -1,0 +1,73 @@
+"""Each IMU's noise from a static span of its samples: Allan deviation and noise terms.
+
+Pure: ImuSamples in (times s, accel m/s^2, gyro rad/s, in the IMU's own axes), results out.
+Axes are ordered a_x, a_y, a_z, p, q, r, as the filter's input u.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.estimation.allan import AllanCurve, NoiseTerms, fit_noise_terms, overlapping_adev
+from redimu_gcs.estimation.paper import SAMPLE_TIME_S
+from redimu_gcs.estimation.stationary import imu_rate_hz
+from redimu_gcs.records import ImuSamples
+
+AXES = ("a_x", "a_y", "a_z", "p", "q", "r")
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """IMU `imu` (from 0): its curve over the 6 axes, the noise terms read from it, and the
+    samples it came from (sample_count at rate_hz, spanning duration_s; gaps: intervals
+    longer than 1.5 sample periods, joined as if contiguous)."""
+
+    imu: int
+    curve: AllanCurve
+    terms: NoiseTerms
+    sample_count: int
+    rate_hz: float
+    duration_s: float
+    gaps: int
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """(6,) wide-band sigma per sample at the terms' sample time, m/s^2 and rad/s."""
+        return self.terms.wideband_sigma
+
+    @property
+    def sigma_relative_error(self) -> float:
+        """Approximate 1-sigma relative error of a white-noise sigma from N samples:
+        1 / sqrt(2 N)."""
+        return float(1.0 / np.sqrt(2.0 * self.sample_count))
+
+
+def imu_noise(imu: ImuSamples, k: int, span: tuple[float, float] | None = None,
+              sample_time_s: float = SAMPLE_TIME_S) -> ImuNoise:
+    """Noise of IMU k over span [start_s, end_s) (default: all its samples).
+
+    sample_time_s: where the -1/2 line is read, s (the configuration's sigmas are per
+    sample at 50 Hz, 0.02 s, whatever the IMU's own rate). Raises ValueError with fewer
+    than 3 samples.
+    """
+    rows = imu.imu == k
+    if span is not None:
+        rows &= (imu.time_s >= span[0]) & (imu.time_s < span[1])
+    t = imu.time_s[rows]
+    samples = np.hstack([imu.accel[rows], imu.gyro[rows]])
+    if len(t) < 3:
+        raise ValueError(f"IMU {k + 1} has {len(t)} samples there, too few for an Allan "
+                         "deviation (need 3)")
+    rate = imu_rate_hz(t)
+    curve = overlapping_adev(samples, rate)
+    gaps = int(np.sum(np.diff(t) > 1.5 / rate))
+    return ImuNoise(k, curve, fit_noise_terms(curve, sample_time_s), len(t), rate,
+                    float(t[-1] - t[0]), gaps)
+
+
+def imus_with_samples(imu: ImuSamples, imu_count: int) -> list[int]:
+    """IMU indices (from 0) that have samples."""
+    counts = np.bincount(imu.imu.astype(np.int64), minlength=imu_count)
+    return [k for k in range(imu_count) if counts[k] > 0]
