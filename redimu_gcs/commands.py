@@ -11,6 +11,7 @@ from redimu_gcs.cli import parse_estimator_list, parse_window
 from redimu_gcs.configuration import load_config
 from redimu_gcs.estimate import EstimateRun, estimate
 from redimu_gcs.records import InputError, Recording
+from redimu_gcs.records import check_writable as _check_writable
 from redimu_gcs.report import format_tables, paper_tables, scores
 from redimu_gcs.sinks.export import write_export
 
@@ -159,17 +160,6 @@ def _save_run(run, config, path: str | None, viewer_args=None,
         raise KeyboardInterrupt
     if path:
         print(f"  saved the run to {path} (open it with: rerun {path})")
-
-
-def _check_writable(path: str) -> None:
-    folder = Path(path).parent
-    if not folder.is_dir():
-        raise InputError(f"{path}: folder {folder} does not exist")
-    try:
-        with open(path, "a"):
-            pass
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc.strerror}") from None
 
 
 def cmd_report(args) -> int:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from redimu_gcs.records import InputError
+from redimu_gcs.records import InputError, check_writable
 
 STOP_TIMEOUT_S = 5.0
 """Everything stops within this (s) of the stop request; the recorder is drained anyway."""
@@ -167,17 +167,6 @@ def _finish(run, args, why: str, rrd_path: Path) -> int:
     if getattr(args, "events", None):
         print(f"  fault-detection events in {args.events}")
     return 0
-
-
-def check_writable(path: str) -> None:
-    folder = Path(path).parent
-    if not folder.is_dir():
-        raise InputError(f"{path}: folder {folder} does not exist")
-    try:
-        with open(path, "a"):
-            pass
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write: {exc.strerror}") from None
 
 
 def replay_rrd(args, config, speed: float | None) -> int:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -131,3 +132,15 @@ def empty_gps(domain: str = "source") -> GpsVelocities:
     z3 = np.zeros((0, 3))
     return GpsVelocities(z, z3, z.copy(), z3.copy(), z.copy(), z.copy(), z.copy(),
                          np.zeros(0, dtype=np.int32), domain)
+
+
+def check_writable(path: str) -> None:
+    """An InputError naming `path` unless it can be written (its folder exists)."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise InputError(f"{path}: folder {folder} does not exist")
+    try:
+        with open(path, "a"):
+            pass
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write: {exc.strerror}") from None
