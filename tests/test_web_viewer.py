@@ -3,8 +3,9 @@
 A simulated flight goes over real loopback links through the live pipeline into the tool's
 stream, which serves gRPC and the web viewer on 127.0.0.1 (free ports). Debian's chromium,
 driven by playwright and drawing with its software rasterizer, opens the page the tool
-gives; the test waits until the viewer draws every estimator's attitude series in the
-estimator's own colour (the estimators are the vehicle's entities /attitude/<name> and
+gives before the flight starts; the test waits until the viewer draws every estimator's
+attitude series in the estimator's own colour, while the flight streams (LIVE_S) and, if the
+starved viewer fell behind, after it (up to WAIT_S) (the estimators are the vehicle's entities /attitude/<name> and
 /world/vehicle/<name>), checks the screenshot is neither blank nor the loading page, and
 keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
 """
@@ -34,7 +35,8 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
 VIEWPORT = {"width": 800, "height": 900}  # tall: every legend entry fits
-WAIT_S = 75.0
+LIVE_S = 60.0  # the flight streams this long while the test polls
+WAIT_S = 150.0
 SHOT_TIMEOUT_MS = 15_000
 CONFIG = load_config()
 
@@ -113,42 +115,52 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
     view = ThreadedSink(RerunViewSink(RerunLiveSink(stream, CONFIG.primary, 4)), decimate=True)
     pipe = Pipeline(estimator, sinks=[view])
     colours = {n: layout.estimator_color(names, n) for n in names}
-    shot = tmp_path / "web-viewer.png"
+    shot, loading = tmp_path / "web-viewer.png", tmp_path / "loading.png"
     found, seen = None, []
+
+    def poll(page, t0, until_s, phase):
+        """Screenshots every 3 s until every estimator is drawn or `until_s` (from t0)."""
+        while (left := until_s - (time.monotonic() - t0)) > 3.0:
+            page.wait_for_timeout(3000)
+            try:  # a busy software rasterizer can miss a frame: poll again
+                page.screenshot(path=shot, timeout=min(SHOT_TIMEOUT_MS, 1000 * (left - 3.0)))
+            except PlaywrightTimeout:
+                seen.append((round(time.monotonic() - t0, 1), phase, "no frame"))
+                continue
+            counts = _colour_counts(_pixels(shot), colours)
+            seen.append((round(time.monotonic() - t0, 1), phase, pipe.health.epochs,
+                         min(counts.values())))
+            if min(counts.values()) >= 40:
+                return counts
+        return None
+
     try:
-        with LinkEmitter(flight, plan, speed=1.0) as emitter:
-            pipe.add_source(open_source("can:virtual:web-viewer-test", pipe.ingest,
-                                        {"node_map": plan.node_map(), "gnss_node": 20}))
-            pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
-                                        {"domain": "serial:imu3"}))
-            pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
-            pipe.start()
-            emitter.start()
-            with sync_playwright() as pw:
-                browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
-                                             headless=True)
-                try:
-                    page = browser.new_page(viewport=VIEWPORT)
-                    page.goto(web.url)
-                    loading = tmp_path / "loading.png"
-                    page.screenshot(path=loading, timeout=SHOT_TIMEOUT_MS)
-                    t0 = time.monotonic()
-                    while (left := WAIT_S - (time.monotonic() - t0)) > 3.0:
-                        page.wait_for_timeout(3000)
-                        try:  # a busy software rasterizer can miss a frame: poll again
-                            page.screenshot(path=shot, timeout=min(SHOT_TIMEOUT_MS,
-                                                                   1000 * (left - 3.0)))
-                        except PlaywrightTimeout:
-                            seen.append((round(time.monotonic() - t0, 1), "no frame"))
-                            continue
-                        counts = _colour_counts(_pixels(shot), colours)
-                        seen.append((round(time.monotonic() - t0, 1), pipe.health.epochs,
-                                     min(counts.values())))
-                        if min(counts.values()) >= 40:
-                            found = counts
-                            break
-                finally:
-                    browser.close()
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+                                         headless=True)
+            try:
+                # The page loads (wasm, ~20 s under a software rasterizer) before the flight
+                # starts, so the viewer is connected and waiting when the stream goes live.
+                page = browser.new_page(viewport=VIEWPORT)
+                page.goto(web.url)
+                page.screenshot(path=loading, timeout=WAIT_S * 1000)
+                t0 = time.monotonic()
+                with LinkEmitter(flight, plan, speed=1.0) as emitter:
+                    pipe.add_source(open_source("can:virtual:web-viewer-test", pipe.ingest,
+                                                {"node_map": plan.node_map(), "gnss_node": 20}))
+                    pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
+                                                {"domain": "serial:imu3"}))
+                    pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
+                    pipe.start()
+                    emitter.start()
+                    found = poll(page, t0, LIVE_S, "live")
+                pipe.stop(5.0)
+                stream.flush()
+                # Two loaded cores share the emitter, the pipeline and the rasterizer: a
+                # viewer that fell behind the live stream gets the time to catch up.
+                found = found or poll(page, t0, WAIT_S, "after")
+            finally:
+                browser.close()
     finally:
         pipe.stop(5.0)
         stream.flush()
@@ -159,9 +171,9 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
         Path(artifacts).mkdir(parents=True, exist_ok=True)
         shutil.copy(shot, Path(artifacts) / shot.name)
         print(f"web viewer screenshot: {Path(artifacts) / shot.name}")
-    print(f"web viewer screenshot: {shot} (polls: time s, epochs, fewest pixels {seen})")
+    print(f"web viewer screenshot: {shot} (polls: time s, phase, epochs, fewest pixels {seen})")
     assert found is not None, (f"the viewer did not draw every estimator within {WAIT_S:g} s "
-                               f"(time s, epochs, fewest estimator pixels: {seen}); "
+                               f"(time s, phase, epochs, fewest estimator pixels: {seen}); "
                                f"last screenshot {shot}")
     img, before = _pixels(shot), _pixels(loading)
     distinct, dominant = _distinct(img)
