@@ -3,13 +3,16 @@ million samples), our overlapping_adev over all axes at once against allantools.
 octave taus over the same arrays, in the same run; then the whole `calibrate` command on that
 recording written as a tlog, file reading and Python start-up included.
 
-    .venv/bin/python bench/allan_vs_allantools.py [--repeats 3] [--hours 4]
+    .venv/bin/python bench/allan_vs_allantools.py [--repeats 3] [--hours 4] [--tlog PATH]
+        [--calibrate-only]
 
 Prints the median of each, the ratio allantools / ours (above 1: ours is faster), the largest
 relative difference between the two, and the calibrate command's wall time (the issue asks
 for under 15 s). allantools is a test dependency (`pip install -e '.[test]'`). Writing the
 tlog (about 3.7 million MAVLink messages through pymavlink) takes minutes and is not
-measured. The machine is noisy: runs alternate between the two, and medians are quoted.
+measured; --tlog PATH keeps it there (and reuses it when it exists, without simulating
+again under --calibrate-only, which skips the Allan comparison). The machine is noisy: runs
+alternate between the two, and medians are quoted, with the load average at the start.
 """
 
 import argparse
@@ -50,7 +53,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--hours", type=float, default=4.0)
+    parser.add_argument("--tlog", help="keep the static tlog here; reused when it exists")
+    parser.add_argument("--calibrate-only", action="store_true",
+                        help="time only the calibrate command (needs --tlog or writes one)")
     args = parser.parse_args()
+    print(f"load average {', '.join(f'{v:.2f}' for v in os.getloadavg())} (1, 5, 15 min)")
+    if args.calibrate_only and args.tlog and Path(args.tlog).is_file():
+        with tempfile.TemporaryDirectory() as tmp:
+            time_calibrate(Path(args.tlog), Path(tmp), args)
+        return
     duration = args.hours * 3600.0
     t = time.perf_counter()
     flight = simulate_flight(seed=0, imu_count=4, duration_s=duration, static=True,
@@ -58,8 +69,24 @@ def main() -> None:
     y = axes_of(flight)
     print(f"simulated {args.hours:g} h static, {y.shape[1]} axes x {y.shape[0]} samples "
           f"({y.size / 1e6:.1f} M) in {time.perf_counter() - t:.1f} s")
+    if not args.calibrate_only:
+        compare_allan(y, args.repeats)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(args.tlog) if args.tlog else Path(tmp) / "static.tlog"
+        if not path.is_file():
+            t = time.perf_counter()
+            part = path.with_name(path.name + ".part")  # an interrupted write is not reused
+            count = write_flight_tlog(flight, part)
+            part.rename(path)
+            print(f"wrote {count} messages ({path.stat().st_size / 1e6:.0f} MB) in "
+                  f"{time.perf_counter() - t:.0f} s (not measured)")
+        del flight, y
+        time_calibrate(path, Path(tmp), args)
+
+
+def compare_allan(y: np.ndarray, repeats: int) -> None:
     ours, theirs = [], []
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         t = time.perf_counter()
         curve = overlapping_adev(y, RATE_HZ)
         ours.append(time.perf_counter() - t)
@@ -75,32 +102,26 @@ def main() -> None:
     print(f"ratio allantools / ours: {b / a:.2f}x; {len(curve.tau_s)} taus; largest relative "
           f"difference {diff:.1e}")
 
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "static.tlog"
-        t = time.perf_counter()
-        count = write_flight_tlog(flight, path)
-        print(f"wrote {count} messages ({path.stat().st_size / 1e6:.0f} MB) in "
-              f"{time.perf_counter() - t:.0f} s (not measured)")
-        del flight, y
-        exe = Path(sys.executable).parent / "redimu-gcs"
-        cmd = [str(exe), "calibrate", str(path), "--out", str(Path(tmp) / "noise.yaml"),
-               "--headless"]
-        env = dict(os.environ, XDG_CONFIG_HOME=tmp, XDG_DATA_HOME=tmp)
-        walls, cpus = [], []
-        for _ in range(args.repeats):
-            before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            t = time.perf_counter()
-            done = subprocess.run(cmd, capture_output=True, text=True, env=env)
-            walls.append(time.perf_counter() - t)
-            after = resource.getrusage(resource.RUSAGE_CHILDREN)
-            cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
-            if done.returncode != 0:
-                sys.exit(f"calibrate failed: {done.stderr.strip()}")
-        print(f"redimu-gcs calibrate (4 IMUs, {args.hours:g} h tlog, reading included): "
-              f"median {statistics.median(walls):.1f} s wall, {statistics.median(cpus):.1f} s "
-              f"CPU (runs: {', '.join(f'{v:.1f}' for v in walls)} s wall; target under 15 s; "
-              "on a loaded machine the CPU time is the figure to compare)")
 
+def time_calibrate(path: Path, tmp: Path, args) -> None:
+    exe = Path(sys.executable).parent / "redimu-gcs"
+    cmd = [str(exe), "calibrate", str(path), "--out", str(tmp / "noise.yaml"), "--headless"]
+    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp), XDG_DATA_HOME=str(tmp))
+    walls, cpus = [], []
+    for _ in range(args.repeats):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t = time.perf_counter()
+        done = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        walls.append(time.perf_counter() - t)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+        if done.returncode != 0:
+            sys.exit(f"calibrate failed: {done.stderr.strip()}")
+    print(f"redimu-gcs calibrate ({path.stat().st_size / 1e6:.0f} MB tlog, reading included): "
+          f"median {statistics.median(walls):.1f} s wall, {statistics.median(cpus):.1f} s "
+          f"CPU (runs: {', '.join(f'{v:.1f}' for v in walls)} s wall; target under 15 s; "
+          "on a loaded machine the CPU time is the figure to compare); load average "
+          f"{', '.join(f'{v:.2f}' for v in os.getloadavg())} after")
 
 if __name__ == "__main__":
     main()

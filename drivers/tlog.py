@@ -7,10 +7,12 @@ header, 13 signature bytes when incompat_flags & 1), payload, X.25 CRC.
 Reading has three steps, none of them a Python loop per byte or a pymavlink
 decode per message; the first two are drivers/mavlink_frames.py, shared with the
 live MAVLink links:
-1. `scan_tlog` follows the record lengths (one Python step per record), checks
-   every CRC with numpy over all frames at once, and resynchronises after damage
-   by trying every later 0xFD/0xFE byte as a record start, so spliced garbage or a
-   flipped bit costs only the damaged records.
+1. `scan_tlog` follows the record lengths, checks every CRC with numpy over all
+   frames at once, and resynchronises after damage by trying every later 0xFD/0xFE
+   byte as a record start, so spliced garbage or a flipped bit costs only the
+   damaged records. A file's clean part is framed without a Python step per record
+   (drivers/tlog_fast.py: same records, about 3x faster); from the first damage on,
+   mavlink_frames.scan walks the rest.
 2. `TlogFrames.decode` turns the payloads of one message type into a numpy
    structured array whose layout is built from pymavlink's own message class.
 3. `read_tlog` converts IMU, GPS and ATTITUDE messages into a `Recording`
@@ -33,10 +35,7 @@ from redimu_gcs.drivers.mavlink_frames import (  # noqa: F401  (message_dtype, M
     MAGIC_V1,
     MAGIC_V2,
     MSGID,
-    Headers,
-    decode_payloads,
     message_dtype,
-    scan,
 )
 from redimu_gcs.drivers.mavlink_messages import (  # noqa: F401  (G0: API)
     G0,
@@ -47,6 +46,7 @@ from redimu_gcs.drivers.mavlink_messages import (  # noqa: F401  (G0: API)
     imu_instance,
     imu_si,
 )
+from redimu_gcs.drivers.tlog_fast import decode_records, scan_file
 from redimu_gcs.records import (
     AttitudeReference,
     GpsVelocities,
@@ -99,8 +99,7 @@ class TlogFrames:
         MAVLink 2 drops trailing zero bytes of the payload: they are restored here.
         """
         rows = self.rows(name) if rows is None else rows
-        return decode_payloads(self.data, Headers.parse(self.data, self.start[rows], STAMP_LEN),
-                               name)
+        return decode_records(self.data, self.start[rows], STAMP_LEN, name)
 
     def packets(self) -> Iterator[tuple[int, bytes]]:
         """(receive time µs, raw packet) per record."""
@@ -112,7 +111,7 @@ class TlogFrames:
 
 def scan_tlog(buf: bytes) -> TlogFrames:
     """Find every valid record of a tlog held in `buf`; never raises on bad bytes."""
-    found = scan(buf, STAMP_LEN, final=True)
+    found = scan_file(buf, STAMP_LEN)
     stamps = sliding_window_view(found.data, STAMP_LEN)[found.start]
     t_us = np.ascontiguousarray(stamps).view(">u8").reshape(-1).astype(np.uint64)
     return TlogFrames(found.data, found.start, found.end, found.msgid, t_us, found.skipped)
@@ -143,6 +142,15 @@ _IMU_PREFERENCE = (("HIGHRES_IMU",), ("RAW_IMU",), ("SCALED_IMU", "SCALED_IMU2",
 
 
 _CLOCK_SLACK_S = 60.0
+
+
+def _time_order(t: np.ndarray, rows: np.ndarray) -> np.ndarray | slice:
+    """np.lexsort((rows, t)), or slice(None) when the rows are in that order already
+    (the usual case, and a sort of millions of samples saved)."""
+    step, later = np.diff(t), np.diff(rows) > 0
+    if np.all((step > 0) | ((step == 0) & later)):
+        return slice(None)
+    return np.lexsort((rows, t))
 
 
 class _Converter:
@@ -193,7 +201,7 @@ class _Converter:
         if not parts:
             return empty_imu(DOMAIN)
         rows, imu, t, acc, gyr = (np.concatenate(c) for c in zip(*parts, strict=True))
-        order = np.lexsort((rows, t))
+        order = _time_order(t, rows)
         if len(t):
             self.imu_clock = (float(t.min()), float(t.max()),
                               float(np.median(t - self.receive_s(rows))))
@@ -204,7 +212,8 @@ class _Converter:
         acc, gyr = imu_si(name, m)
         ok = self.keep(np.ones(len(m), bool),
                        np.isfinite(acc).all(1) & np.isfinite(gyr).all(1), "non_finite")
-        rows, m, acc, gyr = rows[ok], m[ok], acc[ok], gyr[ok]
+        if not ok.all():
+            rows, m, acc, gyr = rows[ok], m[ok], acc[ok], gyr[ok]
         if name.startswith("SCALED_IMU"):
             t = self.time_s(name, rows, m["time_boot_ms"], 1e3)
         else:

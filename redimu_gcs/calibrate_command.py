@@ -3,8 +3,9 @@
 calibrate: a static recording's Allan deviation for every axis of every IMU, the noise terms
 read from it, the datasheet comparison (Table 1 through eq. 7, as Table 3), a YAML noise
 block that `--config` accepts, and the curves in the Rerun viewer.
---auto-noise: the same sigmas from a flight log's stationary stretch before takeoff, put in
-place of the configuration's for `replay` and `report`.
+--auto-noise: the same sigmas from a flight log's stationary stretch before takeoff (the
+sensors' noise floor), raised per axis to the noise measured in flight after takeoff where
+vibration makes it larger, put in place of the configuration's for `replay` and `report`.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from redimu_gcs.estimation.allan import (
     random_walk_per_sqrt_h,
     wideband_sigma_from_random_walk,
 )
-from redimu_gcs.estimation.imu_noise import AXES, ImuNoise, imu_noise, imus_with_samples
+from redimu_gcs.estimation.flight_noise import MIN_FLIGHT_S, airborne_span, flight_sigma
+from redimu_gcs.estimation.imu_noise import AXES, ImuNoise, imu_noises, imus_with_samples
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.estimation.stationary import (
     StationaryTest,
@@ -97,7 +99,6 @@ def calibrate_imus(rec: Recording, span, path: str) -> list[ImuNoise]:
     ks = imus_with_samples(rec.imu, rec.imu_count)
     if not ks:
         raise InputError(f"{path}: no IMU samples")
-    noises = []
     for k in ks:
         rows = (rec.imu.imu == k) & (rec.imu.time_s >= span[0]) & (rec.imu.time_s < span[1])
         n = int(rows.sum())
@@ -105,8 +106,7 @@ def calibrate_imus(rec: Recording, span, path: str) -> list[ImuNoise]:
             raise InputError(f"{path}: too short for an Allan deviation: IMU {k + 1} has {n} "
                              f"samples in {span[0]:g} s to {span[1]:g} s; the fit needs "
                              f"{MIN_TAUS} averaging times (at least {MIN_SAMPLES} samples)")
-        noises.append(imu_noise(rec.imu, k, span, SAMPLE_TIME_S))
-    return noises
+    return imu_noises(rec.imu, ks, span, SAMPLE_TIME_S)
 
 
 def _check_writable(path: str) -> None:
@@ -265,38 +265,51 @@ def _log_to_viewer(args, noises: list[ImuNoise], config: Config) -> None:
 # --- --auto-noise ----------------------------------------------------------------------------
 
 def auto_noise_config(rec: Recording, config: Config) -> Config:
-    """The configuration with each IMU's sigmas from the stationary stretch before takeoff;
-    prints the stretch, what it limits, and how in-flight noise compares. InputError when
-    there is no stretch of MIN_STRETCH_S."""
+    """The configuration with each IMU's sigmas from the log itself: per axis, the larger
+    of the static floor (the Allan deviation over the stationary stretch before takeoff,
+    the paper's method) and the in-flight level (estimation/flight_noise.py, over the
+    airborne part). Prints the stretch, what it limits, both figures and which one each
+    IMU's Q got. InputError when there is no stretch of MIN_STRETCH_S."""
     windows = stationary_windows(rec.imu, rec.imu_count, stationary_test(config))
     stretch = preflight_stretch(windows)
     if stretch is None or stretch.duration_s < MIN_STRETCH_S:
         found = "none" if stretch is None else f"only {stretch.duration_s:.1f} s"
         raise InputError(f"{rec.path}: --auto-noise: no stationary stretch of "
                          f"{MIN_STRETCH_S:g} s before takeoff ({found})")
-    span = (stretch.start_s, stretch.end_s)
-    noises = calibrate_imus(rec, span, rec.path)
-    print(auto_noise_summary(rec, stretch, noises, config))
-    sigmas = {n.imu: n.sigma for n in noises}
+    noises = calibrate_imus(rec, (stretch.start_s, stretch.end_s), rec.path)
+    airborne = airborne_span(windows) if np.isfinite(stretch.takeoff_s) else None
+    flight = {n.imu: None if airborne is None else
+              flight_sigma(rec.imu, n.imu, airborne, SIGMA_RATE_HZ) for n in noises}
+    print(auto_noise_summary(stretch, noises, flight, airborne, config))
+    sigmas = {n.imu: n.sigma if flight[n.imu] is None else np.maximum(n.sigma, flight[n.imu])
+              for n in noises}
     imus = [replace(config.imu(k), id=k, sigma=sigmas[k]) for k in sorted(sigmas)]
     others = [imu for imu in config.imus if imu.id not in sigmas]
     return replace(config, imus=sorted(imus + others, key=lambda imu: imu.id))
 
 
-def flight_noise(rec: Recording, k: int, start_s: float) -> np.ndarray:
-    """(6,) robust first-difference noise of IMU k after start_s: 1.4826 MAD(diff) / sqrt(2)
-    (m/s^2, rad/s); the same estimate as the Allan deviation at one sample, robust to the
-    spikes of a crash."""
-    rows = (rec.imu.imu == k) & (rec.imu.time_s >= start_s)
-    y = np.hstack([rec.imu.accel[rows], rec.imu.gyro[rows]])
-    if len(y) < 3:
-        return np.full(6, np.nan)
-    d = np.diff(y, axis=0)
-    return 1.4826 * np.median(np.abs(d - np.median(d, axis=0)), axis=0) / np.sqrt(2.0)
+def _times(v: float) -> str:
+    return f"{v:.2g}" if v < 10 else f"{v:.0f}"
 
 
-def auto_noise_summary(rec: Recording, stretch: Stretch, noises: list[ImuNoise],
-                       config: Config) -> str:
+def _sigma_text(s: np.ndarray) -> str:
+    return (f"accel {', '.join(f'{v / G0:.5f}' for v in s[:3])} g, "
+            f"gyro {', '.join(f'{np.rad2deg(v):.4f}' for v in s[3:])} deg/s")
+
+
+def _q_source(floor: np.ndarray, flight: np.ndarray | None) -> str:
+    used = 0 if flight is None else int(np.sum(flight > floor))
+    if used == len(floor):
+        return "the in-flight level"
+    if used == 0:
+        return "the static floor"
+    return f"the in-flight level on {used} of {len(floor)} axes, the static floor on the rest"
+
+
+def auto_noise_summary(stretch: Stretch, noises: list[ImuNoise], flight: dict,
+                       airborne: tuple[float, float] | None, config: Config) -> str:
+    """What --auto-noise found: the stretch and its limits; per IMU the static floor, the
+    in-flight level (flight: IMU -> (6,) or None) and which one Q uses; and why."""
     n = min(x.sample_count for x in noises)
     longest = min(x.curve.tau_s[-1] for x in noises)
     err_long = max(x.curve.relative_error[-1] for x in noises)
@@ -307,21 +320,34 @@ def auto_noise_summary(rec: Recording, stretch: Stretch, noises: list[ImuNoise],
              f"    limits: each sigma is good to about +-{100 / np.sqrt(2 * n):.1f}% "
              f"(1/sqrt(2N)); the Allan curve reaches only {longest:.1f} s (+-{100 * err_long:.0f}% "
              "there), so bias instability and rate random walk are not resolved"]
+    if airborne is not None:
+        lines.append(f"    in flight ({airborne[0]:.1f} s to {airborne[1]:.1f} s): robust "
+                     "sample-to-sample noise, 1.4826 MAD(diff) / sqrt(2) per sample at "
+                     f"{SIGMA_RATE_HZ:g} Hz; Q takes the larger of it and the static floor")
     ratios = []
     for x in noises:
-        s = x.sigma
-        lines.append(f"    IMU {x.imu + 1}: accel {', '.join(f'{v / G0:.5f}' for v in s[:3])} g, "
-                     f"gyro {', '.join(f'{np.rad2deg(v):.4f}' for v in s[3:])} deg/s "
-                     f"(config: {config.imu(x.imu).sigma[0] / G0:.5f} g, "
-                     f"{np.rad2deg(config.imu(x.imu).sigma[3]):.4f} deg/s on x)")
-        if np.isfinite(stretch.takeoff_s):
-            ratios.append(np.nanmedian(flight_noise(rec, x.imu, stretch.takeoff_s) / s))
-    if ratios and np.isfinite(ratios).any():
-        lo, hi = np.nanmin(ratios), np.nanmax(ratios)
-        seen = f"after takeoff the IMUs' sample-to-sample noise is {lo:.2g}-{hi:.2g}x these"
-        if hi < 2.0:
-            lines.append(f"    {seen} static sigmas: the flight adds little noise")
-        else:
-            lines.append(f"    {seen} static sigmas (vibration): a static stretch gives the "
-                         "sensors' noise floor, not the noise the filter sees in flight")
+        base = config.imu(x.imu).sigma
+        f = flight[x.imu]
+        lines.append(f"    IMU {x.imu + 1}: static floor {_sigma_text(x.sigma)}")
+        if f is not None:
+            r = f / x.sigma
+            ratios.append(r)
+            lines.append(f"           in flight    {_sigma_text(f)} "
+                         f"({_times(np.min(r))}-{_times(np.max(r))}x the floor)")
+        lines.append(f"           Q: {_q_source(x.sigma, f)} (config: {base[0] / G0:.5f} g, "
+                     f"{np.rad2deg(base[3]):.4f} deg/s on x)")
+    lo = min((np.min(r) for r in ratios), default=np.nan)
+    hi = max((np.max(r) for r in ratios), default=np.nan)
+    if not ratios:
+        why = ("no takeoff seen" if airborne is None
+               else f"less than {MIN_FLIGHT_S:g} s of it per IMU")
+        lines.append(f"    no in-flight level ({why}): Q is the static floor")
+    elif hi < 2.0:
+        lines.append(f"    in flight the noise is at most {_times(hi)}x the static floor: the "
+                     "flight adds little noise")
+    else:
+        lines.append(f"    after takeoff the IMUs' sample-to-sample noise is {_times(lo)}-"
+                     f"{_times(hi)}x the static floor (vibration): the floor is the sensors' "
+                     "own noise, not the noise the filter sees in flight, so Q takes the "
+                     "in-flight level there")
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """`calibrate PATH` and `--auto-noise` end to end: the simulator's static mode, the noise YAML
-that --config accepts, the Rerun curves, bad input, and log171's pre-flight stretch."""
+that --config accepts, the Rerun curves, bad input, log171's pre-flight stretch and in-flight
+noise, and its replay against ATT with the calibrated noise."""
 
 import re
 from pathlib import Path
@@ -7,13 +8,22 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from redimu_gcs.calibrate_command import auto_noise_config, datasheet_sigma
+from redimu_gcs.calibrate_command import (
+    auto_noise_config,
+    calibrate_imus,
+    datasheet_sigma,
+    stationary_test,
+)
 from redimu_gcs.cli import main
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.mavlink_env import common
 from redimu_gcs.drivers.tlog import write_tlog
+from redimu_gcs.estimate import estimate
+from redimu_gcs.estimation.flight_noise import airborne_span, flight_sigma
 from redimu_gcs.estimation.paper import G0, table2_sigma_si
+from redimu_gcs.estimation.stationary import preflight_stretch, stationary_windows
 from redimu_gcs.records import ImuSamples, InputError, ReadStats, Recording, empty_gps
+from redimu_gcs.report import scores
 
 LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
 PIXHAWK = Path(__file__).resolve().parents[1] / "config" / "pixhawk-multirotor.yaml"
@@ -150,7 +160,8 @@ def test_auto_noise_without_a_stationary_stretch_is_an_input_error():
 @pytest.fixture(scope="module")
 def log171():
     if not LOG171.is_file():
-        pytest.skip("../shared/data/log171.bin is not here")
+        pytest.fail(f"{LOG171} is missing: ../shared/data holds the flight logs these tests "
+                    "score against")
     from redimu_gcs.drivers.recording_reader import read_recording
 
     return read_recording(LOG171)
@@ -161,9 +172,34 @@ def test_log171_auto_noise_finds_the_preflight_stretch(log171, capsys):
     out = capsys.readouterr().out
     assert "stationary stretch 29.5 s to 68.5 s (39.0 s, takeoff at 82.5 s)" in out
     assert "good to about +-1.6%" in out
+    assert "in flight (82.5 s to 254.5 s)" in out
     assert "not the noise the filter sees in flight" in out
-    sigma = np.array([config.imu(k).sigma for k in range(3)])
+    assert out.count("Q: the in-flight level (config") == 3  # vibration on every axis
+    windows = stationary_windows(log171.imu, 3, stationary_test(load_config()))
+    stretch = preflight_stretch(windows)
+    floor = np.array([n.sigma for n in calibrate_imus(log171, (stretch.start_s, stretch.end_s),
+                                                      "log171")])
     # at rest IMU 2 is the noisy one (about 5x IMUs 1 and 3), in accel and gyro
-    assert sigma[1, :3].mean() > 3 * sigma[0, :3].mean()
-    assert sigma[1, 3:].mean() > 3 * sigma[2, 3:].mean()
+    assert floor[1, :3].mean() > 3 * floor[0, :3].mean()
+    assert floor[1, 3:].mean() > 3 * floor[2, 3:].mean()
+    q = np.array([config.imu(k).sigma for k in range(3)])
+    assert (q > 3 * floor).all()  # in flight: 3.6-155x the floor
+    flight = flight_sigma(log171.imu, 0, airborne_span(windows), 50.0)
+    np.testing.assert_array_equal(q[0], np.maximum(floor[0], flight))
     assert config.imu(3).sigma[0] == load_config().imu(3).sigma[0]  # IMU 4: not in the log
+
+
+def _sigma_m(rec, config):
+    return {name: s.sigma_m_deg for name, s in scores(estimate(rec, config), (83.0, 228.0)).items()}
+
+
+def test_log171_auto_noise_scores_against_att_at_least_as_well_as_the_default(log171, capsys):
+    """Replay scored against ATT over 83-228 s (docs/results.md, noise section). Measured:
+    m1 1.128 against 1.212 deg; m3 1.199 against 1.194 deg, level within 0.01 deg."""
+    default = load_config()
+    base = _sigma_m(log171, default)
+    auto = _sigma_m(log171, auto_noise_config(log171, default))
+    capsys.readouterr()
+    assert auto["m1"] <= base["m1"] - 0.05
+    assert auto["m3"] <= base["m3"] + 0.01
+    assert auto["imu1"] <= base["imu1"] - 0.1 and auto["imu2"] <= base["imu2"] - 0.1

@@ -80,10 +80,10 @@ def test_rrd_carries_the_fault_timeline_and_residuals(faulty_replay):
     assert np.nanmax(stat[-500:]) > CONFIG.fdi.fault_level > np.nanmax(stat[200:1000])
 
 
-def truth_errors(flight, export_path, name):
+def truth_errors(flight, export_path, name, since_s=None):
     """The paper's s_m (deg): the mean of the roll and pitch error standard deviations of
     estimator `name` in an export CSV against the simulator's truth, matched on the
-    export's GPS time of week."""
+    export's GPS time of week; from 20 s in, or from simulator time `since_s` on."""
     rows = [r for r in csv.DictReader(open(export_path)) if r["estimator"] == name]
     t = np.array([float(r["time_s"]) for r in rows])
     est = np.array([[float(r["roll_deg"]), float(r["pitch_deg"])] for r in rows])
@@ -91,6 +91,8 @@ def truth_errors(flight, export_path, name):
     t_ref = np.interp(ref.time_s, flight.recording.gps.time_s, flight.recording.gps.tow_s)
     truth = np.rad2deg(np.stack([np.interp(t, t_ref, ref.euler_rad[:, i]) for i in (0, 1)], 1))
     flying = t > t[0] + 20.0
+    if since_s is not None:
+        flying = t >= np.interp(since_s, flight.recording.gps.time_s, flight.recording.gps.tow_s)
     return float(np.mean(np.std(est[flying] - truth[flying], axis=0)))
 
 
@@ -100,10 +102,14 @@ def truth_errors(flight, export_path, name):
     (903, F.Stuck(imu=2, start_s=60.0, duration_s=60.0)),
 ])
 def test_held_out_faulty_flights_scored_from_the_export(tmp_path, seed, fault):
-    """Seeds and faults not used anywhere else, scored from the export: the fault-tolerant
-    methods beat the plain ones and stay within 4x of the method without the faulty IMU
-    (measured: 902 and 903 within 15%, 901's 3 deg/s gyro bias 3.4x: what leaks into the
-    state in the 0.2-0.4 s before isolation decays only slowly)."""
+    """Seeds and faults not used anywhere else, scored from the export. While the fault is
+    on (from its onset to the end), the fault-tolerant methods stay within 15% of the same
+    method without the faulty IMU; over the whole flight they beat the plain methods. (From
+the onset alone a mild fault can even help the plain method: 902's 1 m/s^2 step did.)
+
+    Before the fault the IMU is healthy and rightly used, and four IMUs fuse to another
+    systematic error than three (901: 0.3 deg of pitch from IMU 1's turn-on bias), so the
+    whole flight is no like-for-like comparison with the three-IMU method."""
     flight = simulate_flight(seed=seed, imu_count=4, duration_s=150.0, imu_sigma=SIGMA,
                              faults=(fault,))
     tlog, export = tmp_path / "f.tlog", tmp_path / "x.csv"
@@ -112,10 +118,11 @@ def test_held_out_faulty_flights_scored_from_the_export(tmp_path, seed, fault):
     names = ["m1", "m3", "m1f", "m3f", f"m1:{others}", f"m3:{others}"]
     done = cli("replay", tlog, "--estimators", ",".join(names), "--export", export)
     assert done.returncode == 0, done.stderr
-    err = {n: truth_errors(flight, export, n) for n in names}
+    whole = {n: truth_errors(flight, export, n) for n in names}
+    faulty = {n: truth_errors(flight, export, n, since_s=fault.start_s) for n in names}
     for method in ("m1", "m3"):
-        assert err[f"{method}f"] < err[method], err
-        assert err[f"{method}f"] <= 4.0 * err[f"{method}:{others}"], err
+        assert whole[f"{method}f"] < whole[method], whole
+        assert faulty[f"{method}f"] <= 1.15 * faulty[f"{method}:{others}"], faulty
 
 
 def test_live_prints_fault_events_as_they_happen_and_writes_them(tmp_path):

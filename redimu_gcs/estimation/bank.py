@@ -113,6 +113,7 @@ class _Layout:
     group_rows: np.ndarray  # (G2, nmax) rows of each Method 2 lane, padded with -1
     group_lanes: np.ndarray
     group_consistent: np.ndarray  # (G2,) bool, True for m2c
+    restarts: tuple  # (lane, members (n,), their single lanes (n,)) per fault-tolerant lane
 
 
 def lane_key(spec: EstimatorSpec) -> tuple:
@@ -137,10 +138,11 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
         if s.kind in ("single", "m3") or (dead_reckoning and s.kind in ("m2", "m2c")):
             for i in s.imus:
                 lane(("single", (i,)), "input", (i,))
-        elif s.kind == "m1":
-            lane(lane_key(s), "input", s.imus, s.tolerant)
         else:
-            lane(lane_key(s), s.kind, s.imus, s.tolerant)
+            lane(lane_key(s), "input" if s.kind == "m1" else s.kind, s.imus, s.tolerant)
+            if s.tolerant:  # shadow lanes: the restart point when an IMU is isolated
+                for i in s.imus:
+                    lane(("single", (i,)), "input", (i,))
     row_lane, row_imu, input_rows, input_lanes, groups, g_lanes, g_cons = [], [], [], [], [], [], []
     row_tol = []
     for li, (k, members) in enumerate(zip(kind, imus, strict=True)):
@@ -160,6 +162,9 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
             groups.append(rows)
             g_lanes.append(li)
             g_cons.append(k == "m2c")
+    restarts = tuple((li, np.array(members), np.array([lanes[("single", (i,))]
+                                                       for i in members]))
+                     for li, members in enumerate(imus) if tolerant[li] and len(members) > 1)
     nmax = max((len(g) for g in groups), default=0)
     group_rows = np.full((len(groups), nmax), -1, dtype=np.int64)
     for gi, rows in enumerate(groups):
@@ -169,7 +174,7 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
                           np.array(input_rows, dtype=np.int64),
                           np.array(input_lanes, dtype=np.int64),
                           group_rows, np.array(g_lanes, dtype=np.int64),
-                          np.array(g_cons, dtype=bool))
+                          np.array(g_cons, dtype=bool), restarts)
 
 
 HELD_VARIANCE_FACTOR = 1e4
@@ -356,8 +361,17 @@ class BankState:
         to the fix's course first; admitted (N,) bool: the IMUs the fault-tolerant Method 3
         fuses (the rows already carry it for the other methods). Returns the GPS NIS per
         lane, or None without a fix.
+
+        When `admitted` loses an IMU, each fault-tolerant Method 1 and 2 filter that used
+        it restarts from the fusion (eq. 4) of its remaining IMUs' single filters, which
+        never saw the excluded IMU: what that IMU put into the state before it was
+        isolated leaves with it. The filter keeps its covariance (the fused one assumes
+        independent filters, which share the GPS fixes).
         """
-        self.admitted = admitted
+        previous, self.admitted = self.admitted, admitted
+        if (admitted is not None and previous is not None and self.layout.restarts
+                and (previous & ~admitted).any()):
+            self._restart(previous & ~admitted, admitted)
         x, p = self.x, self.p
         lay = self.layout
         xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),
@@ -398,6 +412,13 @@ class BankState:
                 x, p = condition(x, p)
         self.x, self.p = x, p
         return nis
+
+    def _restart(self, lost: np.ndarray, admitted: np.ndarray) -> None:
+        for lane, members, singles in self.layout.restarts:
+            keep = admitted[members]
+            if lost[members].any() and keep.any():
+                fused = fuse_estimates(self.x[singles][None], self.p[singles][None], keep[None])
+                self.x[lane] = fused.x[0]
 
     def estimates(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every estimator now: {name: (state (6,), 1-sigma (6,))}."""
@@ -452,13 +473,16 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
         gps_at[gps.epoch] = np.arange(len(gps))
     nis = np.full((len(gps) if gps is not None else 0, n_lanes), np.nan)
     reset = -1 if init.yaw_reset is None else init.yaw_reset
+    if admitted is not None:
+        state.admitted = admitted[0]
     for k in range(1, n_ep):
         j = gps_at[k]
+        now = None if admitted is None else admitted[k]
         if j >= 0:
             nis[j] = state.step(u_rows[k], v_rows[k], valid[k], gps.z[j], gps.r[j],
-                                yaw_reset=j == reset)
+                                yaw_reset=j == reset, admitted=now)
         else:
-            state.step(u_rows[k], v_rows[k], valid[k])
+            state.step(u_rows[k], v_rows[k], valid[k], admitted=now)
         hist_x[k] = state.x
         hist_var[k] = state.p.reshape(n_lanes, 36)[:, ::7]
         if full:

@@ -52,19 +52,42 @@ def imu_noise(imu: ImuSamples, k: int, span: tuple[float, float] | None = None,
     sample at 50 Hz, 0.02 s, whatever the IMU's own rate). Raises ValueError with fewer
     than 3 samples.
     """
+    return imu_noises(imu, [k], span, sample_time_s)[0]
+
+
+def imu_noises(imu: ImuSamples, ks: list[int], span: tuple[float, float] | None = None,
+               sample_time_s: float = SAMPLE_TIME_S) -> list[ImuNoise]:
+    """imu_noise of each IMU in ks, in that order. IMUs with as many samples at the same
+    rate share one Allan pass over all their axes (wider arrays run faster per sample)."""
+    picked = [_samples(imu, k, span) for k in ks]
+    curves: dict[int, AllanCurve] = {}
+    groups: dict[tuple[int, float], list[int]] = {}
+    for i, (t, _) in enumerate(picked):
+        groups.setdefault((len(t), imu_rate_hz(t)), []).append(i)
+    for (_, rate), members in groups.items():
+        curve = overlapping_adev(np.hstack([picked[i][1] for i in members]), rate)
+        for j, i in enumerate(members):
+            curves[i] = AllanCurve(curve.tau_s, curve.m, curve.adev[:, 6 * j:6 * j + 6],
+                                   curve.sample_count, curve.rate_hz)
+    out = []
+    for i, k in enumerate(ks):
+        t, curve = picked[i][0], curves[i]
+        gaps = int(np.sum(np.diff(t) > 1.5 / curve.rate_hz))
+        out.append(ImuNoise(k, curve, fit_noise_terms(curve, sample_time_s), len(t),
+                            curve.rate_hz, float(t[-1] - t[0]), gaps))
+    return out
+
+
+def _samples(imu: ImuSamples, k: int, span) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n,) s, samples (n, 6)) of IMU k in span; ValueError with fewer than 3."""
     rows = imu.imu == k
     if span is not None:
         rows &= (imu.time_s >= span[0]) & (imu.time_s < span[1])
     t = imu.time_s[rows]
-    samples = np.hstack([imu.accel[rows], imu.gyro[rows]])
     if len(t) < 3:
         raise ValueError(f"IMU {k + 1} has {len(t)} samples there, too few for an Allan "
                          "deviation (need 3)")
-    rate = imu_rate_hz(t)
-    curve = overlapping_adev(samples, rate)
-    gaps = int(np.sum(np.diff(t) > 1.5 / rate))
-    return ImuNoise(k, curve, fit_noise_terms(curve, sample_time_s), len(t), rate,
-                    float(t[-1] - t[0]), gaps)
+    return t, np.hstack([imu.accel[rows], imu.gyro[rows]])
 
 
 def imus_with_samples(imu: ImuSamples, imu_count: int) -> list[int]:
