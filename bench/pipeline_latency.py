@@ -72,8 +72,8 @@ def viewer_sink(folder: Path, logged: dict, clock):
     waiting: list[int] = []
     flush = live.flush
 
-    def timed_flush():  # stamps the epochs a send_columns batch carried once it returns
-        flush()
+    def timed_flush(*args, **kwargs):  # stamps the epochs a send_columns batch carried
+        flush(*args, **kwargs)
         now = clock()
         for k in waiting:
             logged[k] = now
@@ -194,6 +194,7 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path) -> dict:
         "processing cpu": a[6],
         "pipeline cpu": pipe_cpu / wall,
         "process cpu": cpu / wall,
+        "arrival": a[0] / 1e3,
         "epochs": len(pipe.estimates),
         "dropped": pipe.health.dropped_records,
         "queue max": pipe.health.queue_depth_max,

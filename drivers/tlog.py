@@ -11,8 +11,8 @@ live MAVLink links:
    frames at once, and resynchronises after damage by trying every later 0xFD/0xFE
    byte as a record start, so spliced garbage or a flipped bit costs only the
    damaged records. A file's clean part is framed without a Python step per record
-   (drivers/tlog_fast.py: same records, about 3x faster); from the first damage on,
-   mavlink_frames.scan walks the rest.
+   (drivers/tlog_fast.py: the same records, about 3x faster on a four-hour log); from
+   the first damage on, mavlink_frames.scan walks the rest.
 2. `TlogFrames.decode` turns the payloads of one message type into a numpy
    structured array whose layout is built from pymavlink's own message class.
 3. `read_tlog` converts IMU, GPS and ATTITUDE messages into a `Recording`

@@ -148,7 +148,7 @@ def _chain(start: np.ndarray, end: np.ndarray) -> np.ndarray | None:
 
 
 def _good(a: np.ndarray, h: Headers, stamp: int) -> np.ndarray:
-    """Whether each record (all candidates) passes `mavlink_frames._status` as good."""
+    """Whether each record `h` (the chain) passes `mavlink_frames._status` as good."""
     flags_ok = ~h.v2 | ((a[h.start + stamp + 2] & 0xFE) == 0)
     known = known_ids(h.msgid)
     ids = np.where(known, h.msgid, 0)

@@ -3,11 +3,11 @@
 A simulated flight goes over real loopback links through the live pipeline into the tool's
 stream, which serves gRPC and the web viewer on 127.0.0.1 (free ports). Debian's chromium,
 driven by playwright and drawing with its software rasterizer, opens the page the tool
-gives before the flight starts; the test waits until the viewer draws every estimator's
-attitude series in the estimator's own colour, while the flight streams (LIVE_S) and, if the
-starved viewer fell behind, after it (up to WAIT_S) (the estimators are the vehicle's entities /attitude/<name> and
-/world/vehicle/<name>), checks the screenshot is neither blank nor the loading page, and
-keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
+gives before the flight starts. The test waits until the viewer draws every estimator's
+attitude series in the estimator's own colour (the estimators are the vehicle's entities
+/attitude/<name> and /world/vehicle/<name>): while the flight streams (LIVE_S) and, if the
+starved viewer fell behind, after it (up to WAIT_S). It checks the screenshot is neither
+blank nor the loading page, and keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
 """
 
 import os

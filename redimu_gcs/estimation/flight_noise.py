@@ -13,8 +13,10 @@ of the longest run of moving windows, estimation/stationary.py):
     sigma = 1.4826 median|d - median(d)| / sqrt(2) * sqrt(50 Hz / rate),  d = y[i+1] - y[i]
 
 - Successive differences keep what changes from one sample to the next and drop what
-  changes slowly: a manoeuvre at a few Hz moves little in 1/50 s. For white noise of
-  sigma s, d has spread s sqrt(2), so this is the Allan deviation at one sample.
+  changes slowly: a manoeuvre counts only as far as its own change within one sample
+  compares with the noise (on log171 the rates' 0.5 s average changes by a median
+  0.001-0.006 rad/s per sample, against an in-flight gyro noise of 0.008-0.08 rad/s).
+  For white noise of sigma s, d has spread s sqrt(2): the Allan deviation at one sample.
 - The median absolute deviation (1.4826 scales it to a Gaussian's sigma) is not moved by
   the minority of samples where the motion itself jumps (flips, a hard landing, a crash),
   which would dominate a standard deviation.

@@ -12,7 +12,7 @@ import numpy as np
 
 from redimu_gcs.estimation.allan import AllanCurve, NoiseTerms, fit_noise_terms, overlapping_adev
 from redimu_gcs.estimation.paper import SAMPLE_TIME_S
-from redimu_gcs.estimation.stationary import imu_rate_hz
+from redimu_gcs.estimation.stationary import imu_rate_hz, per_imu
 from redimu_gcs.records import ImuSamples
 
 AXES = ("a_x", "a_y", "a_z", "p", "q", "r")
@@ -59,7 +59,8 @@ def imu_noises(imu: ImuSamples, ks: list[int], span: tuple[float, float] | None 
                sample_time_s: float = SAMPLE_TIME_S) -> list[ImuNoise]:
     """imu_noise of each IMU in ks, in that order. IMUs with as many samples at the same
     rate share one Allan pass over all their axes (wider arrays run faster per sample)."""
-    picked = [_samples(imu, k, span) for k in ks]
+    split = per_imu(imu, max(ks) + 1)
+    picked = [_samples(split.get(k), k, span) for k in ks]
     curves: dict[int, AllanCurve] = {}
     groups: dict[tuple[int, float], list[int]] = {}
     for i, (t, _) in enumerate(picked):
@@ -78,16 +79,18 @@ def imu_noises(imu: ImuSamples, ks: list[int], span: tuple[float, float] | None 
     return out
 
 
-def _samples(imu: ImuSamples, k: int, span) -> tuple[np.ndarray, np.ndarray]:
-    """(times (n,) s, samples (n, 6)) of IMU k in span; ValueError with fewer than 3."""
-    rows = imu.imu == k
+def _samples(split, k: int, span) -> tuple[np.ndarray, np.ndarray]:
+    """(times (n,) s, samples (n, 6)) of IMU k (split: its (time_s, accel, gyro), or None)
+    in span; ValueError with fewer than 3."""
+    t, accel, gyro = split if split is not None else (np.zeros(0), np.zeros((0, 3)),
+                                                      np.zeros((0, 3)))
     if span is not None:
-        rows &= (imu.time_s >= span[0]) & (imu.time_s < span[1])
-    t = imu.time_s[rows]
+        a, b = np.searchsorted(t, span, side="left")
+        t, accel, gyro = t[a:b], accel[a:b], gyro[a:b]
     if len(t) < 3:
         raise ValueError(f"IMU {k + 1} has {len(t)} samples there, too few for an Allan "
                          "deviation (need 3)")
-    return t, np.hstack([imu.accel[rows], imu.gyro[rows]])
+    return t, np.hstack([accel, gyro])
 
 
 def imus_with_samples(imu: ImuSamples, imu_count: int) -> list[int]:

@@ -78,20 +78,28 @@ def stationary_windows(imu: ImuSamples, imu_count: int, test: StationaryTest = S
     starts = t0 + np.arange(count) * test.window_s
     stationary = np.ones(count, dtype=bool)
     covered = np.ones(count, dtype=bool)
-    for k in range(imu_count):
-        rows = imu.imu == k
-        if not rows.any():
-            continue
-        quiet, enough = _imu_windows(imu.time_s[rows], imu.accel[rows], imu.gyro[rows],
-                                     t0, t1, count, test)
+    for t, accel, gyro in per_imu(imu, imu_count).values():
+        quiet, enough = _imu_windows(t, accel, gyro, t0, t1, count, test)
         stationary &= quiet
         covered &= enough
     return StationaryWindows(starts, stationary & covered, covered, test.window_s)
 
 
+def per_imu(imu: ImuSamples, imu_count: int) -> dict[int, tuple]:
+    """{k: (time_s, accel, gyro)} of each IMU below imu_count that has samples, in time
+    order; one stable sort, not a mask per IMU over all samples."""
+    order = np.argsort(imu.imu, kind="stable")
+    ids = imu.imu[order]
+    edges = np.searchsorted(ids, np.arange(imu_count + 1))
+    t, accel, gyro = imu.time_s[order], imu.accel[order], imu.gyro[order]
+    return {k: (t[a:b], accel[a:b], gyro[a:b])
+            for k, (a, b) in enumerate(zip(edges[:-1], edges[1:])) if b > a}
+
+
 def _imu_windows(t, accel, gyro, t0, t1, count, test):
     inside = (t >= t0) & (t < t1 + 1e-9)
-    t, accel, gyro = t[inside], accel[inside], gyro[inside]
+    if not inside.all():
+        t, accel, gyro = t[inside], accel[inside], gyro[inside]
     idx = np.minimum(((t - t0) / test.window_s).astype(np.int64), count - 1)
     n = np.bincount(idx, minlength=count).astype(float)
     length = np.minimum(test.window_s, t1 - (t0 + np.arange(count) * test.window_s))

@@ -164,7 +164,9 @@ class SlidingClockFit:
         drift0 = self.model.drift if self.model.bound else 0.0
         r = y - drift0 * (x - x[-1])
         # The lower median is one of the bindings, so at least that one is an inlier.
-        median = np.partition(r, (len(r) - 1) // 2)[(len(r) - 1) // 2]
+        # Python's sort, not np.partition: numpy's releases the GIL, which costs the live
+        # pipeline thread up to a switch interval (estimation/small_sort.py).
+        median = sorted(r.tolist())[(len(r) - 1) // 2]
         inlier = np.abs(r - median) <= gate
         offset, drift, ref = self._weighted_fit(x[inlier], y[inlier], sigma[inlier])
         residual = y - (offset + drift * (x - ref))
@@ -175,7 +177,7 @@ class SlidingClockFit:
             residual = y - (offset + drift * (x - ref))
         self._inlier = inlier
         self.model = ClockModel(ref + offset, drift, ref, True,
-                                float(np.median(np.abs(residual[inlier]))))
+                                _median(np.abs(residual[inlier]).tolist()))
 
     def _weighted_fit(self, x, y, sigma) -> tuple[float, float, float]:
         """Offset (gps - local, s) at ref, drift, ref: weighted LS with a zero-mean drift prior."""
@@ -188,3 +190,12 @@ class SlidingClockFit:
         sxy = float((w * dx * (y - offset)).sum())
         drift = sxy / (sxx + 1.0 / self.settings.drift_prior**2)
         return offset, drift, ref
+
+
+def _median(values: list[float]) -> float:
+    """np.median's value, computed holding the GIL (see SlidingClockFit._refit)."""
+    v = sorted(values)
+    n = len(v)
+    if n == 0:
+        return float("nan")
+    return float(v[n // 2]) if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2.0
