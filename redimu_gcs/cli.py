@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=1.0,
                    help="1 = real time (default: the pipeline keeps up with four IMUs at "
                         "real time on a small machine; faster may fall behind and say so)")
-    from redimu_gcs.sinks.rerun_sink import add_viewer_arguments
+    from redimu_gcs.sinks.viewer_flags import add_viewer_arguments
 
     add_viewer_arguments(p)
     p.add_argument("--seed", type=int, default=0)
@@ -76,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: as fast as possible)")
     add_viewer_arguments(p, save=False)
     p.add_argument("--auto-noise", action="store_true",
-                   help="IMU sigmas from the recording's stationary stretch before takeoff "
-                        "(Allan deviation) instead of the configuration's")
+                   help="IMU sigmas from the recording instead of the configuration: per "
+                        "axis the larger of the stationary stretch's noise floor (Allan) "
+                        "and the in-flight noise")
     _add_common(p)
 
     p = sub.add_parser("report", help="the paper's Tables 4-6 for a recording with a reference")
@@ -85,8 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window", metavar="START:END",
                    help="score only inside this span (source clock, s), e.g. 83:228")
     p.add_argument("--auto-noise", action="store_true",
-                   help="IMU sigmas from the recording's stationary stretch before takeoff "
-                        "(Allan deviation) instead of the configuration's")
+                   help="IMU sigmas from the recording instead of the configuration: per "
+                        "axis the larger of the stationary stretch's noise floor (Allan) "
+                        "and the in-flight noise")
     _add_common(p)
 
     p = sub.add_parser("calibrate", help="IMU noise from a static recording (Allan deviation): "

@@ -175,7 +175,8 @@ def cmd_report(args) -> int:
 
 
 def _auto_noise(rec: Recording, config):
-    """--auto-noise: the IMU sigmas from the stationary stretch before takeoff."""
+    """--auto-noise: per IMU axis the larger of the stationary stretch's noise floor and
+    the in-flight noise (calibrate_command.auto_noise_config)."""
     from redimu_gcs.calibrate_command import auto_noise_config
 
     return auto_noise_config(rec, config)

@@ -19,17 +19,13 @@ from redimu_gcs.estimation.fdi import HEALTHY, MISSING, HealthStep, state_series
 from redimu_gcs.live_records import LinkStatus
 from redimu_gcs.records import InputError
 from redimu_gcs.sinks import rerun_layout as layout
-
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
-LOOPBACK = "127.0.0.1"
-
-
-# --- opening a stream ---------------------------------------------------------------------
-
-def grpc_url(host: str = LOOPBACK, port: int = DEFAULT_GRPC_PORT) -> str:
-    """The URL a viewer connects to for a gRPC server at host:port."""
-    return f"rerun+http://{host}:{port}/proxy"
+from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
+    DEFAULT_GRPC_PORT,
+    DEFAULT_WEB_PORT,
+    LOOPBACK,
+    add_viewer_arguments,
+    grpc_url,
+)
 
 
 def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | None = None,
@@ -94,22 +90,6 @@ def _check_writable(path: str) -> None:
             pass
     except OSError as e:
         raise InputError(f"{path}: cannot write the recording ({e.strerror or e})") from None
-
-
-def add_viewer_arguments(parser, save: bool = True) -> None:
-    """--connect [URL], --serve, --serve-web, --save FILE.rrd, --headless on an argparse parser
-    (save=False: without --save, for a command whose --save means something else)."""
-    parser.add_argument("--connect", nargs="?", const=True, default=None, metavar="URL",
-                        help="stream to a running viewer (default URL: "
-                             f"{grpc_url()})")
-    parser.add_argument("--serve", action="store_true",
-                        help=f"host a gRPC server on {LOOPBACK}:{DEFAULT_GRPC_PORT} for viewers")
-    parser.add_argument("--serve-web", action="store_true",
-                        help="also serve the web viewer on 127.0.0.1 (prints the page to open)")
-    if save:
-        parser.add_argument("--save", metavar="FILE.rrd", default=None,
-                            help="write an .rrd file")
-    parser.add_argument("--headless", action="store_true", help="never start a viewer")
 
 
 def open_from_arguments(args, app_id: str = "redimu-gcs", blueprint=None) -> rr.RecordingStream:
