@@ -2,7 +2,7 @@
 the virtual bus, IMU 3-4 MAVLink over UDP), every default estimator running.
 
     .venv/bin/python bench/pipeline_latency.py [--seconds 48] [--runs 3] [--rate 200]
-        [--no-viewer] [--peer-rule] [--switch-interval S]
+        [--no-viewer] [--peer-rule] [--switch-interval S] [--sender thread|process]
 
 Latency of an epoch runs from the host arrival time (the driver's stamp) of the newest
 sample the epoch uses, its last needed sample, to:
@@ -17,7 +17,10 @@ the reader's ingest() call: decoding and batching in the reader thread), queue (
 to the pipeline thread starting on that record: the records ahead of it, waiting for the
 GIL), processing (to the estimates handed to the sinks: alignment, epoch, bank step;
 "processing cpu" is the pipeline thread's CPU time for it, which load does not inflate).
-The epochs held for initialization are not counted.
+The epochs held for initialization are not counted; "to sinks, steady" leaves out the
+SETTLE_S after them too. --sender process runs the simulated hardware in a process of its
+own, as real hardware is (IMU 1-2 then on a pseudo-terminal: the CAN virtual bus is
+in-process only); the default keeps it in this process, where it competes for the GIL.
 
 Each run is one flight with the viewer sink (saving to a temporary .rrd) and one without,
 in turn; the figures are medians over the runs, with the ratio of the viewer run to the
@@ -32,6 +35,7 @@ Targets (issue 4): p99 to sinks under 5 ms, pipeline thread under half a core.
 import argparse
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -45,6 +49,10 @@ from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
+
+SETTLE_S = 2.0
+"""'to sinks, steady' leaves out the epochs this long after the first estimate: while the
+epochs held for initialization are estimated at once, the next ones queue behind them."""
 
 
 class Stamps(Sink):
@@ -143,7 +151,21 @@ def instrument(pipe: Pipeline, clock) -> dict:
     return done, cpu
 
 
-def run(flight, rate, viewer: bool, early: bool, tmp: Path) -> dict:
+def sender_main(port: int, seconds: float, rate: float) -> None:
+    """The sender as a process of its own (--sender process): IMU 1-2 as compact frames on a
+    pseudo-terminal, IMU 3-4 and GPS as MAVLink over UDP. Prints the pty path, waits for a
+    line on stdin, sends the flight in real time, exits."""
+    flight = simulate_flight(seed=0, duration_s=seconds, imu_rate_hz=rate)
+    plan = LinkPlan(can_channel=None, serial=True, serial_imus=(0, 1),
+                    mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
+    with LinkEmitter(flight, plan, speed=1.0).open() as emitter:
+        print(emitter.serial_path, flush=True)
+        sys.stdin.readline()
+        emitter.start()
+        emitter.join()
+
+
+def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "thread") -> dict:
     config = load_config()
     clock = time.monotonic
     port = free_udp_port()
@@ -159,19 +181,33 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path) -> dict:
         estimator.builder.expect_next = False
     pipe = Pipeline(estimator, sinks=sinks)
     done, cpu_s = instrument(pipe, clock)
-    pipe.add_source(open_source(f"can:virtual:{plan.can_channel}", pipe.ingest,
-                                {"node_map": plan.node_map(), "gnss_node": 20}))
+    child = None
+    if sender == "process":
+        child = subprocess.Popen([sys.executable, __file__, "--sender-child", str(port),
+                                  str(flight.recording.imu.time_s.max()), str(rate)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        pty = child.stdout.readline().strip()
+        pipe.add_source(open_source(f"serial:{pty}", pipe.ingest, {"domain": "serial:imu1"}))
+    else:
+        pipe.add_source(open_source(f"can:virtual:{plan.can_channel}", pipe.ingest,
+                                    {"node_map": plan.node_map(), "gnss_node": 20}))
     pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
     pipe.start()
     time.sleep(0.3)
-    with LinkEmitter(flight, plan, speed=1.0) as emitter:
-        wall0, cpu0 = clock(), time.process_time()
-        pipe_cpu0 = thread_cpu_s(pipe._thread.native_id)
-        emitter.start()
-        emitter.join()
+    wall0, cpu0 = clock(), time.process_time()
+    pipe_cpu0 = thread_cpu_s(pipe._thread.native_id)
+    if child is not None:
+        child.stdin.write("go\n")
+        child.stdin.flush()
+        child.wait()
         time.sleep(0.5)
-        wall, cpu = clock() - wall0, time.process_time() - cpu0
-        pipe_cpu = thread_cpu_s(pipe._thread.native_id) - pipe_cpu0
+    else:
+        with LinkEmitter(flight, plan, speed=1.0) as emitter:
+            emitter.start()
+            emitter.join()
+            time.sleep(0.5)
+    wall, cpu = clock() - wall0, time.process_time() - cpu0
+    pipe_cpu = thread_cpu_s(pipe._thread.native_id) - pipe_cpu0
     pipe.stop(5.0)
     if viewer:
         rec.flush()
@@ -184,8 +220,10 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path) -> dict:
         rows.append((e.arrival_s, completing, ingested, start, handed,
                      logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan)))
     a = np.array(rows).T * 1e3
+    steady = a[0] - a[0, 0] >= SETTLE_S * 1e3
     return {
         "to sinks": a[4] - a[0],
+        "to sinks, steady": np.where(steady, a[4] - a[0], np.nan),
         "viewer": a[5] - a[0],
         "completion wait": a[1] - a[0],
         "reader hand-off": a[2] - a[1],
@@ -209,7 +247,14 @@ def percentiles(values: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
+    if len(sys.argv) == 5 and sys.argv[1] == "--sender-child":
+        sender_main(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sender", choices=("thread", "process"), default="thread",
+                    help="the simulated hardware in this process (CAN needs that: the "
+                         "virtual bus is in-process) or in a process of its own (IMU 1-2 "
+                         "then on a pseudo-terminal instead of CAN)")
     ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
     ap.add_argument("--runs", type=int, default=3, help="rounds (each: viewer, no viewer)")
     ap.add_argument("--rate", type=float, default=200.0, help="IMU rate, Hz")
@@ -233,7 +278,8 @@ def main() -> None:
         for i in range(args.runs):
             for name, viewer, early in kinds:
                 load.append(os.getloadavg()[0])
-                results[name].append(run(flight, args.rate, viewer, early, Path(tmp)))
+                results[name].append(run(flight, args.rate, viewer, early, Path(tmp),
+                                         args.sender))
                 r = results[name][-1]
                 p50, p99 = percentiles(r["to sinks"])
                 print(f"  run {i + 1} {name}: to sinks p50 {p50:.2f} ms p99 {p99:.2f} ms, "
@@ -241,7 +287,7 @@ def main() -> None:
     print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, every default estimator; "
           f"medians of {args.runs} runs; load average (1 min) during the runs "
           f"{min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores; nice {os.nice(0)}, "
-          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms")
+          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms; sender: {args.sender}")
     med = {}
     for name, _, _ in kinds:
         rs = results[name]
@@ -249,8 +295,8 @@ def main() -> None:
               f"{max(r['dropped'] for r in rs)}, max queue depth "
               f"{max(r['queue max'] for r in rs)}, viewer epochs skipped "
               f"{max(r['skipped'] for r in rs)}")
-        for part in ("to sinks", "viewer", "completion wait", "reader hand-off", "queue",
-                     "processing", "processing cpu"):
+        for part in ("to sinks", "to sinks, steady", "viewer", "completion wait",
+                     "reader hand-off", "queue", "processing", "processing cpu"):
             if part == "viewer" and name != "viewer":
                 continue
             p = [percentiles(r[part]) for r in rs]

@@ -120,6 +120,53 @@ def _x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray
     return out
 
 
+_CRC_ROWS = 4096  # records per CRC batch of `x25`: its temporaries stay in cache
+
+
+@functools.cache
+def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
+    """(P, seed): P[d, b] = S^d(T[b]) (uint16) for d < MAX_PACKET + 2; seed[L] = S^L(0xFFFF)."""
+    t = _T_LO.astype(np.uint16) | (_T_HI.astype(np.uint16) << 8)
+    size = MAX_PACKET + 2
+
+    def step(c: np.ndarray) -> np.ndarray:
+        return (c >> 8) ^ t[c & 0xFF]
+
+    p = np.empty((size, 256), np.uint16)
+    p[0] = t
+    seed = np.empty(size + 1, np.uint16)
+    seed[0] = 0xFFFF
+    for d in range(1, size):
+        p[d] = step(p[d - 1])
+    for n in range(1, size + 1):
+        seed[n] = step(seed[n - 1 : n])[0]
+    return p, seed
+
+
+def x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray) -> np.ndarray:
+    """X.25 CRC of a[first:first+nbytes] followed by the byte `extra`, per record (uint16),
+    the same as `_x25` with a few numpy steps per distinct length instead of per byte
+    position: the CRC is linear over GF(2), crc' = S(crc) ^ T[b], so a byte b at distance d
+    from the end adds S^d(T[b]) and the seed 0xFFFF adds S^L(0xFFFF) for L bytes. A live
+    link's few frames per read cost ~0.1-0.4 ms here against ~0.7-0.9 ms bytewise."""
+    p, seed = _crc_tables()
+    flat = p.reshape(-1)
+    out = np.empty(len(first), np.uint16)
+    for length in np.unique(nbytes).tolist():
+        rows = np.flatnonzero(nbytes == length)
+        # byte j is at distance length - j from the end (extra is at 0): P row length - j
+        offset = ((length - np.arange(length)) * 256).astype(np.int32)
+        view = sliding_window_view(a, length)
+        for b in range(0, len(rows), _CRC_ROWS):
+            r = rows[b:b + _CRC_ROWS]
+            idx = view[first[r]].astype(np.int32)
+            idx += offset
+            out[r] = (np.bitwise_xor.reduce(np.take(flat, idx), axis=1)
+                      ^ p[0][extra[r]] ^ seed[length + 1])
+    return out
+
+
+
 # ----------------------------------------------------------------------------
 # Headers and packet checks
 
@@ -187,7 +234,7 @@ def _status(a: np.ndarray, n: int, start: np.ndarray, stamp: int) -> np.ndarray:
         crc_at = h.payload[rows] + h.length[rows]
         nbytes = crc_at - h.start[rows] - stamp - 1  # header after magic + payload
         extra = _CRC_EXTRA[msgid[rows]].astype(np.uint8)
-        crc = _x25(a, h.start[rows] + stamp + 1, nbytes, extra)
+        crc = x25(a, h.start[rows] + stamp + 1, nbytes, extra)
         sent = a[crc_at].astype(np.uint16) | (a[crc_at + 1].astype(np.uint16) << 8)
         status[rows[crc == sent]] = _GOOD
     return status.astype(np.int8)

@@ -24,14 +24,13 @@ damage is counted and skipped exactly as there.
 
 from __future__ import annotations
 
-import functools
 from collections import Counter
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from redimu_gcs.drivers.mavlink_env import common
-from redimu_gcs.drivers.mavlink_frames import (
+from redimu_gcs.drivers.mavlink_frames import (  # noqa: F401 (x25 re-exported)
     _CRC_EXTRA,
     _PAD,
     _PAYLOAD_LEN,
@@ -47,53 +46,13 @@ from redimu_gcs.drivers.mavlink_frames import (
     known_ids,
     message_dtype,
     scan,
+    x25,
 )
 
 PRUNE_PASSES = 8
 """Passes that drop candidates nobody points at; what survives them is checked anyway."""
 MAX_RESTARTS = 10_000
 """Beyond this many false survivors the file is left to `scan` whole."""
-_ROWS = 4096  # records per CRC batch: its temporaries stay in cache
-
-
-@functools.cache
-def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
-    """(P, seed): P[d, b] = S^d(T[b]) (uint16) for d < MAX_PACKET + 2; seed[L] = S^L(0xFFFF)."""
-    t = _T_LO.astype(np.uint16) | (_T_HI.astype(np.uint16) << 8)
-    size = MAX_PACKET + 2
-
-    def step(c: np.ndarray) -> np.ndarray:
-        return (c >> 8) ^ t[c & 0xFF]
-
-    p = np.empty((size, 256), np.uint16)
-    p[0] = t
-    seed = np.empty(size + 1, np.uint16)
-    seed[0] = 0xFFFF
-    for d in range(1, size):
-        p[d] = step(p[d - 1])
-    for n in range(1, size + 1):
-        seed[n] = step(seed[n - 1 : n])[0]
-    return p, seed
-
-
-def x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray) -> np.ndarray:
-    """X.25 CRC of a[first:first+nbytes] followed by the byte `extra`, per record (uint16),
-    as `mavlink_frames._x25`."""
-    p, seed = _crc_tables()
-    flat = p.reshape(-1)
-    out = np.empty(len(first), np.uint16)
-    for length in np.unique(nbytes).tolist():
-        rows = np.flatnonzero(nbytes == length)
-        # byte j is at distance length - j from the end (extra is at 0): P row length - j
-        offset = ((length - np.arange(length)) * 256).astype(np.int32)
-        view = sliding_window_view(a, length)
-        for b in range(0, len(rows), _ROWS):
-            r = rows[b:b + _ROWS]
-            idx = view[first[r]].astype(np.int32)
-            idx += offset
-            out[r] = (np.bitwise_xor.reduce(np.take(flat, idx), axis=1)
-                      ^ p[0][extra[r]] ^ seed[length + 1])
-    return out
 
 
 def _candidates(a: np.ndarray, n: int, stamp: int) -> tuple[np.ndarray, np.ndarray]:
