@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from redimu_gcs.cli import main
 from redimu_gcs.drivers import mavlink_frames, tlog, tlog_fast
 from redimu_gcs.drivers.tlog_fast import scan_file, x25
-from tests.test_tlog_reader import _MUTATION, _mixed_records
+from tests.test_tlog_reader import _MUTATION, _mixed_records, mutate
 
 
 def _bytes(records) -> bytes:
@@ -95,16 +95,7 @@ def test_unchecked_survivors_and_the_fallback_frame_the_same(mixed, monkeypatch)
 @given(mutations=st.lists(_MUTATION, max_size=6), cut=st.floats(0, 1))
 def test_mutated_tlogs_frame_the_same(mutations, cut):
     data = bytearray(_bytes(_mixed_records(seed=0, steps=12)))
-    for kind, where, blob in mutations:
-        at = int(where * len(data))
-        if kind == "flip" and data:
-            data[min(at, len(data) - 1)] ^= blob[0] or 1
-        elif kind == "insert":
-            data[at:at] = blob
-        elif kind == "delete":
-            del data[at:at + len(blob)]
-        else:
-            data[at:at + len(blob)] = blob
+    mutate(data, mutations)
     assert_same_scan(bytes(data[:max(1, int(cut * len(data) * 2))]))
 
 

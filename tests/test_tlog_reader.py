@@ -364,11 +364,8 @@ _MUTATION = st.tuples(st.sampled_from(["flip", "insert", "delete", "overwrite"])
                       st.floats(0, 1), st.binary(min_size=1, max_size=64))
 
 
-@settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
-@given(mutations=st.lists(_MUTATION, max_size=6), cut=st.floats(0, 1))
-def test_mutated_tlogs_read_without_error(mutations, cut):
-    _, data, _ = _clean()
-    data = bytearray(data[:4000])
+def mutate(data: bytearray, mutations) -> None:
+    """Apply _MUTATION draws (flip, insert, delete, overwrite at a fraction of the length)."""
     for kind, where, blob in mutations:
         at = int(where * len(data))
         if kind == "flip" and data:
@@ -379,6 +376,14 @@ def test_mutated_tlogs_read_without_error(mutations, cut):
             del data[at:at + len(blob)]
         else:
             data[at:at + len(blob)] = blob
+
+
+@settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
+@given(mutations=st.lists(_MUTATION, max_size=6), cut=st.floats(0, 1))
+def test_mutated_tlogs_read_without_error(mutations, cut):
+    _, data, _ = _clean()
+    data = bytearray(data[:4000])
+    mutate(data, mutations)
     data = bytes(data[:max(1, int(cut * len(data) * 2))])
     rec = read_tlog(data)
     assert np.all(np.diff(rec.imu.time_s) >= 0)

@@ -28,6 +28,7 @@ from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
 from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
 from redimu_gcs.sinks.rerun_viewers import free_tcp_port, viewer_lines
+from tests.test_rerun_sink import _listening
 
 CHROMIUM = "/usr/bin/chromium"
 # FACTS.md: what makes the web viewer draw in headless Chromium here (no GPU).
@@ -39,17 +40,6 @@ LIVE_S = 60.0  # the flight streams this long while the test polls
 WAIT_S = 150.0
 SHOT_TIMEOUT_MS = 15_000
 CONFIG = load_config()
-
-
-def _listening(port):
-    """Addresses listening on TCP `port` (/proc/net/tcp hex: 0100007F is 127.0.0.1)."""
-    out = []
-    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
-        local, state = line.split()[1], line.split()[3]
-        address, p = local.split(":")
-        if int(p, 16) == port and state == "0A":
-            out.append(address)
-    return out
 
 
 def _browser_parts():
