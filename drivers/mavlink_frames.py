@@ -32,7 +32,7 @@ MIN_PACKET = 8  # bytes of the shortest packet: MAVLink 1, empty payload
 MAX_PACKET = 10 + 255 + 2 + 13
 HOLD_UNKNOWN_BYTES = 4096  # unknown-id packets a byte stream holds back, waiting for a good one
 
-_PAD = 300  # zero bytes after the data: > MAX_PACKET + the tlog stamp
+PAD = 300  # zero bytes after the data: > MAX_PACKET + the tlog stamp
 _CRC_BATCH = 1 << 16  # frames per CRC pass, bounds memory to ~35 MB
 _NOFIT, _BAD, _UNKNOWN, _GOOD = 0, 1, 2, 3  # frame status codes
 
@@ -389,7 +389,7 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True)
     if not final and stamp:
         raise ValueError("a live stream has no stamps")
     n = len(buf)
-    a = np.frombuffer(bytes(buf) + bytes(_PAD), np.uint8)
+    a = np.frombuffer(bytes(buf) + bytes(PAD), np.uint8)
     skipped: Counter = Counter()
     accepted: list[np.ndarray] = []
     resync: _Resync | None = None

@@ -45,6 +45,11 @@ from redimu_gcs.records import InputError
 POLL_S = 0.02  # longest wait for data before the link's bookkeeping runs
 MAX_PEERS = 64  # UDP senders whose partial packets are remembered
 SLICE_CHUNKS = 1024  # datagrams (or stream reads) decoded between two drains of the socket
+DECODE_BATCH_S = 0.004
+"""Datagrams wait up to this long (from the oldest's arrival) to be framed and decoded
+together: a call costs about 0.5 ms of the GIL whether it takes one datagram or ten, and
+the estimator's thread needs the GIL too. Batched datagrams frame exactly as one by one
+(drivers/mavlink_stream.py)."""
 MAX_BACKLOG = 500_000  # chunks read but not decoded yet; beyond it the kernel drops
 
 
@@ -89,7 +94,10 @@ class MavlinkSource(Source):
         # Reading the socket comes first: decoding runs in slices, and the socket is
         # drained again between slices, so a burst waits in `_backlog` rather than
         # overflowing the kernel's buffer (which is where datagrams are lost).
-        wait = 0.0 if self._backlog else POLL_S
+        if self._backlog:
+            wait = max(0.0, self._backlog[0].arrival_s + DECODE_BATCH_S - monotonic_s())
+        else:
+            wait = POLL_S
         if len(self._backlog) < MAX_BACKLOG:
             self._backlog.extend(self.transport.read(wait))
         else:
@@ -104,7 +112,8 @@ class MavlinkSource(Source):
                 now = monotonic_s()
                 out.extend(self.health.disconnected(now))
                 self._finish_streams(now, out)
-        if self._backlog:
+        if self._backlog and (monotonic_s() >= self._backlog[0].arrival_s + DECODE_BATCH_S
+                              or len(self._backlog) >= SLICE_CHUNKS):
             out.extend(self._ingest(self._backlog[:SLICE_CHUNKS]))
             del self._backlog[:SLICE_CHUNKS]
         now = monotonic_s()

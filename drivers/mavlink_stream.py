@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from redimu_gcs.drivers.mavlink_frames import MAGIC_V1, MAGIC_V2, Scan, scan
+from redimu_gcs.drivers.mavlink_frames import MAGIC_V1, MAGIC_V2, PAD, Scan, scan
 
 
 @dataclass(frozen=True)
@@ -43,7 +43,10 @@ class StreamFramer:
     datagrams: the chunks are UDP datagrams. A packet may still span datagrams (some
     bridges split the stream anywhere), but bytes held at the end of a datagram that do
     not complete a packet with the next one are dropped as "truncated" before that
-    datagram is framed on its own, so a cut datagram costs no packet after it.
+    datagram is framed on its own, so a cut datagram costs no packet after it. Several
+    datagrams fed at once frame exactly as if fed one by one: they are scanned together
+    (one numpy pass, the cost of a scan hardly depends on its length) only when each
+    holds whole, good packets, and one at a time otherwise.
 
     Never raises on bad bytes; what it cannot use is counted in `skipped`
     (bad_crc, unknown_msgid, truncated, unparsed_bytes), in total and per feed.
@@ -63,6 +66,34 @@ class StreamFramer:
 
     def feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
         """Frame `chunks` (received at `times_s`, host monotonic s) after what was held."""
+        if not self.datagrams or len(chunks) < 2:
+            return self._feed(chunks, times_s)
+        if not self._tail:
+            whole = self._feed_whole_datagrams(chunks, times_s)
+            if whole is not None:
+                return whole
+        return _concat([self._feed([c], [t]) for c, t in zip(chunks, times_s)])
+
+    def _feed_whole_datagrams(self, chunks: Sequence[bytes],
+                              times_s: Sequence[float]) -> FramedBatch | None:
+        """`chunks` scanned as one buffer, or None unless that frames them as one by one
+        would: no damage, every packet inside one datagram, no gap between packets."""
+        buf = b"".join(chunks)
+        found = scan(buf, final=False, trust_end=True)
+        if found.skipped or not len(found):
+            return None
+        bounds = np.cumsum([len(c) for c in chunks])
+        contiguous = found.start[0] == 0 and np.array_equal(found.start[1:], found.end[:-1])
+        if not (contiguous and found.end[-1] == found.consumed >= bounds[-2]
+                and np.isin(bounds[:-1], found.end).all()):
+            return None
+        which = np.searchsorted(bounds, found.end - 1, side="right")
+        self._tail = buf[found.consumed:]
+        if self._tail:
+            self._tail_t = float(times_s[-1])
+        return FramedBatch(found, buf, np.asarray(times_s, np.float64)[which], Counter())
+
+    def _feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
         lost: Counter = Counter()
         parts = [self._tail, *chunks] if self._tail else list(chunks)
         stamps = [self._tail_t, *times_s] if self._tail else list(times_s)
@@ -100,3 +131,19 @@ class StreamFramer:
         found = scan(tail, final=True)
         self.skipped.update(found.skipped)
         return FramedBatch(found, tail, np.full(len(found), t), Counter(found.skipped))
+
+
+def _concat(batches: list[FramedBatch]) -> FramedBatch:
+    """One batch holding the packets of `batches` in order (their buffers joined)."""
+    offsets = np.cumsum([0] + [len(b.buf) for b in batches[:-1]])
+    buf = b"".join(b.buf for b in batches)
+    skipped: Counter = Counter()
+    for b in batches:
+        skipped.update(b.skipped)
+    found = Scan(
+        data=np.frombuffer(buf + bytes(PAD), np.uint8),
+        start=np.concatenate([b.found.start + o for b, o in zip(batches, offsets)]),
+        end=np.concatenate([b.found.end + o for b, o in zip(batches, offsets)]),
+        msgid=np.concatenate([b.found.msgid for b in batches]),
+        stamp=0, skipped=Counter(), consumed=len(buf))
+    return FramedBatch(found, buf, np.concatenate([b.arrival_s for b in batches]), skipped)

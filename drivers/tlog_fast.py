@@ -32,7 +32,6 @@ from numpy.lib.stride_tricks import sliding_window_view
 from redimu_gcs.drivers.mavlink_env import common
 from redimu_gcs.drivers.mavlink_frames import (  # noqa: F401 (x25 re-exported)
     _CRC_EXTRA,
-    _PAD,
     _PAYLOAD_LEN,
     _T_HI,
     _T_LO,
@@ -41,6 +40,7 @@ from redimu_gcs.drivers.mavlink_frames import (  # noqa: F401 (x25 re-exported)
     MAX_PACKET,
     MIN_PACKET,
     MSGID,
+    PAD,
     Headers,
     Scan,
     known_ids,
@@ -125,7 +125,7 @@ def scan_file(buf: bytes, stamp: int) -> Scan:
     """`mavlink_frames.scan(buf, stamp, final=True)`, the same result, vectorised for the
     clean part of the file (see the module docstring)."""
     n = len(buf)
-    a = np.frombuffer(bytes(buf) + bytes(_PAD), np.uint8)
+    a = np.frombuffer(bytes(buf) + bytes(PAD), np.uint8)
     start, end = _candidates(a, n, stamp)
     chain = _chain(start, end)
     if chain is None:

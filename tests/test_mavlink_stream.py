@@ -157,3 +157,59 @@ def test_large_random_and_magic_byte_floods_stay_fast():
         assert time.perf_counter() - t < 3.0
         assert sum(map(len, got)) + framer.skipped["unparsed_bytes"] == len(data)
         assert len(got) <= 2  # random bytes pass a 16-bit CRC about once in 65536 tries
+
+
+def _datagrams(mutations, cuts, sent):
+    """Datagrams of whole packets (`sent`), some cut inside a packet, some damaged."""
+    data = _mutate(b"".join(sent), mutations)
+    ends = np.cumsum([len(p) for p in sent]).tolist()
+    points = sorted({int(c * len(data)) for c in cuts} | set(ends[::3]) | {0, len(data)})
+    return [data[a:b] for a, b in zip(points, points[1:])]
+
+
+def _framed(framer, groups):
+    """(packets, arrival times) of feeding `groups` (lists of (datagram, time)) in turn."""
+    packets, times = [], []
+    for group in groups:
+        batch = framer.feed([d for d, _ in group], [t for _, t in group])
+        packets += [batch.packet(i) for i in range(len(batch))]
+        times += batch.arrival_s.tolist()
+    return packets, times
+
+
+@settings(max_examples=200, deadline=3000, suppress_health_check=[HealthCheck.too_slow])
+@given(mutations=st.lists(_MUTATION, max_size=4), cuts=st.lists(st.floats(0, 1), max_size=8),
+       sizes=st.lists(st.integers(1, 12), min_size=1, max_size=30), clean=st.booleans())
+@example(mutations=[], cuts=[], sizes=[5], clean=True)  # the fast path: whole packets only
+def test_datagrams_fed_together_frame_exactly_as_one_by_one(mutations, cuts, sizes, clean):
+    sent = _packets()[:40]
+    grams = _datagrams([] if clean else mutations, [] if clean else cuts, sent)
+    stamped = [(d, float(i)) for i, d in enumerate(grams)]
+    groups, at = [], 0
+    for n in sizes * (1 + len(stamped) // sum(sizes)):
+        if at < len(stamped):
+            groups.append(stamped[at:at + n])
+            at += n
+    alone, together = StreamFramer(datagrams=True), StreamFramer(datagrams=True)
+    one_by_one = _framed(alone, [[g] for g in stamped])
+    batched = _framed(together, groups)
+    assert batched == one_by_one
+    assert together.skipped == alone.skipped and together.pending_bytes == alone.pending_bytes
+    if clean:  # every packet, each stamped with its own datagram's arrival
+        assert batched[0] == sent
+
+
+def test_clean_datagrams_fed_together_are_scanned_once(monkeypatch):
+    from redimu_gcs.drivers import mavlink_stream
+    calls = []
+    real = mavlink_stream.scan
+    monkeypatch.setattr(mavlink_stream, "scan", lambda *a, **k: calls.append(1) or real(*a, **k))
+    sent = _packets()[:12]
+    framer = StreamFramer(datagrams=True)
+    batch = framer.feed(sent, [float(i) for i in range(12)])
+    assert [batch.packet(i) for i in range(len(batch))] == sent and len(calls) == 1
+    assert batch.arrival_s.tolist() == [float(i) for i in range(12)]
+    damaged = [sent[0][:9], *sent[1:4]]  # a cut datagram: framed one at a time
+    batch = framer.feed(damaged, [20.0, 21.0, 22.0, 23.0])
+    assert [batch.packet(i) for i in range(len(batch))] == sent[1:4] and len(calls) > 2
+    assert batch.skipped == {"truncated": 1, "unparsed_bytes": 9}
