@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from redimu_gcs.estimation.fdi import FdiSettings
+from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records import InputError
 
@@ -115,10 +116,18 @@ class Config:
         """(imu_count, 6) diag(Q) per IMU for one epoch at epoch_rate_hz.
 
         The sigmas are per sample at 50 Hz (the paper's T_s); white noise averaged over a
-        shorter epoch has proportionally more variance: sigma^2 * rate / 50.
+        shorter epoch has proportionally more variance: sigma^2 * rate / 50. They are
+        given in the IMU's own axes (as `calibrate` measures them); the filters run in
+        body axes, so an IMU mounted at an angle gets the diagonal of R diag(sigma^2) R^T,
+        R its mounting rotation (a 90 deg yaw swaps x and y).
         """
-        rows = [self.imu(k).sigma for k in range(imu_count)]
-        return np.array(rows) ** 2 * (self.epoch_rate_hz / SIGMA_RATE_HZ)
+        var = np.array([self.imu(k).sigma for k in range(imu_count)]) ** 2
+        for k in range(imu_count):
+            rpy = self.imu(k).mounting_rpy_deg
+            if any(rpy):
+                r2 = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float))) ** 2
+                var[k] = np.concatenate([r2 @ var[k, :3], r2 @ var[k, 3:]])
+        return var * (self.epoch_rate_hz / SIGMA_RATE_HZ)
 
     def input_ranges(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""

@@ -91,3 +91,19 @@ def test_process_noise_scales_with_the_epoch_rate(tmp_path):
     fast = load_config(write(tmp_path, default_config_text().replace("epoch_rate_hz: 50.0",
                                                                       "epoch_rate_hz: 200.0")))
     np.testing.assert_allclose(fast.input_variance(4), 4 * load_config().input_variance(4))
+
+
+def test_process_noise_is_rotated_into_body_axes_with_the_mounting(tmp_path):
+    text = default_config_text()
+    straight = load_config().input_variance(4)
+    first = "mounting_rpy_deg: [0.0, 0.0, 0.0]"
+    yawed = load_config(write(tmp_path, text.replace(first, "mounting_rpy_deg: [0.0, 0.0, 90.0]",
+                                                     1))).input_variance(4)
+    np.testing.assert_allclose(yawed[0], straight[0][[1, 0, 2, 4, 3, 5]], rtol=1e-12)
+    np.testing.assert_array_equal(yawed[1:], straight[1:])  # the others are mounted straight
+    rolled = load_config(write(tmp_path, text.replace(first, "mounting_rpy_deg: [45.0, 0.0, 0.0]",
+                                                      1))).input_variance(4)
+    # 45 deg of roll mixes y and z equally; x stays
+    np.testing.assert_allclose(rolled[0, [0, 3]], straight[0, [0, 3]], rtol=1e-12)
+    np.testing.assert_allclose(rolled[0, 1], rolled[0, 2], rtol=1e-12)
+    np.testing.assert_allclose(rolled[0, 1], straight[0, 1:3].mean(), rtol=1e-12)

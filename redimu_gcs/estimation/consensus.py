@@ -17,6 +17,25 @@ MEDIAN_VARIANCE_FACTOR = np.pi / 2
 """Variance of a median of n Gaussian values against that of their mean (large-n limit)."""
 
 
+def median_of_three_others(values: np.ndarray) -> np.ndarray | None:
+    """Per row k of `values` (4, m) the median over the three other rows, or None unless
+    there are 4 rows, all finite: the usual case of four healthy IMUs.
+
+    The four rows are sorted per column with a min/max network (v0 <= v1 <= v2 <= v3);
+    without a row of at most v1 the middle of the other three is v2, else v1. These are
+    the values a sort gives, without numpy's sort and fancy indexing: both release the
+    GIL, and the live pipeline may then wait a thread switch interval to get it back.
+    """
+    if values.shape[0] != 4 or not np.isfinite(values).all():
+        return None
+    a, b, c, d = values
+    lo_ab, hi_ab = np.minimum(a, b), np.maximum(a, b)
+    lo_cd, hi_cd = np.minimum(c, d), np.maximum(c, d)
+    inner_lo, inner_hi = np.maximum(lo_ab, lo_cd), np.minimum(hi_ab, hi_cd)
+    v1, v2 = np.minimum(inner_lo, inner_hi), np.maximum(inner_lo, inner_hi)
+    return np.where(values <= v1, v2, v1)
+
+
 def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: np.ndarray):
     """Residuals of every present IMU against the consensus of the usable others.
 
@@ -34,7 +53,11 @@ def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: n
         mean = (info * np.where(usable[:, None], u, 0.0)[None]).sum(axis=1) * mean_var
     cons, c_var = mean, mean_var
     robust = m >= 3
-    if robust.any():
+    fast = median_of_three_others(u) if usable.all() else None
+    if fast is not None:
+        cons = fast
+        c_var = MEDIAN_VARIANCE_FACTOR * mean_var
+    elif robust.any():
         # median per axis over the others: NaNs sort last, so the middle of the first m
         ordered = np.sort(np.where(others[:, :, None], u[None], np.nan), axis=1)
         rows = np.arange(n)

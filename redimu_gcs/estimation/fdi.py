@@ -33,7 +33,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from redimu_gcs.estimation.consensus import leave_one_out
+from redimu_gcs.estimation.consensus import leave_one_out, median_of_three_others
+from redimu_gcs.estimation.sliding_median import SlidingDiffMedians
 
 HEALTHY, SUSPECT, FAULTY, STALE, MISSING = "healthy", "suspect", "faulty", "stale", "missing"
 STATES = (HEALTHY, SUSPECT, FAULTY, STALE, MISSING)
@@ -136,7 +137,7 @@ class HealthMonitor:
         self.valid = np.zeros((self.window, imu_count), dtype=bool)
         self.cons_norm = np.zeros((self.window, imu_count, 2))
         self._slot = 0
-        self._orders = [np.r_[k:self.window, 0:k] for k in range(self.window)]
+        self._diff_medians = SlidingDiffMedians(imu_count, 6, self.window - 1)
         self.states = [MISSING] * imu_count
         self.reasons = ["no sample yet"] * imu_count
         self._seen = np.zeros(imu_count, dtype=bool)
@@ -174,6 +175,9 @@ class HealthMonitor:
         self.res[slot] = np.where(ok[:, None], res, 0.0)
         self.res_sq[slot] = self.res[slot] ** 2
         self.res_var[slot] = np.where(ok[:, None], res_var, 0.0)
+        prev = slot - 1  # the window's newest before this epoch (-1: the last slot)
+        self._diff_medians.push(np.abs(self.res[slot] - self.res[prev]),
+                                ok & self.valid[prev])
         sq = np.where(ok[:, None], cons, 0.0) ** 2
         self.cons_norm[slot] = np.sqrt(_per_triad(sq))
         self._slot = (slot + 1) % self.window
@@ -229,6 +233,8 @@ class HealthMonitor:
         if blamed is not None:
             # the others were judged against a consensus that held the isolated IMU
             others = [k for k in range(self.n) if k != blamed]
+            for k in others:
+                self._diff_medians.clear(k)
             self.valid[:, others] = False
             self.res[:, others] = 0.0
             self.res_sq[:, others] = 0.0
@@ -322,16 +328,10 @@ class HealthMonitor:
     def _robust_spread(self) -> np.ndarray:
         """(N, 6) variance of the window's residuals from the median of their successive
         differences: a step in the mean adds one large difference, a single bad sample two,
-        neither moves the median; only noise that stays raises it."""
-        order = self._orders[self._slot]  # oldest first
-        r, ok = self.res[order], self.valid[order]
-        both = ok[1:] & ok[:-1]  # (W-1, N)
-        d = np.where(both[:, :, None], np.abs(r[1:] - r[:-1]), np.inf)
-        d.sort(axis=0)
-        m = both.sum(axis=0)  # (N,)
-        cols = np.arange(self.n)
-        lo, hi = np.maximum((m - 1) // 2, 0), np.maximum(m // 2, 0)
-        med = 0.5 * (d[lo, cols] + d[hi, cols])  # (N, 6)
+        neither moves the median; only noise that stays raises it. The medians are kept
+        as the window slides (estimation/sliding_median.py): a sort would release the GIL."""
+        m = self._diff_medians.counts()
+        med = self._diff_medians.medians()  # (N, 6)
         # for Gaussian noise of variance v the differences have median 0.6745 sqrt(2 v)
         return np.where((m > 0)[:, None], (med / 0.6745) ** 2 / 2.0, 0.0)
 
@@ -353,6 +353,7 @@ class HealthMonitor:
                 self._recovering[k] = True
                 self._calm[k] = 0
                 self.valid[:, k] = False  # judged afresh when it resumes
+                self._diff_medians.clear(k)
                 self.res[:, k] = 0.0
                 self.res_sq[:, k] = 0.0
                 self.res_var[:, k] = 0.0
@@ -426,6 +427,10 @@ def _per_triad(v: np.ndarray) -> np.ndarray:
 def median_of_others(values: np.ndarray, usable: np.ndarray) -> np.ndarray:
     """Per row k the median over the usable rows other than k of `values` (N, m); 0 where
     there is no such row."""
+    if usable.all():
+        fast = median_of_three_others(values)
+        if fast is not None:
+            return fast
     n = values.shape[0]
     others = usable[None, :] & ~np.eye(n, dtype=bool)
     m = others.sum(axis=1)
