@@ -85,6 +85,10 @@ def _links_with_tlogs(config, out: Path, stamp: str) -> list[tuple[str, dict]]:
     return links
 
 
+def _discard(batch) -> None:
+    pass
+
+
 def run_live(args) -> int:
     from redimu_gcs.cli import parse_estimator_list
     from redimu_gcs.configuration import LinkConfig, load_config
@@ -103,6 +107,10 @@ def run_live(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     rrd_path = unused_path(out / f"live-{stamp}.rrd")
     links = _links_with_tlogs(config, out, stamp)
+    from redimu_gcs.drivers.source import open_source
+
+    for url, options in links:  # a wrong link or option fails before any file is made
+        open_source(url, _discard, options)
     run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=args,
                    names=parse_estimator_list(args.estimators),
                    events_path=getattr(args, "events", None), show_events=True,
@@ -114,6 +122,8 @@ def run_live(args) -> int:
             run.start()
         except BaseException:
             run.stop(STOP_TIMEOUT_S)
+            if run.pipe.records_in == 0:  # a link could not be opened: nothing to keep
+                _remove_empty_recordings(rrd_path, links)
             raise
         try:
             print("live: " + ", ".join(url for url, _ in links), flush=True)
@@ -124,6 +134,17 @@ def run_live(args) -> int:
         finally:
             run.stop(STOP_TIMEOUT_S)
     return _finish(run, args, why, rrd_path)
+
+
+def _remove_empty_recordings(rrd_path: Path, links) -> None:
+    """The run's .rrd and its empty raw tlogs (a tlog named in the configuration is appended
+    to: one that holds anything stays), when it stopped before a single record came."""
+    tlogs = [Path(o["tlog"]) for _, o in links if "tlog" in o]
+    for path in [rrd_path, *(p for p in tlogs if p.is_file() and p.stat().st_size == 0)]:
+        try:
+            path.unlink()
+        except OSError:
+            pass
 
 
 def _wait(run, duration_s: float | None, request: StopRequest) -> str:

@@ -141,6 +141,7 @@ class Pipeline:
         self.sources: list = []
         self.health = PipelineHealth()
         self.counts: Counter = Counter()
+        self.records_in = 0  # records handed to ingest(), every one recorded
         self.estimates: list[EpochEstimate] = []  # kept for the end-of-run table
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._ingest_lock = threading.Lock()
@@ -158,6 +159,7 @@ class Pipeline:
         replay, whose source can wait): a full queue blocks the source instead of dropping.
         """
         with self._ingest_lock:
+            self.records_in += len(batch)
             for sink in self.raw_sinks:
                 sink.on_records(batch)
             if self.lossless:

@@ -192,6 +192,7 @@ def test_live_bad_input_is_one_line_exit_2(tmp_path):
         (["--out", tmp_path / "ok", "--link", "bogus:thing"], "bogus:thing"),
         (["--out", tmp_path / "ok", "--estimators", "imu9"], "imu9"),
         (["--out", tmp_path / "ok", "--export", tmp_path / "no" / "x.csv"], "x.csv"),
+        (["--out", tmp_path / "ok", "--link", "serial:" + str(tmp_path / "no-tty")], "no-tty"),
     ]:
         p = start("live", "--link", f"mavlink:udpin:127.0.0.1:{port}", *args, "--duration",
                   "1")
@@ -199,6 +200,8 @@ def test_live_bad_input_is_one_line_exit_2(tmp_path):
         assert p.returncode == 2, err
         lines = err.strip().splitlines()
         assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
+    # refused before a record came: no empty recording or raw tlog is left behind
+    assert not list((tmp_path / "ok").glob("live-*")), list((tmp_path / "ok").glob("*"))
 
 
 def test_live_duration_ends_the_run(tmp_path):
