@@ -5,6 +5,10 @@ measured in the same run, on a simulated 4-IMU tlog and on an .rrd of its raw re
 
 Both replays run in this process (imports paid once), alternating, `--repeats` times each;
 the medians and their ratio are printed per input. Target: the ratio at most 1.5.
+
+--save also turns the fault detection on (the saved view shows it), which a tlog's replay
+otherwise leaves off; `replay --events FILE` runs it without saving, so the tlog line also
+gives that third figure, splitting --save's cost into the fault detection and the view.
 """
 
 import argparse
@@ -64,16 +68,22 @@ def main() -> None:
         replay_s(str(inputs[0][1]))  # warm up: imports, the MAVLink dialect, file cache
         ratios = {}
         for name, path in inputs:
-            plain, saved = [], []
+            plain, saved, fdi = [], [], []
             for i in range(args.repeats):
                 plain.append(replay_s(str(path)))
                 saved.append(replay_s(str(path), "--save", str(folder / f"saved-{i}.rrd")))
+                if name == "tlog":
+                    fdi.append(replay_s(str(path), "--events", str(folder / "events.csv")))
             a, b = statistics.median(plain), statistics.median(saved)
             ratios[name] = b / a
             size = (folder / "saved-0.rrd").stat().st_size / 1e6
             print(f"  {name}: replay {a:6.2f} s, replay --save {b:6.2f} s ({size:.1f} MB): "
                   f"ratio x{b / a:.2f}  (runs: {', '.join(f'{v:.2f}' for v in plain)} / "
                   f"{', '.join(f'{v:.2f}' for v in saved)})")
+            if fdi:
+                c = statistics.median(fdi)
+                print(f"        with the fault detection, no --save (--events): {c:6.2f} s, "
+                      f"x{c / a:.2f} of replay; --save against it x{b / c:.2f}")
         worst = max(ratios.values())
         print(f"replay --save / replay: worst x{worst:.2f} (target <= 1.5): "
               f"{'ok' if worst <= 1.5 else 'OVER'}")

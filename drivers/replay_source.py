@@ -5,7 +5,8 @@ each packet's log time stamp as its arrival time; an ArduPilot .bin becomes reco
 boot clock ("dataflash"), each GPS fix binding that clock to GPS time; an .rrd made by the
 recorder (sinks/rrd_recorder.py) gives back its raw records exactly, in their recorded
 order. Options: `speed`
-(1 = as recorded; default: as fast as the consumer takes them), `chunk` (records per batch).
+(1 = as recorded; default: as fast as the consumer takes them), `chunk` (records per batch),
+`records` (an .rrd's raw records already read by the caller, so the file is read once).
 """
 
 from __future__ import annotations
@@ -112,5 +113,7 @@ class ReplaySource(Source):
     def _rrd_batches(self):
         from redimu_gcs.drivers.rrd_reader import read_raw_records
 
-        records = read_raw_records(self.path)  # read at open: a bad file fails start()
+        records = self.options.get("records")
+        if records is None:
+            records = read_raw_records(self.path)  # read at open: a bad file fails start()
         return (records[start:start + self.chunk] for start in range(0, len(records), self.chunk))

@@ -218,7 +218,8 @@ def replay_rrd(args, config, speed: float | None) -> int:
     with StopRequest() as request:
         try:
             chunk = 2000 if speed is None else 50  # paced: batches of ~0.05 s of flight
-            run.add_source(f"replay:{args.path}", {"speed": speed, "chunk": chunk})
+            run.add_source(f"replay:{args.path}", {"speed": speed, "chunk": chunk,
+                                                    "records": records})
             run.start()
             source = run.pipe.sources[0]
             while source.running and request.signal is None:
