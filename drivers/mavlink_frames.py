@@ -166,7 +166,6 @@ def x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray)
     return out
 
 
-
 # ----------------------------------------------------------------------------
 # Headers and packet checks
 

@@ -92,6 +92,7 @@ def _discard(batch) -> None:
 def run_live(args) -> int:
     from redimu_gcs.cli import parse_estimator_list
     from redimu_gcs.configuration import LinkConfig, load_config
+    from redimu_gcs.drivers.source import open_source
     from redimu_gcs.live_run import assemble
 
     config = load_config(args.config)
@@ -107,8 +108,6 @@ def run_live(args) -> int:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     rrd_path = unused_path(out / f"live-{stamp}.rrd")
     links = _links_with_tlogs(config, out, stamp)
-    from redimu_gcs.drivers.source import open_source
-
     for url, options in links:  # a wrong link or option fails before any file is made
         open_source(url, _discard, options)
     run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=args,

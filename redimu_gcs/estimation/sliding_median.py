@@ -28,7 +28,6 @@ class SlidingDiffMedians:
         self._ring: list[list[list[float] | None] | None] = [None] * size
         self._pos = 0
         self._sorted = [[[] for _ in range(axes)] for _ in range(groups)]
-        self._nans = [[0] * axes for _ in range(groups)]
         self._count = [0] * groups
 
     def push(self, diffs: np.ndarray, ok: np.ndarray) -> None:
@@ -56,7 +55,6 @@ class SlidingDiffMedians:
             if entry is not None:
                 entry[group] = None
         self._sorted[group] = [[] for _ in range(self.axes)]
-        self._nans[group] = [0] * self.axes
         self._count[group] = 0
 
     def counts(self) -> np.ndarray:
@@ -84,16 +82,12 @@ class SlidingDiffMedians:
     def _add(self, g: int, values: list[float]) -> None:
         self._count[g] += 1
         for a, v in enumerate(values):
-            if v != v:  # NaN
-                self._nans[g][a] += 1
-            else:
+            if v == v:  # a NaN is only counted: it orders after every number
                 insort(self._sorted[g][a], v)
 
     def _remove(self, g: int, values: list[float]) -> None:
         self._count[g] -= 1
         for a, v in enumerate(values):
-            if v != v:
-                self._nans[g][a] -= 1
-            else:
+            if v == v:
                 column = self._sorted[g][a]
                 del column[bisect_left(column, v)]

@@ -164,8 +164,8 @@ class SlidingClockFit:
         drift0 = self.model.drift if self.model.bound else 0.0
         r = y - drift0 * (x - x[-1])
         # The lower median is one of the bindings, so at least that one is an inlier.
-        # Python's sort, not np.partition: numpy's releases the GIL, which costs the live
-        # pipeline thread up to a switch interval (estimation/small_sort.py).
+        # Python's sort, not np.partition: numpy's releases the GIL, which can cost the live
+        # pipeline thread a switch interval (5 ms) to get back.
         median = sorted(r.tolist())[(len(r) - 1) // 2]
         inlier = np.abs(r - median) <= gate
         offset, drift, ref = self._weighted_fit(x[inlier], y[inlier], sigma[inlier])
