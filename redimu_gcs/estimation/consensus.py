@@ -6,7 +6,8 @@ For IMU k the consensus is made of the other admitted IMUs present at the epoch:
 
 The residual r_k = u_k - c_k has variance v_k = var_k + var(c_k), with var(c_k) = 1 / sum(1 /
 var_j) for the weighted mean and pi/2 times that for the median (the median's efficiency
-for Gaussian noise). Pure: arrays in, arrays out.
+for Gaussian noise). Pure: arrays in, arrays out. Every function also takes a stack of
+epochs (leading axes), giving the same values, bit for bit, as one epoch at a time.
 """
 
 from __future__ import annotations
@@ -18,39 +19,50 @@ MEDIAN_VARIANCE_FACTOR = np.pi / 2
 
 
 def median_of_three_others(values: np.ndarray) -> np.ndarray | None:
-    """Per row k of `values` (4, m) the median over the three other rows, or None unless
-    there are 4 rows, all finite: the usual case of four healthy IMUs.
+    """Per row k of `values` (..., 4, m) the median over the three other rows, or None
+    unless there are 4 rows, all finite: the usual case of four healthy IMUs.
 
     The four rows are sorted per column with a min/max network (v0 <= v1 <= v2 <= v3);
     without a row of at most v1 the middle of the other three is v2, else v1. These are
     the values a sort gives, without numpy's sort and fancy indexing: both release the
     GIL, and the live pipeline may then wait a thread switch interval to get it back.
     """
-    if values.shape[0] != 4 or not np.isfinite(values).all():
+    if values.shape[-2] != 4 or not np.isfinite(values).all():
         return None
-    a, b, c, d = values
+    a, b, c, d = np.moveaxis(values, -2, 0)
     lo_ab, hi_ab = np.minimum(a, b), np.maximum(a, b)
     lo_cd, hi_cd = np.minimum(c, d), np.maximum(c, d)
     inner_lo, inner_hi = np.maximum(lo_ab, lo_cd), np.minimum(hi_ab, hi_cd)
     v1, v2 = np.minimum(inner_lo, inner_hi), np.maximum(inner_lo, inner_hi)
+    v1, v2 = v1[..., None, :], v2[..., None, :]
     return np.where(values <= v1, v2, v1)
+
+
+def middle(ordered: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """The median of the first m[...] of `ordered` (..., N, K, n) along axis -2 (sorted):
+    the mean of the two middle values; m (..., N) at least 1 where the result is used."""
+    lo = np.maximum((m - 1) // 2, 0)[..., None, None]
+    hi = np.maximum(m // 2, 0)[..., None, None]
+    return 0.5 * (np.take_along_axis(ordered, lo, axis=-2)[..., 0, :]
+                  + np.take_along_axis(ordered, hi, axis=-2)[..., 0, :])
 
 
 def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: np.ndarray):
     """Residuals of every present IMU against the consensus of the usable others.
 
-    u (N, 6) epoch inputs (m/s^2, rad/s; body FRD), var (N, 6) their variances,
-    usable (N,) bool: IMUs allowed into a consensus (admitted and present), present (N,)
-    bool: IMUs to compute a residual for. Returns (residual (N, 6), variance (N, 6),
-    consensus (N, 6)), NaN where an IMU is absent or has no usable other.
+    u (..., N, 6) epoch inputs (m/s^2, rad/s; body FRD), var (N, 6) their variances,
+    usable (..., N) bool: IMUs allowed into a consensus (admitted and present), present
+    (..., N) bool: IMUs to compute a residual for. Returns (residual, variance, consensus),
+    each (..., N, 6), NaN where an IMU is absent or has no usable other.
     """
-    n = u.shape[0]
-    others = usable[None, :] & ~np.eye(n, dtype=bool)  # (k, j): j may judge k
-    m = others.sum(axis=1)  # (N,)
-    info = np.where(others[:, :, None], 1.0 / var[None], 0.0)  # (N, N, 6)
+    n = u.shape[-2]
+    others = usable[..., None, :] & ~np.eye(n, dtype=bool)  # (k, j): j may judge k
+    m = others.sum(axis=-1)  # (..., N)
+    info = np.where(others[..., None], 1.0 / var, 0.0)  # (..., N, N, 6)
     with np.errstate(divide="ignore", invalid="ignore"):
-        mean_var = 1.0 / info.sum(axis=1)
-        mean = (info * np.where(usable[:, None], u, 0.0)[None]).sum(axis=1) * mean_var
+        mean_var = 1.0 / info.sum(axis=-2)
+        mean = (info * np.where(usable[..., None], u, 0.0)[..., None, :, :]).sum(axis=-2) \
+            * mean_var
     cons, c_var = mean, mean_var
     robust = m >= 3
     fast = median_of_three_others(u) if usable.all() else None
@@ -59,12 +71,10 @@ def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: n
         c_var = MEDIAN_VARIANCE_FACTOR * mean_var
     elif robust.any():
         # median per axis over the others: NaNs sort last, so the middle of the first m
-        ordered = np.sort(np.where(others[:, :, None], u[None], np.nan), axis=1)
-        rows = np.arange(n)
-        med = 0.5 * (ordered[rows, (m - 1) // 2] + ordered[rows, m // 2])  # (N, 6)
-        cons = np.where(robust[:, None], med, mean)
-        c_var = np.where(robust[:, None], MEDIAN_VARIANCE_FACTOR * mean_var, mean_var)
-    ok = (present & (m > 0))[:, None]
+        ordered = np.sort(np.where(others[..., None], u[..., None, :, :], np.nan), axis=-2)
+        cons = np.where(robust[..., None], middle(ordered, m), mean)
+        c_var = np.where(robust[..., None], MEDIAN_VARIANCE_FACTOR * mean_var, mean_var)
+    ok = (present & (m > 0))[..., None]
     cons = np.where(ok, cons, np.nan)
     res = np.where(ok, u - cons, np.nan)
     res_var = np.where(ok, var + c_var, np.nan)

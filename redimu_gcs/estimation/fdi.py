@@ -33,7 +33,16 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from redimu_gcs.estimation.consensus import leave_one_out, median_of_three_others
+from redimu_gcs.estimation.consensus import leave_one_out
+from redimu_gcs.estimation.fdi_batch import run_epochs
+from redimu_gcs.estimation.fdi_statistics import (
+    WindowStats,
+    combined_score,
+    excess_statistics,
+    per_triad,
+    robust_spread,
+    window_stats,
+)
 from redimu_gcs.estimation.sliding_median import SlidingDiffMedians
 
 HEALTHY, SUSPECT, FAULTY, STALE, MISSING = "healthy", "suspect", "faulty", "stale", "missing"
@@ -149,6 +158,7 @@ class HealthMonitor:
         self._recovering = np.zeros(imu_count, dtype=bool)
         self._admitted = np.zeros(imu_count, dtype=bool)
         self._fused = np.zeros(imu_count, dtype=bool)
+        self._healthy = np.zeros(imu_count, dtype=bool)
         self._all_healthy = False
         self.epoch = 0
 
@@ -161,13 +171,23 @@ class HealthMonitor:
         """One epoch: u (N, 6) mean inputs (NaN where absent), count (N,) samples in it;
         bad_samples (N,): non-finite samples dropped before the epoch; time_anomalies (N,):
         samples whose time stamp went backwards or jumped."""
-        s, ep = self.settings, self._epochs
         present = np.asarray(count) > 0
         self._seen |= present
         self._gap = np.where(present, 0, self._gap + 1)
         raw_reason = self._sample_checks(u, present)
-        raw_ok = np.array([r is None for r in raw_reason])
-        usable = present & self._admitted & raw_ok
+        usable = present & self._admitted & np.array([r is None for r in raw_reason])
+        self._push(u, present, usable)
+        window = window_stats(self.valid.sum(axis=0), self.res.sum(axis=0),
+                              self.res_var.sum(axis=0), self.res_sq.sum(axis=0),
+                              self.cons_norm.sum(axis=0), self._robust_spread(), usable,
+                              self.tolerance, self.settings.tolerance_fraction, self.min_valid)
+        health, resets = self.conclude(present, raw_reason, window, bad_samples,
+                                       time_anomalies)
+        self.reset_windows(resets)
+        return health
+
+    def _push(self, u, present, usable) -> None:
+        """This epoch's residuals against the consensus into the window."""
         res, res_var, cons = leave_one_out(u, self.var, usable, present)
         slot = self._slot
         ok = ~np.isnan(res[:, 0])
@@ -179,18 +199,28 @@ class HealthMonitor:
         self._diff_medians.push(np.abs(self.res[slot] - self.res[prev]),
                                 ok & self.valid[prev])
         sq = np.where(ok[:, None], cons, 0.0) ** 2
-        self.cons_norm[slot] = np.sqrt(_per_triad(sq))
+        self.cons_norm[slot] = np.sqrt(per_triad(sq))
         self._slot = (slot + 1) % self.window
-        mean, stat, worst, noise = self._statistics(usable)
-        # one score: the mean test against fault_level, the noise test against noise_level
-        mean_part = stat.max(axis=1) / s.fault_level
-        noise_part = (noise.max(axis=1) / s.noise_level) ** 2
-        self._noise_dominant = noise_part > mean_part
-        score = np.maximum(mean_part, noise_part)
-        score = np.where(np.isnan(stat[:, 0]), -np.inf, score)
-        t_max = score * s.fault_level
 
-        if (self._all_healthy and raw_ok.all() and (t_max < s.suspect_level).all()
+    def scores(self, w: WindowStats):
+        """The statistics of an epoch from its window statistics and the learned variance:
+        T (N, 2), the noise score (N, 2), the per-axis excess (N, 6), the combined score
+        (N,) and whether its noise part dominates (N,)."""
+        stat, noise, excess = excess_statistics(w, self.learned)
+        return (stat, noise, excess) + combined_score(stat, noise, self.settings)
+
+    def conclude(self, present, raw_reason, w: WindowStats, bad_samples=None,
+                 time_anomalies=None, scores=None) -> tuple[HealthStep, list[int]]:
+        """Decide the epoch whose window statistics are `w` (the window already holds it),
+        with its `scores` (default: computed now): its HealthStep, and the IMUs whose
+        windows must restart (reset_windows)."""
+        s, ep = self.settings, self._epochs
+        raw_ok = all(r is None for r in raw_reason)
+        stat, noise, excess, t_max, self._noise_dominant = scores or self.scores(w)
+        self._spread, self.noise_ratio = w.spread, noise
+        mean = w.mean
+
+        if (self._all_healthy and raw_ok and (t_max < s.suspect_level).all()
                 and not (bad_samples is not None and bad_samples.any())
                 and not (time_anomalies is not None and time_anomalies.any())):
             # the usual epoch: every IMU healthy and calm, nothing to decide
@@ -199,7 +229,9 @@ class HealthMonitor:
             self._learn(~(t_max >= s.clear_level) & np.isfinite(t_max))
             self.epoch += 1
             return HealthStep(tuple(self.states), tuple(self.reasons), self._fused.copy(),
-                              mean, stat, noise, ())
+                              mean, stat, noise, ()), []
+        worst = np.argmax(excess, axis=1)
+        resets: list[int] = []
         new_states = list(self.states)
         new_reasons = list(self.reasons)
         admitted_now = [k for k in range(self.n)
@@ -221,7 +253,7 @@ class HealthMonitor:
                                          mean[k], k == blamed,
                                          len(admitted_now) == 2 and k in admitted_now
                                          and t_max[k] >= s.suspect_level,
-                                         admitted_now)
+                                         admitted_now, resets)
             extra = []
             if bad_samples is not None and bad_samples[k]:
                 extra.append(f"{int(bad_samples[k])} non-finite samples dropped")
@@ -232,14 +264,7 @@ class HealthMonitor:
             new_states[k], new_reasons[k] = state, reason
         if blamed is not None:
             # the others were judged against a consensus that held the isolated IMU
-            others = [k for k in range(self.n) if k != blamed]
-            for k in others:
-                self._diff_medians.clear(k)
-            self.valid[:, others] = False
-            self.res[:, others] = 0.0
-            self.res_sq[:, others] = 0.0
-            self.res_var[:, others] = 0.0
-            self.cons_norm[:, others] = 0.0
+            resets += [k for k in range(self.n) if k != blamed and k not in resets]
             self._fail[:] = 0
         self._learn(np.array([st == HEALTHY for st in new_states]) & ~(t_max >= s.clear_level)
                     & np.isfinite(t_max))
@@ -250,11 +275,24 @@ class HealthMonitor:
         # the fusions take the healthy IMUs; a suspect one only while fewer than two are
         # healthy (it may be the fault in the making: 0.1-0.3 s before it is isolated)
         healthy = np.array([st == HEALTHY for st in new_states])
+        self._healthy = healthy
         self._fused = healthy if healthy.sum() >= 2 else self._admitted
         self._all_healthy = all(st == HEALTHY for st in new_states) and not self._recovering.any()
         self.epoch += 1
         return HealthStep(tuple(new_states), tuple(new_reasons), self._fused.copy(), mean,
-                          stat, noise, changes)
+                          stat, noise, changes), resets
+
+    def reset_windows(self, imus: list[int]) -> None:
+        """Restart the windows of `imus`: they are judged afresh from the next epoch."""
+        if not imus:
+            return
+        for k in imus:
+            self._diff_medians.clear(k)
+        self.valid[:, imus] = False
+        self.res[:, imus] = 0.0
+        self.res_sq[:, imus] = 0.0
+        self.res_var[:, imus] = 0.0
+        self.cons_norm[:, imus] = 0.0
 
     def _sample_checks(self, u, present) -> list[str | None]:
         """Per IMU the reason its samples themselves are unusable now, or None."""
@@ -265,15 +303,22 @@ class HealthMonitor:
         over = present[:, None] & (np.abs(np.nan_to_num(u)) >= self.limit)
         if present.all() and not over.any() and (self._stuck < ep["stuck_s"]).all():
             return [None] * self.n
+        return self.sample_reasons(present, over, self._seen, self._gap, self._stuck)
+
+    def sample_reasons(self, present, over, seen, gap, stuck) -> list[str | None]:
+        """The reasons of _sample_checks from this epoch's present (N,) and over (N, 6)
+        (an input at its range), and the IMUs seen so far, the epochs since each one's last
+        sample (gap) and its identical samples in a row (stuck), this epoch included."""
+        ep = self._epochs
         out: list[str | None] = []
         for k in range(self.n):
-            if not self._seen[k]:
+            if not seen[k]:
                 out.append("no sample yet")
             elif not present[k]:
-                out.append(f"no sample for {self._gap[k] * self.dt:.2f} s"
-                           if self._gap[k] >= ep["timeout_s"] else None)
-            elif self._stuck[k] >= ep["stuck_s"]:
-                out.append(f"stuck: identical samples for {self._stuck[k] * self.dt:.2f} s")
+                out.append(f"no sample for {gap[k] * self.dt:.2f} s"
+                           if gap[k] >= ep["timeout_s"] else None)
+            elif stuck[k] >= ep["stuck_s"]:
+                out.append(f"stuck: identical samples for {stuck[k] * self.dt:.2f} s")
             elif over[k].any():
                 a = int(np.argmax(over[k]))
                 out.append(f"saturated: {TRIADS[a // 3]} {AXES[a % 3]} at its range")
@@ -281,59 +326,11 @@ class HealthMonitor:
                 out.append(None)
         return out
 
-    def _statistics(self, usable):
-        """Windowed mean residual (N, 6) (NaN: too few in the window), excess statistic
-        (N, 2), per IMU the axis (0-5) with the largest excess, and the noise score (N, 2).
-
-        The mean's standard deviation uses the largest of: the noise model, the variance
-        learned while the IMU was healthy, and the window's own spread (a real vehicle's
-        vibration is above any datasheet and changes with throttle). The noise
-        score is the smaller of the window's spread over the IMU's usual level (model or
-        learned) and its spread over the model divided by the others' (when theirs is
-        higher): an IMU that is always noisier, or vibration that rises for every IMU at
-        once, is nobody's fault.
-        """
-        n_valid = self.valid.sum(axis=0)  # (N,)
-        enough = n_valid >= self.min_valid
-        n_div = np.maximum(n_valid, 1)[:, None]
-        mean = self.res.sum(axis=0) / n_div
-        model = self.res_var.sum(axis=0) / n_div
-        spread = self._robust_spread()
-        self._spread = spread
-        baseline = np.maximum(model, self.learned)
-        # the plain spread too: a burst of vibration widens the mean's uncertainty
-        plain = np.maximum(self.res_sq.sum(axis=0) - n_div * mean**2, 0.0) / np.maximum(
-            n_div - 1, 1)
-        sd = np.sqrt(np.maximum(np.maximum(baseline, spread), plain) / n_div)
-        cons = self.cons_norm.sum(axis=0) / n_div  # (N, 2) mean |consensus| per triad
-        tol = self.tolerance + self.settings.tolerance_fraction * np.repeat(cons, 3, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            excess = np.maximum(0.0, np.abs(mean) - tol) / sd
-            own = _per_triad(spread) / _per_triad(baseline)
-            against_model = _per_triad(spread) / _per_triad(model)
-        excess[~enough] = 0.0
-        own[~enough] = 0.0
-        against_model[~enough] = 0.0
-        stat = _per_triad(excess**2)
-        stat[~enough] = np.nan
-        # noisier than its own usual level AND than the others now
-        noise = own
-        if own.max() > 1.0:
-            others_now = np.maximum(1.0, median_of_others(against_model, usable & enough))
-            noise = np.minimum(own, against_model / others_now)
-        self.noise_ratio = noise
-        mean[~enough] = np.nan
-        return mean, stat, np.argmax(excess, axis=1), noise
-
     def _robust_spread(self) -> np.ndarray:
         """(N, 6) variance of the window's residuals from the median of their successive
-        differences: a step in the mean adds one large difference, a single bad sample two,
-        neither moves the median; only noise that stays raises it. The medians are kept
-        as the window slides (estimation/sliding_median.py): a sort would release the GIL."""
-        m = self._diff_medians.counts()
-        med = self._diff_medians.medians()  # (N, 6)
-        # for Gaussian noise of variance v the differences have median 0.6745 sqrt(2 v)
-        return np.where((m > 0)[:, None], (med / 0.6745) ** 2 / 2.0, 0.0)
+        differences (robust_spread). The medians are kept as the window slides
+        (estimation/sliding_median.py): a sort would release the GIL."""
+        return robust_spread(self._diff_medians.medians(), self._diff_medians.counts())
 
     def _learn(self, calm_healthy: np.ndarray) -> None:
         """Follow the residual variance of the IMUs that are healthy and calm."""
@@ -343,7 +340,7 @@ class HealthMonitor:
                                 self.learned)
 
     def _decide(self, k, present, raw_reason, t, worst_axis, mean, blamed, disagree,
-                admitted_now):
+                admitted_now, resets):
         s, ep = self.settings, self._epochs
         state = self.states[k]
         if not self._seen[k]:
@@ -352,12 +349,7 @@ class HealthMonitor:
             if raw_reason is not None:  # timed out
                 self._recovering[k] = True
                 self._calm[k] = 0
-                self.valid[:, k] = False  # judged afresh when it resumes
-                self._diff_medians.clear(k)
-                self.res[:, k] = 0.0
-                self.res_sq[:, k] = 0.0
-                self.res_var[:, k] = 0.0
-                self.cons_norm[:, k] = 0.0
+                resets.append(k)  # judged afresh when it resumes
                 return STALE, raw_reason
             return state, self.reasons[k]
         if state == MISSING:  # first samples: judged like a return from a dropout
@@ -419,28 +411,6 @@ class HealthHistory:
     events: list[tuple[int, int, str, str]]
 
 
-def _per_triad(v: np.ndarray) -> np.ndarray:
-    """(N, 6) -> (N, 2): sums over the accel and the gyro axes."""
-    return v.reshape(-1, 2, 3).sum(axis=2)
-
-
-def median_of_others(values: np.ndarray, usable: np.ndarray) -> np.ndarray:
-    """Per row k the median over the usable rows other than k of `values` (N, m); 0 where
-    there is no such row."""
-    if usable.all():
-        fast = median_of_three_others(values)
-        if fast is not None:
-            return fast
-    n = values.shape[0]
-    others = usable[None, :] & ~np.eye(n, dtype=bool)
-    m = others.sum(axis=1)
-    ordered = np.sort(np.where(others[:, :, None], values[None], np.inf), axis=1)
-    rows = np.arange(n)
-    lo, hi = np.maximum((m - 1) // 2, 0), np.maximum(m // 2, 0)
-    med = 0.5 * (ordered[rows, lo] + ordered[rows, hi])
-    return np.where((m > 0)[:, None], med, 0.0)
-
-
 def state_series(events, n_epochs: int, imu_count: int) -> list[np.ndarray]:
     """Per IMU its state at every epoch (object arrays of state names), from the state
     changes (epoch, imu, state, reason); before its first change an IMU is `missing`."""
@@ -451,16 +421,20 @@ def state_series(events, n_epochs: int, imu_count: int) -> list[np.ndarray]:
 
 
 def monitor_epochs(monitor: HealthMonitor, u: np.ndarray, count: np.ndarray) -> HealthHistory:
-    """Step `monitor` over epochs: u (E, N, 6) mean inputs, count (E, N) samples."""
+    """Run `monitor` over epochs: u (E, N, 6) mean inputs, count (E, N) samples. The same
+    decisions and values as stepping it epoch by epoch, many epochs at once
+    (estimation/fdi_batch.py)."""
     e, n = count.shape
     admitted = np.zeros((e, n), dtype=bool)
     residual = np.full((e, n, 6), np.nan)
     statistic = np.full((e, n, 2), np.nan)
     noise = np.full((e, n, 2), np.nan)
     events = []
-    for k in range(e):
-        h = monitor.step(u[k], count[k])
-        admitted[k], residual[k], statistic[k], noise[k] = (h.admitted, h.residual,
-                                                             h.statistic, h.noise)
-        events += [(k, *c) for c in h.changes]
+
+    def record(first, last, adm, res, stat, nse, changes):
+        admitted[first:last], residual[first:last] = adm, res
+        statistic[first:last], noise[first:last] = stat, nse
+        events.extend((last - 1, *c) for c in changes)
+
+    run_epochs(monitor, np.asarray(u, dtype=float), np.asarray(count), record)
     return HealthHistory(admitted, residual, statistic, noise, events)

@@ -57,6 +57,30 @@ class SlidingDiffMedians:
         self._sorted[group] = [[] for _ in range(self.axes)]
         self._count[group] = 0
 
+    def window(self) -> tuple[np.ndarray, np.ndarray]:
+        """The differences in the window, oldest first: values (size, groups, axes), NaN
+        where a group has none, and which groups have them (size, groups) bool."""
+        values = np.full((self.size, self.groups, self.axes), np.nan)
+        have = np.zeros((self.size, self.groups), dtype=bool)
+        for q in range(self.size):
+            entry = self._ring[(self._pos + q) % self.size]
+            for g, row in enumerate(entry or ()):
+                if row is not None:
+                    values[q, g], have[q, g] = row, True
+        return values, have
+
+    def load(self, values: np.ndarray, have: np.ndarray) -> None:
+        """Replace the window by `values` (size, groups, axes), oldest first, of which the
+        groups `have` (size, groups) count: as if they had been pushed in that order."""
+        rows = values.tolist()
+        self._ring = [[rows[q][g] if use else None for g, use in enumerate(flags)]
+                      for q, flags in enumerate(have.tolist())]
+        self._pos = 0
+        self._count = [int(c) for c in have.sum(axis=0)]
+        self._sorted = [[sorted(r[g][a] for r, f in zip(rows, have[:, g]) if f
+                                and r[g][a] == r[g][a]) for a in range(self.axes)]
+                        for g in range(self.groups)]
+
     def counts(self) -> np.ndarray:
         """(groups,) differences in the window per group."""
         return np.array(self._count)
