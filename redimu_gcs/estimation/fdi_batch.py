@@ -46,13 +46,14 @@ def run_epochs(monitor, u: np.ndarray, count: np.ndarray, record) -> None:
     e = count.shape[0]
     k, size = 0, CHUNK_EPOCHS[0]
     while k < e:
-        done = 0 if monitor.n < 2 else _Chunk(monitor, u[k:k + size], count[k:k + size]).run(
-            k, record)
-        if done == 0:  # nothing to share in this chunk: one epoch as the live path does
-            h = monitor.step(u[k], count[k])
-            record(k, k + 1, h.admitted[None], h.residual[None], h.statistic[None],
-                   h.noise[None], h.changes)
-            done = 1
+        chunk = _Chunk(monitor, u[k:k + size], count[k:k + size]) if monitor.n > 1 else None
+        done = chunk.run(k, record) if chunk else 0
+        if done == 0:  # nothing to share here: epochs one by one, as the live path does
+            for j in range(k, min(e, k + (chunk.retry_after if chunk else e))):
+                h = monitor.step(u[j], count[j])
+                record(j, j + 1, h.admitted[None], h.residual[None], h.statistic[None],
+                       h.noise[None], h.changes)
+                done += 1
         k += done
         size = int(np.clip(2 * done, *CHUNK_EPOCHS))
 
@@ -104,8 +105,11 @@ class _Chunk:
         pushed = ok & ext["valid"][w - 1:w - 1 + length]
         old, had = m._diff_medians.window()
         bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
+        self.retry_after = 1
         if (had[..., None] & ~np.isfinite(old)).any():
-            length = 0  # a NaN difference orders apart from an absent one: let the step do it
+            # a NaN difference orders apart from an absent one: let the step do it until
+            # the window has moved past it
+            length, self.retry_after = 0, w - 1
         elif bad.any():
             length = int(np.argmax(bad))
         self.length = length
@@ -139,6 +143,8 @@ class _Chunk:
     def run(self, offset: int, record) -> int:
         """Decide the chunk's epochs until one changes the admitted set or restarts a
         window; set the monitor's state after the last one decided; return how many."""
+        if self.length == 0:
+            return 0
         i, resets, end = 0, [], False
         while i < self.length and not end:
             i, resets, end = self._ahead(i, offset, record)
