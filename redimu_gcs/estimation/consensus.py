@@ -29,7 +29,7 @@ def median_of_three_others(values: np.ndarray) -> np.ndarray | None:
     """
     if values.shape[-2] != 4 or not np.isfinite(values).all():
         return None
-    a, b, c, d = np.moveaxis(values, -2, 0)
+    a, b, c, d = (values[..., j, :] for j in range(4))
     lo_ab, hi_ab = np.minimum(a, b), np.maximum(a, b)
     lo_cd, hi_cd = np.minimum(c, d), np.maximum(c, d)
     inner_lo, inner_hi = np.maximum(lo_ab, lo_cd), np.minimum(hi_ab, hi_cd)

@@ -180,7 +180,8 @@ class HealthMonitor:
         window = window_stats(self.valid.sum(axis=0), self.res.sum(axis=0),
                               self.res_var.sum(axis=0), self.res_sq.sum(axis=0),
                               self.cons_norm.sum(axis=0), self._robust_spread(), usable,
-                              self.tolerance, self.settings.tolerance_fraction, self.min_valid)
+                              self.tolerance, self.settings.tolerance_fraction, self.min_valid,
+                              others=False)
         health, resets = self.conclude(present, raw_reason, window, bad_samples,
                                        time_anomalies)
         self.reset_windows(resets)
@@ -300,7 +301,7 @@ class HealthMonitor:
         same = present & (u == self._last_u).all(axis=1)
         self._stuck = np.where(same, self._stuck + 1, np.where(present, 0, self._stuck))
         self._last_u = np.where(present[:, None], u, self._last_u)
-        over = present[:, None] & (np.abs(np.nan_to_num(u)) >= self.limit)
+        over = present[:, None] & (np.abs(u) >= self.limit)  # NaN: not over
         if present.all() and not over.any() and (self._stuck < ep["stuck_s"]).all():
             return [None] * self.n
         return self.sample_reasons(present, over, self._seen, self._gap, self._stuck)

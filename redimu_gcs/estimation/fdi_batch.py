@@ -82,7 +82,7 @@ class _Chunk:
         sames = np.cumsum(same, axis=0)
         self.stuck = np.where(restart >= 0, sames - sames[np.maximum(restart, 0), imus],
                               m._stuck + sames)
-        over = present[..., None] & (np.abs(np.nan_to_num(u)) >= m.limit)
+        over = present[..., None] & (np.abs(u) >= m.limit)
         self.clean = present.all(axis=1) & ~over.any(axis=(1, 2)) \
             & (self.stuck < m._epochs["stuck_s"]).all(axis=1)
         self.reasons = [None if self.clean[i] else

@@ -27,8 +27,9 @@ class WindowStats(NamedTuple):
     over the tolerance, max(0, |mean| - tol); model: the noise model's residual variance;
     spread: the robust variance; spread_or_plain: the larger of it and the plain
     variance; spread_triad (..., N, 2): spread summed per triad; against_model: that over
-    the model's (0 without enough); others_noise (..., N, 2): the median of the other
-    usable IMUs' against_model, at least 1."""
+    the model's (0 without enough); usable_enough (..., N): the IMUs that judge the others'
+    noise; others_noise (..., N, 2): the median of their against_model, at least 1 (None:
+    not computed yet)."""
 
     n_div: np.ndarray
     enough: np.ndarray
@@ -39,7 +40,8 @@ class WindowStats(NamedTuple):
     spread_or_plain: np.ndarray
     spread_triad: np.ndarray
     against_model: np.ndarray
-    others_noise: np.ndarray
+    usable_enough: np.ndarray
+    others_noise: np.ndarray | None
 
 
 def per_triad(v: np.ndarray) -> np.ndarray:
@@ -55,11 +57,12 @@ def robust_spread(medians: np.ndarray, counts: np.ndarray) -> np.ndarray:
 
 
 def window_stats(n_valid, res_sum, var_sum, sq_sum, cons_sum, spread, usable, tolerance,
-                 tolerance_fraction: float, min_valid: int) -> WindowStats:
+                 tolerance_fraction: float, min_valid: int, others: bool = True) -> WindowStats:
     """From the window's sums: n_valid (..., N) valid residuals, res_sum, var_sum, sq_sum
     (..., N, 6) their sum, model variance and squares, cons_sum (..., N, 2) the consensus
     norms per triad; spread (robust_spread), usable (..., N) the IMUs in a consensus now,
-    tolerance (6,) the fixed part of tol, min_valid the residuals needed to judge."""
+    tolerance (6,) the fixed part of tol, min_valid the residuals needed to judge; others:
+    compute others_noise now (else excess_statistics does, when an IMU is noisy)."""
     enough = n_valid >= min_valid
     n_div = np.maximum(n_valid, 1)[..., None]
     mean = res_sum / n_div
@@ -74,9 +77,16 @@ def window_stats(n_valid, res_sum, var_sum, sq_sum, cons_sum, spread, usable, to
     against_model[~enough] = 0.0
     num = np.maximum(0.0, np.abs(mean) - tol)
     mean[~enough] = np.nan
-    others_noise = np.maximum(1.0, median_of_others(against_model, usable & enough))
+    judges = usable & enough
     return WindowStats(n_div, enough, mean, num, model, spread, np.maximum(spread, plain),
-                       spread_triad, against_model, others_noise)
+                       spread_triad, against_model, judges,
+                       others_noise(against_model, judges) if others else None)
+
+
+def others_noise(against_model: np.ndarray, judges: np.ndarray) -> np.ndarray:
+    """(..., N, 2) per IMU the median of the judges' (..., N) noise against the model, at
+    least 1: the level every IMU sees at once (vibration), which is nobody's fault."""
+    return np.maximum(1.0, median_of_others(against_model, judges))
 
 
 def excess_statistics(w: WindowStats, learned: np.ndarray):
@@ -103,8 +113,11 @@ def excess_statistics(w: WindowStats, learned: np.ndarray):
     noisy = own.max(axis=(-2, -1)) > 1.0
     noise = own
     if noisy.any():
-        noise = np.where(noisy[..., None, None],
-                         np.minimum(own, w.against_model / w.others_noise), own)
+        others = w.others_noise
+        if others is None:
+            others = others_noise(w.against_model, w.usable_enough)
+        quieter = np.minimum(own, w.against_model / others)
+        noise = quieter if noisy.ndim == 0 else np.where(noisy[..., None, None], quieter, own)
     return stat, noise, excess
 
 
