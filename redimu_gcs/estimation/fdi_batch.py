@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from redimu_gcs.estimation.consensus import leave_one_out
+from redimu_gcs.estimation.consensus import leave_one_out, middle
 from redimu_gcs.estimation.fdi_statistics import (
     WindowStats,
     combined_score,
@@ -60,22 +60,35 @@ def run_epochs(monitor, u: np.ndarray, count: np.ndarray, record) -> None:
 
 class _Chunk:
     """What the epochs of a chunk compute independently of the decisions, as arrays over
-    the chunk (leading axis L), from the monitor's state at the chunk's start."""
+    the chunk (leading axis L), from the monitor's state at the chunk's start. `length`
+    epochs of it can be decided (0: step the next `retry_after` epochs instead)."""
 
     def __init__(self, monitor, u: np.ndarray, count: np.ndarray):
-        self.m = m = monitor
-        self.admitted = m._admitted.copy()
-        length, n = count.shape
+        self.m = monitor
+        self.admitted = monitor._admitted.copy()
+        self.present = count > 0
+        self.retry_after = 1
+        raw_ok = self._sample_checks(u)
+        usable = self.present & self.admitted & raw_ok
+        self.length = self._residuals(u, usable)
+        if self.length:
+            self.stats = window_stats(*self._window_sums(), self._robust_spread(),
+                                      usable[:self.length], monitor.tolerance,
+                                      monitor.settings.tolerance_fraction, monitor.min_valid)
+
+    def _sample_checks(self, u) -> np.ndarray:
+        """HealthMonitor._sample_checks over the chunk, as running counts: sets seen, gap,
+        stuck, last_u after each epoch, `clean` (L,) (nothing to report) and the reasons;
+        returns which samples are fit for a consensus (L, N)."""
+        m, present = self.m, self.present
+        length, n = present.shape
         t = np.arange(length)[:, None]
-        present = count > 0
-        self.present = present
-        # the sample checks (HealthMonitor._sample_checks), as running counts
+        imus = np.arange(n)[None]
         self.seen = m._seen | np.logical_or.accumulate(present, axis=0)
         last = np.maximum.accumulate(np.where(present, t, -1), axis=0)
         self.gap = np.where(last >= 0, t - last, m._gap + t + 1)
         before = np.vstack([np.full((1, n), -1), last[:-1]])  # last present before t
         known = np.concatenate([m._last_u[None], u])
-        imus = np.arange(n)[None]
         same = present & (u == known[before + 1, imus]).all(axis=2)
         self.last_u = known[last + 1, imus]
         restart = np.maximum.accumulate(np.where(present & ~same, t, -1), axis=0)
@@ -88,57 +101,61 @@ class _Chunk:
         self.reasons = [None if self.clean[i] else
                         m.sample_reasons(present[i], over[i], self.seen[i], self.gap[i],
                                          self.stuck[i]) for i in range(length)]
-        raw_ok = np.array([[True] * n if r is None else [x is None for x in r]
-                           for r in self.reasons]).reshape(length, n)
-        usable = present & self.admitted & raw_ok
-        # the residuals into the window (HealthMonitor._push)
-        res, res_var, cons = leave_one_out(u, m.var, usable, present)
+        return np.array([[True] * n if r is None else [x is None for x in r]
+                         for r in self.reasons]).reshape(length, n)
+
+    def _residuals(self, u, usable) -> int:
+        """HealthMonitor._push over the chunk: the rows each epoch writes into the window
+        and the successive differences it pushes. Returns the epochs that can be decided
+        here: up to the first non-finite difference (the step orders those)."""
+        m = self.m
+        length, w = len(u), m.window
+        res, res_var, cons = leave_one_out(u, m.var, usable, self.present)
         ok = ~np.isnan(res[..., 0])
         r = np.where(ok[..., None], res, 0.0)
         rows = {"res": r, "res_sq": r**2, "res_var": np.where(ok[..., None], res_var, 0.0),
                 "valid": ok,
                 "cons_norm": np.sqrt(per_triad(np.where(ok[..., None], cons, 0.0) ** 2))}
-        w, s0 = m.window, m._slot
-        order = (s0 + np.arange(w)) % w  # the ring's slots, oldest first
-        ext = {name: np.concatenate([getattr(m, name)[order], new]) for name, new in rows.items()}
-        diffs = np.abs(r - ext["res"][w - 1:w - 1 + length])
-        pushed = ok & ext["valid"][w - 1:w - 1 + length]
+        order = (m._slot + np.arange(w)) % w  # the ring's slots, oldest first
+        self.ext = {name: np.concatenate([getattr(m, name)[order], new])
+                    for name, new in rows.items()}
+        diffs = np.abs(r - self.ext["res"][w - 1:w - 1 + length])
+        pushed = ok & self.ext["valid"][w - 1:w - 1 + length]
         old, had = m._diff_medians.window()
-        bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
-        self.retry_after = 1
         if (had[..., None] & ~np.isfinite(old)).any():
             # a NaN difference orders apart from an absent one: let the step do it until
             # the window has moved past it
-            length, self.retry_after = 0, w - 1
-        elif bad.any():
-            length = int(np.argmax(bad))
-        self.length = length
-        if length == 0:
-            return
+            self.retry_after = w - 1
+            return 0
+        bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
+        length = int(np.argmax(bad)) if bad.any() else length
         self.rows = {name: v[:length] for name, v in rows.items()}
-        self.ext = ext
-        # slot j at epoch t holds the newest epoch written to it: the sums in slot order
-        at = w + t[:length] - ((s0 + t[:length] - np.arange(w)[None]) % w)  # (L, w)
-        sums = {name: ext[name][at].sum(axis=1) for name in rows}
-        # the medians of the last w - 1 successive differences (SlidingDiffMedians)
-        size = w - 1
         self.diffs = np.concatenate([np.where(had[..., None], old, np.nan),
                                      np.where(pushed[..., None], diffs, np.nan)[:length]])
         self.had = np.concatenate([had, pushed[:length]])
-        windows = np.sort(np.lib.stride_tricks.sliding_window_view(
-            self.diffs, size, axis=0)[1:length + 1], axis=-1)  # (L, N, 6, size)
-        counted = np.concatenate([np.zeros((1, n), dtype=np.int64),
+        return length
+
+    def _window_sums(self):
+        """Per epoch the window's valid count and sums, added in slot order as the step's
+        numpy sums over the ring add them."""
+        m, length = self.m, self.length
+        w, t = m.window, np.arange(length)[:, None]
+        # slot j at epoch t holds the newest epoch written to it
+        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ext
+        sums = {name: self.ext[name][at].sum(axis=1) for name in self.rows}
+        self.n_valid = sums["valid"]
+        return sums["valid"], sums["res"], sums["res_var"], sums["res_sq"], sums["cons_norm"]
+
+    def _robust_spread(self) -> np.ndarray:
+        """Per epoch the medians of the window's last w - 1 differences (SlidingDiffMedians)
+        and the robust spread from them."""
+        size, length = self.m.window - 1, self.length
+        windows = np.lib.stride_tricks.sliding_window_view(self.diffs, size, axis=0)
+        ordered = np.sort(windows[1:length + 1], axis=-1).swapaxes(-1, -2)  # (L, N, size, 6)
+        counted = np.concatenate([np.zeros((1, self.had.shape[1]), dtype=np.int64),
                                   np.cumsum(self.had, axis=0)])
         self.counts = counted[size + 1:size + 1 + length] - counted[1:length + 1]
-        lo = np.maximum((self.counts - 1) // 2, 0)[..., None, None]
-        hi = np.maximum(self.counts // 2, 0)[..., None, None]
-        medians = 0.5 * (np.take_along_axis(windows, lo, axis=-1)[..., 0]
-                         + np.take_along_axis(windows, hi, axis=-1)[..., 0])
-        self.n_valid = sums["valid"]
-        self.stats = window_stats(sums["valid"], sums["res"], sums["res_var"], sums["res_sq"],
-                                  sums["cons_norm"], robust_spread(medians, self.counts),
-                                  usable[:length], m.tolerance, m.settings.tolerance_fraction,
-                                  m.min_valid)
+        return robust_spread(middle(ordered, self.counts), self.counts)
 
     def run(self, offset: int, record) -> int:
         """Decide the chunk's epochs until one changes the admitted set or restarts a
