@@ -203,3 +203,44 @@ def test_log171_auto_noise_scores_against_att_at_least_as_well_as_the_default(lo
     assert auto["m1"] <= base["m1"] - 0.05
     assert auto["m3"] <= base["m3"] + 0.01
     assert auto["imu1"] <= base["imu1"] - 0.1 and auto["imu2"] <= base["imu2"] - 0.1
+
+
+def _sim_scores(factor: float, seed: int = 0):
+    """A simulated 150 s flight whose IMUs are `factor` times noisier than the default: the
+    measured / simulated sigmas, and sigma_m against truth with the default noise and with
+    --auto-noise's."""
+    from redimu_gcs.drivers.sim.flight import simulate_flight
+    from redimu_gcs.estimation.metrics import attitude_errors, score
+
+    default = load_config()
+    sigma = np.array([default.imu(k).sigma for k in range(4)]) * factor
+    rec = simulate_flight(seed=seed, duration_s=150.0, imu_sigma=sigma).recording
+    auto = auto_noise_config(rec, default)
+    names = ["imu1", "imu2", "m1", "m2c", "m3"]
+    out = {}
+    for config in (default, auto):
+        run = estimate(rec, config, names)
+        for name in names:
+            _, err = attitude_errors(run.epochs.time_s, run.result.x[name][:, 3:], rec.reference)
+            out.setdefault(name, []).append(score(err).sigma_m_deg)
+    return np.array([auto.imu(k).sigma for k in range(4)]) / sigma, out
+
+
+def test_auto_noise_does_better_where_the_default_is_too_small(capsys):
+    """Where the truth is known (bench/auto_noise_sim.py: 4 of 4 flights better for every
+    single IMU, m1 and m2c, 3 of 4 for m3)."""
+    measured, s = _sim_scores(3.0)
+    capsys.readouterr()
+    assert (measured > 0.9).all() and (measured < 1.2).all()
+    for name, gain in (("imu1", 0.9), ("imu2", 0.9), ("m1", 0.97), ("m2c", 0.97)):
+        default, auto = s[name]
+        assert auto < gain * default, (name, s[name])
+    assert s["m3"][1] <= s["m3"][0] + 0.005
+
+
+def test_auto_noise_is_level_where_the_default_is_right(capsys):
+    measured, s = _sim_scores(1.0)
+    capsys.readouterr()
+    assert (measured > 0.9).all() and (measured < 1.3).all()
+    for name, (default, auto) in s.items():
+        assert abs(auto - default) <= 0.03, (name, s[name])
