@@ -51,7 +51,7 @@ def test_white_noise_plus_random_walk_both_recovered_within_10_percent():
 
 
 def test_agrees_with_allantools_within_1_percent():
-    allantools = pytest.importorskip("allantools")
+    import allantools  # a test dependency: missing, the test fails rather than skips
     rng = np.random.default_rng(3)
     y = (rng.standard_normal((50_001, 4)) * [0.02, 0.5, 3e-3, 7.0] + [9.8, 0, -1, 100]
          + np.cumsum(rng.standard_normal((50_001, 4)) * 1e-3, axis=0))
