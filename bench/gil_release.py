@@ -84,7 +84,7 @@ def live_records():
         got = []
         src = open_source(f"replay:{path}", got.extend)
         src.start()
-        src._thread.join(60)
+        src.wait(60)
         src.close()
     return got
 

@@ -32,7 +32,7 @@ def record_rrd(tlog: Path, rrd: Path) -> None:
     recorder = RawRecorder.to_file(rrd)
     source = open_source(f"replay:{tlog}", recorder.record)
     source.start()
-    source._thread.join()
+    source.wait()
     source.close()
     recorder.close()
     if source.error is not None:

@@ -87,6 +87,13 @@ class Source:
             self._thread.join(timeout)
         self._close_link()
 
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait up to `timeout` s (None: for ever) for a finite source (a replay) to reach
+        its end; True when it has."""
+        if self._thread is not None:
+            self._thread.join(timeout)
+        return not self.running
+
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()

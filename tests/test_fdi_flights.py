@@ -140,7 +140,7 @@ def test_fault_tolerant_estimators_live_equal_replay_bit_for_bit(tmp_path):
     records = []
     src = open_source(f"replay:{path}", records.extend)
     src.start()
-    src._thread.join(60)
+    src.wait(60)
     src.close()
     names = ["imu1", "imu3", "m1f", "m2f", "m2cf", "m3f"]
     live = LiveEstimator(CONFIG, 4, names)

@@ -22,7 +22,7 @@ def tlog_records(folder, rate_hz):
     got = []
     src = open_source(f"replay:{path}", got.extend)
     src.start()
-    src._thread.join(60)
+    src.wait(60)
     src.close()
     return got
 

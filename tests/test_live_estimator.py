@@ -21,7 +21,7 @@ def records(tmp_path_factory):
     got = []
     src = open_source(f"replay:{path}", got.extend)
     src.start()
-    src._thread.join(60)
+    src.wait(60)
     src.close()
     return got
 

@@ -22,7 +22,7 @@ def play(path):
     got, done = [], threading.Event()
     src = open_source(f"replay:{path}", got.extend)
     src.start()
-    src._thread.join(60)
+    assert src.wait(60)  # a replay ends on its own
     src.close()
     done.set()
     assert src.error is None
