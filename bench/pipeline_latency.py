@@ -3,6 +3,7 @@ the virtual bus, IMU 3-4 MAVLink over UDP), every default estimator running.
 
     .venv/bin/python bench/pipeline_latency.py [--seconds 48] [--runs 3] [--rate 200]
         [--no-viewer] [--peer-rule] [--switch-interval S] [--sender thread|process]
+        [--estimator thread|process|both] [--decode-batch S]
 
 Latency of an epoch runs from the host arrival time (the driver's stamp) of the newest
 sample the epoch uses, its last needed sample, to:
@@ -21,6 +22,17 @@ The epochs held for initialization are not counted; "to sinks, steady" leaves ou
 SETTLE_S after them too. --sender process runs the simulated hardware in a process of its
 own, as real hardware is (IMU 1-2 then on a pseudo-terminal: the CAN virtual bus is
 in-process only); the default keeps it in this process, where it competes for the GIL.
+
+--estimator process runs the LiveEstimator in a process of its own (Pipeline's
+estimator_process, what live runs do by default): then queue is ingest() to the worker
+receiving the batch holding the completing record, processing is to the worker sending
+the estimates back, "processing cpu" the worker's CPU for that record, and "return" from
+the worker's send to the estimates handed to the sinks; "pipeline cpu" is the pipeline
+thread, the thread handing the estimates to the sinks and the worker together. The MAVLink
+reader's decode batch is a live run's: 4 ms with the estimator in the thread, 1 ms with it
+in its process (--decode-batch S sets both). The default, both, runs each flight with the
+estimator in the thread and in its process in turn, the thread being the peer the process
+is measured against.
 
 Each run is one flight with the viewer sink (saving to a temporary .rrd) and one without,
 in turn; the figures are medians over the runs, with the ratio of the viewer run to the
@@ -44,10 +56,12 @@ from pathlib import Path
 import numpy as np
 
 from redimu_gcs.configuration import load_config
+from redimu_gcs.drivers.mavlink_link import DECODE_BATCH_S
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
+from redimu_gcs.live_run import PROCESS_DECODE_BATCH_S
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
 
 SETTLE_S = 2.0
@@ -165,7 +179,34 @@ def sender_main(port: int, seconds: float, rate: float) -> None:
         emitter.join()
 
 
-def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "thread") -> dict:
+def ingest_stamps(pipe: Pipeline, clock) -> dict:
+    """{record arrival (host s): its ingest() time}, for the hand-off with the estimator in
+    its own process (an epoch's arrival_s is its newest sample's)."""
+    stamps: dict[float, float] = {}
+    ingest = pipe.ingest
+
+    def timed_ingest(batch):
+        now = clock()
+        for rec in batch:
+            stamps[rec.arrival_s] = now
+        ingest(batch)
+
+    pipe.ingest = timed_ingest
+    return stamps
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU time (s) another process has used, from /proc."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return float("nan")
+    fields = stat.rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "thread",
+        estimator_process: bool = False, decode_batch_s: float | None = None) -> dict:
     config = load_config()
     clock = time.monotonic
     port = free_udp_port()
@@ -179,8 +220,11 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
     estimator = LiveEstimator(config, 4, gps_domain="mavlink:1")
     if not early:
         estimator.builder.expect_next = False
-    pipe = Pipeline(estimator, sinks=sinks)
-    done, cpu_s = instrument(pipe, clock)
+    pipe = Pipeline(estimator, sinks=sinks, estimator_process=estimator_process)
+    if estimator_process:
+        done, cpu_s, ingested_at = {}, {}, ingest_stamps(pipe, clock)
+    else:
+        done, cpu_s = instrument(pipe, clock)
     child = None
     if sender == "process":
         child = subprocess.Popen([sys.executable, __file__, "--sender-child", str(port),
@@ -191,11 +235,28 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
     else:
         pipe.add_source(open_source(f"can:virtual:{plan.can_channel}", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
-    pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
+    if decode_batch_s is None:  # as a live run (LiveRun.add_source)
+        decode_batch_s = PROCESS_DECODE_BATCH_S if estimator_process else DECODE_BATCH_S
+    pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest,
+                                {"decode_batch_s": decode_batch_s}))
     pipe.start()
-    time.sleep(0.3)
+    worker_stamps: dict[int, tuple] = {}
+    if estimator_process:
+        receive = pipe._worker.receive
+
+        def timed_receive(timeout_s):
+            message = receive(timeout_s)
+            if message and message[0] == "estimates" and message[2] is not None:
+                for e in message[1]:
+                    worker_stamps[e.index] = message[2]
+            return message
+
+        pipe._worker.receive = timed_receive
+    time.sleep(3.0 if estimator_process else 0.3)  # the worker's start-up is not the run's
     wall0, cpu0 = clock(), time.process_time()
     pipe_cpu0 = thread_cpu_s(pipe._thread.native_id)
+    if estimator_process:
+        pipe_cpu0 += thread_cpu_s(pipe._collector.native_id) + process_cpu_s(pipe._worker.pid)
     if child is not None:
         child.stdin.write("go\n")
         child.stdin.flush()
@@ -208,17 +269,23 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
             time.sleep(0.5)
     wall, cpu = clock() - wall0, time.process_time() - cpu0
     pipe_cpu = thread_cpu_s(pipe._thread.native_id) - pipe_cpu0
+    if estimator_process:
+        pipe_cpu += thread_cpu_s(pipe._collector.native_id) + process_cpu_s(pipe._worker.pid)
     pipe.stop(5.0)
     if viewer:
         rec.flush()
     rows = []
     for e in pipe.estimates:
+        received, sent, worker_cpu = worker_stamps.get(e.index, (np.nan, np.nan, np.nan))
+        if estimator_process and not e.initial and e.index in stamps.handed:
+            done[e.index] = (e.arrival_s, ingested_at.get(e.arrival_s, np.nan), received)
+            cpu_s[e.index] = worker_cpu
         if e.initial or e.index not in done or e.index not in stamps.handed:
             continue
         completing, ingested, start = done[e.index]
         handed = stamps.handed[e.index]
         rows.append((e.arrival_s, completing, ingested, start, handed,
-                     logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan)))
+                     logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan), sent))
     a = np.array(rows).T * 1e3
     steady = a[0] - a[0, 0] >= SETTLE_S * 1e3
     return {
@@ -228,7 +295,8 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
         "completion wait": a[1] - a[0],
         "reader hand-off": a[2] - a[1],
         "queue": a[3] - a[2],
-        "processing": a[4] - a[3],
+        "processing": np.where(np.isfinite(a[7]), a[7] - a[3], a[4] - a[3]),
+        "return": a[4] - a[7],
         "processing cpu": a[6],
         "pipeline cpu": pipe_cpu / wall,
         "process cpu": cpu / wall,
@@ -255,6 +323,14 @@ def main() -> None:
                     help="the simulated hardware in this process (CAN needs that: the "
                          "virtual bus is in-process) or in a process of its own (IMU 1-2 "
                          "then on a pseudo-terminal instead of CAN)")
+    ap.add_argument("--estimator", choices=("thread", "process", "both"), default="both",
+                    help="the LiveEstimator in the pipeline thread, in a process of its "
+                         "own (Pipeline's estimator_process), or both in turn (the thread "
+                         "is then the peer of the process)")
+    ap.add_argument("--decode-batch", type=float, default=None, metavar="S",
+                    help="how long MAVLink datagrams wait to be decoded together (default: "
+                         "as a live run, 0.004 s with the estimator in the thread, 0.001 s "
+                         "with it in its process)")
     ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
     ap.add_argument("--runs", type=int, default=3, help="rounds (each: viewer, no viewer)")
     ap.add_argument("--rate", type=float, default=200.0, help="IMU rate, Hz")
@@ -267,19 +343,25 @@ def main() -> None:
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
     flight = simulate_flight(seed=0, duration_s=max(48.0, args.seconds), imu_rate_hz=args.rate)
-    kinds = [("no viewer", False, True)]
-    if not args.no_viewer:
-        kinds.insert(0, ("viewer", True, True))
-    if args.peer_rule:
-        kinds.append(("old rule, no viewer", False, False))
+    modes = ("thread", "process") if args.estimator == "both" else (args.estimator,)
+    batch_text = (f"{args.decode_batch:g} s" if args.decode_batch is not None else
+                  f"{DECODE_BATCH_S:g} s (thread), {PROCESS_DECODE_BATCH_S:g} s (process)")
+    kinds = []
+    for mode in modes:
+        suffix = f", estimator {mode}" if len(modes) > 1 else ""
+        if not args.no_viewer:
+            kinds.append((f"viewer{suffix}", True, True, mode == "process"))
+        kinds.append((f"no viewer{suffix}", False, True, mode == "process"))
+        if args.peer_rule:
+            kinds.append((f"old rule, no viewer{suffix}", False, False, mode == "process"))
     results: dict[str, list[dict]] = {k[0]: [] for k in kinds}
     load = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.runs):
-            for name, viewer, early in kinds:
+            for name, viewer, early, in_process in kinds:
                 load.append(os.getloadavg()[0])
                 results[name].append(run(flight, args.rate, viewer, early, Path(tmp),
-                                         args.sender))
+                                         args.sender, in_process, args.decode_batch))
                 r = results[name][-1]
                 p50, p99 = percentiles(r["to sinks"])
                 print(f"  run {i + 1} {name}: to sinks p50 {p50:.2f} ms p99 {p99:.2f} ms, "
@@ -287,17 +369,19 @@ def main() -> None:
     print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, every default estimator; "
           f"medians of {args.runs} runs; load average (1 min) during the runs "
           f"{min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores; nice {os.nice(0)}, "
-          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms; sender: {args.sender}")
+          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms; sender: {args.sender}; "
+          f"decode batch {batch_text}; "
+          f"estimator: {', '.join(modes)}")
     med = {}
-    for name, _, _ in kinds:
+    for name, viewer, _, in_process in kinds:
         rs = results[name]
         print(f"{name}: epochs {rs[0]['epochs']}, dropped records "
               f"{max(r['dropped'] for r in rs)}, max queue depth "
               f"{max(r['queue max'] for r in rs)}, viewer epochs skipped "
               f"{max(r['skipped'] for r in rs)}")
         for part in ("to sinks", "to sinks, steady", "viewer", "completion wait",
-                     "reader hand-off", "queue", "processing", "processing cpu"):
-            if part == "viewer" and name != "viewer":
+                     "reader hand-off", "queue", "processing", "processing cpu", "return"):
+            if (part == "viewer" and not viewer) or (part == "return" and not in_process):
                 continue
             p = [percentiles(r[part]) for r in rs]
             p50, p99 = statistics.median(x[0] for x in p), statistics.median(x[1] for x in p)
@@ -306,15 +390,23 @@ def main() -> None:
         for part in ("pipeline cpu", "process cpu"):
             med[name, part] = statistics.median(r[part] for r in rs)
             print(f"  {part:16s} {100 * med[name, part]:5.1f}% of a core")
-    if ("viewer", "to sinks") in med:
-        v, n = med["viewer", "to sinks"], med["no viewer", "to sinks"]
-        cpu = med["viewer", "pipeline cpu"] / med["no viewer", "pipeline cpu"]
-        print(f"viewer / no viewer, to sinks: p50 x{v[0] / n[0]:.2f}, p99 x{v[1] / n[1]:.2f}; "
-              f"pipeline cpu x{cpu:.2f}")
-    if args.peer_rule:
-        o, n = med["old rule, no viewer", "to sinks"], med["no viewer", "to sinks"]
-        print(f"early completion / old rule, to sinks: p50 x{n[0] / o[0]:.2f}, "
-              f"p99 x{n[1] / o[1]:.2f}")
+    def ratio(label: str, a: str, b: str, part: str = "to sinks") -> None:
+        if (a, part) in med and (b, part) in med:
+            x, y = med[a, part], med[b, part]
+            cpu = med[a, "pipeline cpu"] / med[b, "pipeline cpu"]
+            print(f"{label}, {part}: p50 x{x[0] / y[0]:.2f}, p99 x{x[1] / y[1]:.2f}; "
+                  f"pipeline cpu x{cpu:.2f}")
+
+    for mode in modes:
+        suffix = f", estimator {mode}" if len(modes) > 1 else ""
+        ratio(f"viewer / no viewer{suffix}", f"viewer{suffix}", f"no viewer{suffix}")
+        ratio(f"early completion / old rule{suffix}", f"no viewer{suffix}",
+              f"old rule, no viewer{suffix}")
+    if len(modes) > 1:
+        for what in ("viewer", "no viewer"):
+            for part in ("to sinks", "to sinks, steady"):
+                ratio(f"process / thread, {what}", f"{what}, estimator process",
+                      f"{what}, estimator thread", part)
 
 
 if __name__ == "__main__":

@@ -58,6 +58,10 @@ estimators:
   run: []                        # empty: every single IMU plus m1, m2, m3
   primary: m1
 
+pipeline:
+  estimator_process: true        # live runs: the estimators in a process of their own, so
+                                 # the readers and the viewer do not hold up an epoch
+
 imu_models:                      # datasheet random walks (paper Table 1), for `calibrate`
   ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0}
   ADIS16355: {accel_random_walk_mps_per_sqrt_h: 2.0, gyro_random_walk_deg_per_sqrt_h: 4.2}

@@ -17,7 +17,7 @@ about once a second.
 Options: tlog (path of the raw tlog, appended to), timeout_s (silence before "lost",
 default 1.0), bind, imu_map, imu_messages, gps_messages, gps_id, clock_domain,
 heartbeat_s (default 1.0 for udpout, else 0 = never send), sysid (of the heartbeat,
-default 255), reconnect_max_s (default 2.0).
+default 255), reconnect_max_s (default 2.0), decode_batch_s (default DECODE_BATCH_S).
 
 `counts`: "received" (packets framed), "records", and dropped input by reason
 (bad_crc, unknown_msgid, truncated, unparsed_bytes, non_finite, no_3d_fix, ...);
@@ -48,8 +48,9 @@ SLICE_CHUNKS = 1024  # datagrams (or stream reads) decoded between two drains of
 DECODE_BATCH_S = 0.004
 """Datagrams wait up to this long (from the oldest's arrival) to be framed and decoded
 together: a call costs about 0.5 ms of the GIL whether it takes one datagram or ten, and
-the estimator's thread needs the GIL too. Batched datagrams frame exactly as one by one
-(drivers/mavlink_stream.py)."""
+an estimator in the same interpreter needs the GIL too. Batched datagrams frame exactly as
+one by one (drivers/mavlink_stream.py). Option decode_batch_s: a live run whose
+estimators have a process of their own waits less (redimu_gcs/live_run.py)."""
 MAX_BACKLOG = 500_000  # chunks read but not decoded yet; beyond it the kernel drops
 
 
@@ -64,6 +65,12 @@ class MavlinkSource(Source):
         self.mapper = MessageMapper(self.options)  # checks its options before any I/O
         self.messages: Counter = Counter()
         self.timeout_s = float(self.options.get("timeout_s", 1.0))
+        batch = self.options.get("decode_batch_s", DECODE_BATCH_S)
+        if isinstance(batch, bool) or not isinstance(batch, (int, float)) or not (
+                0.0 <= batch <= 1.0):
+            raise InputError(f"link '{self.link}': option decode_batch_s: expected a number "
+                             f"of seconds from 0 to 1, got {batch!r}")
+        self.decode_batch_s = float(batch)
         default_beat = 1.0 if spec.startswith("udpout:") else 0.0
         self.heartbeat_s = float(self.options.get("heartbeat_s", default_beat))
         self.transport = None
@@ -95,7 +102,7 @@ class MavlinkSource(Source):
         # drained again between slices, so a burst waits in `_backlog` rather than
         # overflowing the kernel's buffer (which is where datagrams are lost).
         if self._backlog:
-            wait = max(0.0, self._backlog[0].arrival_s + DECODE_BATCH_S - monotonic_s())
+            wait = max(0.0, self._backlog[0].arrival_s + self.decode_batch_s - monotonic_s())
         else:
             wait = POLL_S
         if len(self._backlog) < MAX_BACKLOG:
@@ -112,7 +119,7 @@ class MavlinkSource(Source):
                 now = monotonic_s()
                 out.extend(self.health.disconnected(now))
                 self._finish_streams(now, out)
-        if self._backlog and (monotonic_s() >= self._backlog[0].arrival_s + DECODE_BATCH_S
+        if self._backlog and (monotonic_s() >= self._backlog[0].arrival_s + self.decode_batch_s
                               or len(self._backlog) >= SLICE_CHUNKS):
             out.extend(self._ingest(self._backlog[:SLICE_CHUNKS]))
             del self._backlog[:SLICE_CHUNKS]

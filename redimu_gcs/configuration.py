@@ -58,6 +58,7 @@ SCHEMA = {
     "fdi": dict,
     "viewer": dict,
     "recording": dict,
+    "pipeline": {"estimator_process": bool},
     "imu_models": {str: IMU_MODEL_SCHEMA},  # any model name
 }
 POSITIVE = {
@@ -104,6 +105,12 @@ class Config:
     gps_source: str | None = None
     fdi: FdiSettings = FdiSettings()
 
+    @property
+    def estimator_process(self) -> bool:
+        """Whether a live run keeps its estimators in a process of their own
+        (pipeline.estimator_process; default true: redimu_gcs/estimator_process.py)."""
+        return bool(self.raw.get("pipeline", {}).get("estimator_process", True))
+
     def imu(self, index: int) -> ImuConfig:
         """The configuration of IMU `index` (from 0): the entry with that id, else the entry
         at that position, else the last entry."""
@@ -149,6 +156,9 @@ def _check(value, schema, where: str, path: str) -> None:
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
                 or not np.isfinite(value).all()):
             fail("expected a list of 3 finite numbers")
+    elif schema is bool:
+        if not isinstance(value, bool):
+            fail(f"expected true or false, got {type(value).__name__}")
     elif schema is dict:
         if not isinstance(value, dict):
             fail(f"expected a mapping, got {type(value).__name__}")

@@ -50,7 +50,8 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
     events_csv = out / f"demo-seed{seed}-events.csv"
     run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=viewer_args,
                    raw_sinks=[ThreadedSink(keeper, decimate=False)], say=say,
-                   events_path=str(events_csv), show_events=True)
+                   events_path=str(events_csv), show_events=True,
+                   estimator_process=config.estimator_process)
     pipe = run.pipe
     from redimu_gcs.sinks.rerun_viewers import viewer_lines
 

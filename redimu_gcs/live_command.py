@@ -113,7 +113,8 @@ def run_live(args) -> int:
     run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=args,
                    names=parse_estimator_list(args.estimators),
                    events_path=getattr(args, "events", None), show_events=True,
-                   say=lambda line: print(line, flush=True))
+                   say=lambda line: print(line, flush=True),
+                   estimator_process=config.estimator_process)
     with StopRequest() as request:
         try:
             for url, options in links:

@@ -21,6 +21,10 @@ from redimu_gcs.live_records import Dropped, ImuSample, LinkStatus
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
 from redimu_gcs.records import InputError
 
+PROCESS_DECODE_BATCH_S = 0.001
+"""A MAVLink link's decode batch (drivers/mavlink_link.DECODE_BATCH_S, 4 ms) when the
+estimators have a process of their own: the batch spares the GIL an in-process estimator
+needs; without one, a shorter wait cuts the latency (bench/pipeline_latency.py)."""
 RECENT_BACK_S = 5.0
 """For this long after a link comes back, the status line says "back" (then "up")."""
 
@@ -112,6 +116,8 @@ class LiveRun:
     def add_source(self, spec: str, options: dict | None = None):
         from redimu_gcs.drivers.source import open_source
 
+        if spec.startswith("mavlink:") and self.pipe.estimator_process:
+            options = {"decode_batch_s": PROCESS_DECODE_BATCH_S, **(options or {})}
         source = open_source(spec, self.pipe.ingest, options)
         self.pipe.add_source(source)
         return source
@@ -165,6 +171,9 @@ class LiveRun:
             lines.append(f"  {waiting} records of clock {domain} waited for a binding that "
                          "never came: not estimated")
         h = self.pipe.health
+        if self.pipe.estimator_error:
+            lines.append(f"  {self.pipe.estimator_error}: the estimates stop there (the "
+                         "inputs are all recorded)")
         if self.pipe.estimating:
             lines.append(f"  the estimators were behind at the stop deadline: "
                          f"{self.pipe.backlog_batches} batches are recorded but not "
@@ -181,7 +190,8 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
              viewer_args=None, record_raw: bool = True, names: list[str] | None = None,
              use_gps: bool = True, decimate_view: bool = True, view_batch_epochs: int = 10,
              lossless: bool = False, raw_sinks=(), say=print,
-             events_path: str | None = None, show_events: bool = False) -> LiveRun:
+             events_path: str | None = None, show_events: bool = False,
+             estimator_process: bool = False) -> LiveRun:
     """The pipeline of a run, sources not added yet.
 
     rrd_path: the .rrd of the view and (record_raw) the raw inputs; viewer_args: Rerun's
@@ -189,7 +199,8 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     decimate_view=False: the view sees every epoch (a file, not a screen). lossless: the
     sources wait for the estimator instead of dropping (a replay). raw_sinks: more sinks
     that see every raw record. events_path: the fault-detection events CSV; show_events:
-    print each state change as it happens.
+    print each state change as it happens. estimator_process: the estimators in a process
+    of their own (a live run; the estimates are the same bit for bit).
     """
     from redimu_gcs.sinks.pipeline_sinks import HealthEventSink, RawRecordSink, RerunViewSink
     from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
@@ -226,5 +237,6 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     sinks = [view_sink] if view_sink else []
     if events_path or show_events:
         sinks.append(HealthEventSink(say if show_events else None, events_path))
-    pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless)
+    pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
+                    estimator_process=estimator_process)
     return LiveRun(pipe, monitor, view_sink, streams)

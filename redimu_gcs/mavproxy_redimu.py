@@ -27,7 +27,7 @@ from redimu_gcs.configuration import load_config
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, Sink
 
-THREAD_PREFIXES = ("pipeline", "sink:", "redimu-feed")
+THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
 
 
 class LatestEstimate(Sink):
@@ -47,7 +47,8 @@ class RedimuModule(mp_module.MPModule):
         self.primary = self.config.primary
         self.latest = LatestEstimate()
         self.pipeline = Pipeline(LiveEstimator(self.config, len(self.config.imus)),
-                                 sinks=[self.latest])
+                                 sinks=[self.latest],
+                                 estimator_process=self.config.estimator_process)
         self.counts: Counter = Counter()
         self._packets: deque = deque()
         self._stop = threading.Event()
@@ -143,7 +144,9 @@ class RedimuModule(mp_module.MPModule):
             self._tlog.close()
         left = [t.name for t in threading.enumerate()
                 if t.is_alive() and t.name.startswith(THREAD_PREFIXES)]
-        print(f"redimu: unloaded; {len(left)} threads of ours left {left if left else ''}")
+        worker = "left running" if self.pipeline.worker_running else "not running"
+        print(f"redimu: unloaded; {len(left)} threads of ours left {left if left else ''}; "
+              f"estimator process {worker}")
 
 
 def init(mpstate):

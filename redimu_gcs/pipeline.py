@@ -8,6 +8,10 @@
   estimates to the estimate sinks as soon as the record completing it is processed. A
   sink that falls behind is decimated (it sees only the newest epochs; the skipped ones
   are counted), so it never stalls the estimators.
+- `estimator_process=True`: the pipeline thread only passes the queued batches to the
+  same LiveEstimator running in a process of its own (redimu_gcs/estimator_process.py),
+  and a second thread hands what comes back to the sinks. The estimates are the same bit
+  for bit; the estimator no longer waits for the GIL behind the readers and the viewer.
 - `stop(timeout)` closes everything against one deadline: sources first, then the rest of
   the queue is estimated, then the sinks are flushed and closed.
 """
@@ -22,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from redimu_gcs.estimator_process import EstimatorProcess
 from redimu_gcs.live_estimator import EpochEstimate, LiveEstimator
 
 
@@ -133,9 +138,11 @@ class Pipeline:
 
     def __init__(self, estimator: LiveEstimator, sinks: list[Sink] = (),
                  raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic,
-                 lossless: bool = False):
+                 lossless: bool = False, estimator_process: bool = False):
         self.estimator = estimator
         self.lossless = lossless
+        self.estimator_process = estimator_process
+        self.estimator_error: str | None = None  # one line, if the estimator failed
         self.sinks = list(sinks)
         self.raw_sinks = list(raw_sinks)
         self.sources: list = []
@@ -147,7 +154,12 @@ class Pipeline:
         self._ingest_lock = threading.Lock()
         self._clock = clock
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="pipeline", daemon=True)
+        self._thread = threading.Thread(target=self._feed if estimator_process else self._run,
+                                        name="pipeline", daemon=True)
+        self._worker: EstimatorProcess | None = None
+        self._collector: threading.Thread | None = None
+        self._finished = threading.Event()  # the estimator has seen every queued record
+        self._abandon = threading.Event()  # past the stop deadline: estimate no more
         self._stopped = False
 
     # input ---------------------------------------------------------------------------
@@ -175,6 +187,11 @@ class Pipeline:
         self.sources.append(source)
 
     def start(self) -> Pipeline:
+        if self.estimator_process:
+            self._worker = EstimatorProcess(self.estimator)
+            self._collector = threading.Thread(target=self._collect, name="estimates",
+                                               daemon=True)
+            self._collector.start()
         self._thread.start()
         for s in self.sources:
             s.start()
@@ -196,20 +213,71 @@ class Pipeline:
                     estimates = self.estimator.process((record,))
                     if estimates:
                         self._deliver(estimates)
-            depth = self._queue.qsize()
-            self.health.queue_depth = depth
-            self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
-            if self._clock() >= next_health:
-                next_health += 1.0
-                for sink in self.sinks:
-                    sink.on_health(self.health)
+            next_health = self._health_due(next_health)
         self._deliver(self.estimator.finish())
+        self._finished.set()
+
+    def _health_due(self, next_health: float) -> float:
+        depth = self._queue.qsize()
+        self.health.queue_depth = depth
+        self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
+        if self._clock() >= next_health:
+            next_health += 1.0
+            for sink in self.sinks:
+                sink.on_health(self.health)
+        return next_health
+
+    # with the estimator in its own process ---------------------------------------------
+    def _feed(self) -> None:
+        """The pipeline thread when the estimator has a process: queue -> worker."""
+        next_health = self._clock() + 1.0
+        try:
+            while not (self._stop.is_set() and self._queue.empty()):
+                if self._abandon.is_set():
+                    return
+                try:
+                    self._worker.send(self._queue.get(timeout=0.1))
+                except queue.Empty:
+                    pass
+                next_health = self._health_due(next_health)
+            self._worker.finish()
+        except OSError:  # the worker is gone; the collector says why
+            pass
+
+    def _collect(self) -> None:
+        """Hands what the worker sends back to the sinks; at the end takes the estimator
+        back (its counts and clock models), so the run reads it as if it had stayed."""
+        while True:
+            message = self._worker.receive(0.2)
+            if message is None:
+                if self._abandon.is_set():
+                    return
+                continue
+            kind, payload = message[:2]
+            if kind == "estimates":
+                self._deliver(payload)
+            elif kind == "done":
+                self.estimator = payload
+                self._finished.set()
+                return
+            else:
+                if not self._abandon.is_set():  # else it was ended at the stop deadline
+                    self.estimator_error = payload
+                return
 
     @property
     def estimating(self) -> bool:
-        """Whether the pipeline thread is still at work (after stop(): past its deadline,
-        on batches still queued: `backlog_batches`)."""
+        """Whether the estimator is still at work (after stop(): it was behind at the
+        deadline, with batches still queued: `backlog_batches`)."""
+        if self.estimator_process:
+            return (self._worker is not None and not self._finished.is_set()
+                    and self.estimator_error is None)
         return self._thread.is_alive()
+
+    @property
+    def worker_running(self) -> bool:
+        """Whether the estimator's process (estimator_process=True) is still running."""
+        return self._worker is not None and self._worker.running
 
     @property
     def backlog_batches(self) -> int:
@@ -240,6 +308,14 @@ class Pipeline:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(max(0.0, deadline - self._clock()))
+        if self._collector is not None:
+            self._collector.join(max(0.0, deadline - self._clock()))
+            # Past the deadline the worker is ended: what it had not estimated is recorded.
+            self._abandon.set()
+            self._worker.end(max(0.0, deadline - self._clock()))
+            self._thread.join(1.0)
+            self._collector.join(1.0)
+            self._worker.close(0.0)
         for sink in self.sinks:
             if isinstance(sink, ThreadedSink):
                 sink.close(max(0.1, deadline - self._clock()))

@@ -107,3 +107,14 @@ def test_process_noise_is_rotated_into_body_axes_with_the_mounting(tmp_path):
     np.testing.assert_allclose(rolled[0, [0, 3]], straight[0, [0, 3]], rtol=1e-12)
     np.testing.assert_allclose(rolled[0, 1], rolled[0, 2], rtol=1e-12)
     np.testing.assert_allclose(rolled[0, 1], straight[0, 1:3].mean(), rtol=1e-12)
+
+
+def test_the_estimator_process_switch(tmp_path):
+    assert load_config().estimator_process is True
+    text = default_config_text()
+    off = write(tmp_path, text.replace("estimator_process: true", "estimator_process: false"))
+    assert load_config(off).estimator_process is False
+    bad = write(tmp_path, text.replace("estimator_process: true", "estimator_process: 1"))
+    with pytest.raises(InputError, match=r"c\.yaml: pipeline\.estimator_process: expected "
+                                         r"true or false, got int"):
+        load_config(bad)

@@ -367,6 +367,21 @@ def test_listening_outside_loopback_needs_explicit_configuration():
         MavlinkSource("udpin:127.0.0.1:0", Collector(), {"imu_map": {"x": 1}})
 
 
+def test_decode_batch_option_holds_datagrams_that_long_and_is_checked(tmp_path):
+    src, got, tx = _udp_source(tmp_path, decode_batch_s=0.5)
+    with src, tx:
+        time.sleep(0.2)
+        sent = time.monotonic()
+        tx.send(_imu(1_000_000, 1, 0))
+        time.sleep(0.15)
+        assert not got.of(ImuSample)  # still waiting for the rest of its batch
+        assert got.wait(lambda c: len(c.of(ImuSample)) == 1)
+        assert time.monotonic() - sent >= 0.5
+    for bad in (-0.001, 2.0, "0.001", True):
+        with pytest.raises(InputError, match="option decode_batch_s: expected a number"):
+            MavlinkSource("udpin:127.0.0.1:0", Collector(), {"decode_batch_s": bad})
+
+
 def test_close_is_idempotent_and_releases_everything(tmp_path):
     src, got, tx = _udp_source(tmp_path)
     tx.send(_imu(1, 0, 0))

@@ -54,3 +54,4 @@ def test_mavproxy_runs_the_pipeline_and_unloads_cleanly(tmp_path):
     assert int(status.group(2)) > 2000  # 50 s at 50 Hz, less the start
     assert re.search(r"m1 roll -?\d+\.\d pitch -?\d+\.\d yaw -?\d+\.\d deg", out)
     assert "redimu: unloaded; 0 threads of ours left" in out, out[-2000:]
+    assert "estimator process not running" in out, out[-2000:]

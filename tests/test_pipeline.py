@@ -32,15 +32,15 @@ class Memory(Sink):
 
 
 
-@pytest.fixture(scope="module")
-def live_run():
+@pytest.fixture(scope="module", params=[False, True], ids=["thread", "process"])
+def live_run(request):
     flight = simulate_flight(seed=21, duration_s=50.0)
     port = free_udp_port()
     plan = LinkPlan(can_channel="pipe-test", mavlink_target=f"udpout:127.0.0.1:{port}")
     recorder, viewer = Memory(), Memory(delay_s=0.05)  # a slow viewer
     rec_sink, view_sink = ThreadedSink(recorder, decimate=False), ThreadedSink(viewer, True, 5)
     pipe = Pipeline(LiveEstimator(CONFIG, 4, gps_domain="mavlink:1"), sinks=[view_sink],
-                    raw_sinks=[rec_sink])
+                    raw_sinks=[rec_sink], estimator_process=request.param)
     with LinkEmitter(flight, plan, speed=1.0) as emitter:
         pipe.add_source(open_source("can:virtual:pipe-test", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
@@ -74,6 +74,7 @@ def test_replaying_the_recorded_inputs_gives_the_same_estimates(live_run):
     replay = LiveEstimator(CONFIG, 4, gps_domain="mavlink:1")
     again = replay.process(recorder.records) + replay.finish()
     assert len(again) == len(pipe.estimates)
+    assert pipe.estimator.counts == replay.counts  # the estimator came back from its process
     for a, b in zip(pipe.estimates, again):
         for name, (x, _) in a.estimates.items():
             assert np.array_equal(x, b.estimates[name][0]), name
