@@ -24,7 +24,7 @@ own, as real hardware is (IMU 1-2 then on a pseudo-terminal: the CAN virtual bus
 in-process only); the default keeps it in this process, where it competes for the GIL.
 
 --estimator process runs the LiveEstimator in a process of its own (Pipeline's
-estimator_process, what live runs do by default): then queue is ingest() to the worker
+estimator_process, pipeline.estimator_process in a live run): then queue is ingest() to the worker
 receiving the batch holding the completing record, processing is to the worker sending
 the estimates back, "processing cpu" the worker's CPU for that record, and "return" from
 the worker's send to the estimates handed to the sinks; "pipeline cpu" is the pipeline

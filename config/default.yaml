@@ -59,8 +59,8 @@ estimators:
   primary: m1
 
 pipeline:
-  estimator_process: true        # live runs: the estimators in a process of their own, so
-                                 # the readers and the viewer do not hold up an epoch
+  estimator_process: false       # true: a live run's estimators in a process of their own
+                                 # (pays with spare cores; on 2 it did not: docs/results.md)
 
 imu_models:                      # datasheet random walks (paper Table 1), for `calibrate`
   ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0}

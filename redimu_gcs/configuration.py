@@ -108,8 +108,8 @@ class Config:
     @property
     def estimator_process(self) -> bool:
         """Whether a live run keeps its estimators in a process of their own
-        (pipeline.estimator_process; default true: redimu_gcs/estimator_process.py)."""
-        return bool(self.raw.get("pipeline", {}).get("estimator_process", True))
+        (pipeline.estimator_process, default false: redimu_gcs/estimator_process.py)."""
+        return bool(self.raw.get("pipeline", {}).get("estimator_process", False))
 
     def imu(self, index: int) -> ImuConfig:
         """The configuration of IMU `index` (from 0): the entry with that id, else the entry

@@ -2,9 +2,12 @@
 station of this tool.
 
 `mavlink_packet` only queues the packet's bytes with its arrival time (MAVProxy calls it
-from its one main loop, which must never wait for us). A feed thread frames the queued
-packets with the project's dialect and hands the records to the live pipeline, which
-runs in its own threads. `unload` stops all of them. The `redimu` command:
+from its one main loop, which must never wait for us). A feed thread wakes on the first
+packet, waits a decode batch for more (as the MAVLink link does: 1 ms with the estimators
+in their own process, else 4 ms), frames the queued packets with the project's dialect
+and hands the records to the live pipeline, which runs in its own threads (the estimators
+in a process of their own with pipeline.estimator_process). `unload` stops all of them.
+The `redimu` command:
     redimu status                 epochs, latency, drops, the primary estimate
     redimu primary NAME           show NAME (imu1, m1, m3:1+2, ...) as the primary estimator
     redimu record start [FILE]    record the raw MAVLink input to a tlog (default in
@@ -24,7 +27,9 @@ import numpy as np
 from MAVProxy.modules.lib import mp_module
 
 from redimu_gcs.configuration import load_config
+from redimu_gcs.drivers.mavlink_link import DECODE_BATCH_S
 from redimu_gcs.live_estimator import LiveEstimator
+from redimu_gcs.live_run import PROCESS_DECODE_BATCH_S
 from redimu_gcs.pipeline import Pipeline, Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
@@ -52,6 +57,9 @@ class RedimuModule(mp_module.MPModule):
         self.counts: Counter = Counter()
         self._packets: deque = deque()
         self._stop = threading.Event()
+        self._arrived = threading.Event()
+        self._batch_s = (PROCESS_DECODE_BATCH_S if self.config.estimator_process
+                         else DECODE_BATCH_S)
         self._tlog = None
         self._feed = threading.Thread(target=self._run_feed, name="redimu-feed", daemon=True)
         self.pipeline.start()
@@ -64,6 +72,7 @@ class RedimuModule(mp_module.MPModule):
         buf = msg.get_msgbuf()
         if buf:
             self._packets.append((time.monotonic(), bytes(buf)))
+            self._arrived.set()
 
     # the feed thread -------------------------------------------------------------------
     def _run_feed(self) -> None:
@@ -73,8 +82,12 @@ class RedimuModule(mp_module.MPModule):
         framer, mapper = StreamFramer(datagrams=True), MessageMapper()
         while not self._stop.is_set() or self._packets:
             if not self._packets:
-                self._stop.wait(0.02)
+                self._arrived.wait(0.1)
+                self._arrived.clear()  # the deque is checked again before waiting again
                 continue
+            wait = self._packets[0][0] + self._batch_s - time.monotonic()
+            if wait > 0 and not self._stop.is_set():
+                time.sleep(wait)
             items = [self._packets.popleft() for _ in range(len(self._packets))]
             batch = framer.feed([p for _, p in items], [t for t, _ in items])
             dropped: Counter = Counter()

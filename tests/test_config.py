@@ -110,11 +110,11 @@ def test_process_noise_is_rotated_into_body_axes_with_the_mounting(tmp_path):
 
 
 def test_the_estimator_process_switch(tmp_path):
-    assert load_config().estimator_process is True
+    assert load_config().estimator_process is False
     text = default_config_text()
-    off = write(tmp_path, text.replace("estimator_process: true", "estimator_process: false"))
-    assert load_config(off).estimator_process is False
-    bad = write(tmp_path, text.replace("estimator_process: true", "estimator_process: 1"))
+    on = write(tmp_path, text.replace("estimator_process: false", "estimator_process: true"))
+    assert load_config(on).estimator_process is True
+    bad = write(tmp_path, text.replace("estimator_process: false", "estimator_process: 1"))
     with pytest.raises(InputError, match=r"c\.yaml: pipeline\.estimator_process: expected "
                                          r"true or false, got int"):
         load_config(bad)
