@@ -1,0 +1,118 @@
+"""Where issue 4's 5 ms goes: the estimator's own latency without links, and what one
+MAVLink datagram costs the reader.
+
+    .venv/bin/python bench/latency_floor.py [--seconds 48] [--datagrams 3000]
+
+1. A simulated flight (four IMUs at 200 Hz) is read from a tlog once, then its records
+   are handed to Pipeline.ingest() in real time, restamped on arrival, from one thread:
+   no sockets, no decoding, no viewer. The latency (arrival of an epoch's newest sample to
+   its estimates at the sinks) is the pipeline's floor: the estimator in the pipeline
+   thread, then in a process of its own (estimator_process), in the same run.
+2. One datagram holding one packet, framed and decoded the way the live MAVLink reader
+   does (StreamFramer + MessageMapper), against pymavlink's own parse_buffer of the same
+   packets (the peer); per datagram, medians of 5 passes.
+"""
+
+import argparse
+import dataclasses
+import statistics
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from redimu_gcs.configuration import load_config
+from redimu_gcs.drivers.mavlink_env import common
+from redimu_gcs.drivers.mavlink_records import MessageMapper
+from redimu_gcs.drivers.mavlink_stream import StreamFramer
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.drivers.tlog import iter_frames
+from redimu_gcs.live_estimator import LiveEstimator
+from redimu_gcs.pipeline import Pipeline, Sink
+
+SETTLE_EPOCHS = 200  # left out: the held initialization epochs and the catch-up after
+
+
+class Latency(Sink):
+    def __init__(self):
+        self.ms: list[float] = []
+
+    def on_estimates(self, estimates) -> None:
+        now = time.monotonic()
+        self.ms += [1e3 * (now - e.arrival_s) for e in estimates if not e.initial]
+
+
+def paced(records, estimator_process: bool) -> np.ndarray:
+    sink = Latency()
+    pipe = Pipeline(LiveEstimator(load_config(), 4), sinks=[sink],
+                    estimator_process=estimator_process).start()
+    time.sleep(3.0)  # the worker's start-up is not the run's
+    t0, start, i = records[0].arrival_s, time.monotonic(), 0
+    while i < len(records):
+        delay = start + records[i].arrival_s - t0 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        now, batch = time.monotonic(), []
+        while i < len(records) and start + records[i].arrival_s - t0 <= now:
+            batch.append(dataclasses.replace(records[i], arrival_s=now))
+            i += 1
+        pipe.ingest(batch)
+    time.sleep(0.5)
+    pipe.stop(10.0)
+    return np.array(sink.ms[SETTLE_EPOCHS:])
+
+
+def decode_costs(path: Path, n: int) -> tuple[float, float]:
+    """(ours, pymavlink) s per single-packet datagram."""
+    packets = [bytes(p) for _, p in iter_frames(path)][:n]
+    ours, theirs = [], []
+    for _ in range(5):
+        framer, mapper = StreamFramer(datagrams=True), MessageMapper()
+        t = time.perf_counter()
+        for k, p in enumerate(packets):
+            mapper.records(framer.feed([p], [float(k)]), Counter())
+        ours.append((time.perf_counter() - t) / len(packets))
+        mav = common.MAVLink(None)
+        t = time.perf_counter()
+        for p in packets:
+            mav.parse_buffer(p)
+        theirs.append((time.perf_counter() - t) / len(packets))
+    return statistics.median(ours), statistics.median(theirs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
+    ap.add_argument("--datagrams", type=int, default=3000)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "flight.tlog"
+        write_flight_tlog(simulate_flight(seed=0, duration_s=max(48.0, args.seconds),
+                                          imu_rate_hz=200.0), path)
+        records: list = []
+        src = open_source(f"replay:{path}", records.extend)
+        src.start()
+        src.wait(120)
+        src.close()
+        print(f"{len(records)} records, {args.seconds:g} s, four IMUs at 200 Hz, fed in real "
+              "time without links (p50 / p99 of the epochs after the first "
+              f"{SETTLE_EPOCHS}):")
+        floor = {}
+        for mode, in_process in (("thread", False), ("process", True)):
+            ms = paced(records, in_process)
+            floor[mode] = np.percentile(ms, [50, 99])
+            print(f"  estimator in its {mode:7s}: p50 {floor[mode][0]:6.2f} ms, p99 "
+                  f"{floor[mode][1]:6.2f} ms ({len(ms)} epochs)")
+        ratio = floor["process"] / floor["thread"]
+        print(f"  process / thread: p50 x{ratio[0]:.2f}, p99 x{ratio[1]:.2f}")
+        ours, theirs = decode_costs(path, args.datagrams)
+        print(f"one single-packet datagram: ours {ours * 1e6:.0f} us, pymavlink parse_buffer "
+              f"{theirs * 1e6:.0f} us (x{ours / theirs:.1f}; medians of 5 passes)")
+
+
+if __name__ == "__main__":
+    main()
