@@ -113,14 +113,19 @@ def viewer_sink(folder: Path, logged: dict, clock):
     return ThreadedSink(view, decimate=True), rec
 
 
-def thread_cpu_s(native_id: int) -> float:
-    """CPU time (s) a thread of this process has used, from /proc."""
+def cpu_s(stat_path: str) -> float:
+    """CPU time (s) from a /proc stat file (a thread's or a process's); NaN once gone."""
     try:
-        stat = Path(f"/proc/self/task/{native_id}/stat").read_text()
-    except FileNotFoundError:  # the thread has ended
+        stat = Path(stat_path).read_text()
+    except FileNotFoundError:
         return float("nan")
     fields = stat.rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def thread_cpu_s(native_id: int) -> float:
+    """CPU time (s) a thread of this process has used."""
+    return cpu_s(f"/proc/self/task/{native_id}/stat")
 
 
 def instrument(pipe: Pipeline, clock) -> dict:
@@ -196,13 +201,8 @@ def ingest_stamps(pipe: Pipeline, clock) -> dict:
 
 
 def process_cpu_s(pid: int) -> float:
-    """CPU time (s) another process has used, from /proc."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return float("nan")
-    fields = stat.rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """CPU time (s) another process has used."""
+    return cpu_s(f"/proc/{pid}/stat")
 
 
 def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "thread",

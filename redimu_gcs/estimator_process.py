@@ -33,9 +33,6 @@ import sys
 import time
 from multiprocessing.connection import Connection
 
-START_TIMEOUT_S = 60.0
-"""How long the worker may take to start before the estimator is declared lost."""
-
 
 class EstimatorProcess:
     """The parent's end: `send(batch)`, then `receive(timeout)` for what comes back."""

@@ -158,7 +158,7 @@ class Pipeline:
                                         name="pipeline", daemon=True)
         self._worker: EstimatorProcess | None = None
         self._collector: threading.Thread | None = None
-        self._finished = threading.Event()  # the estimator has seen every queued record
+        self._finished = threading.Event()  # the worker has estimated every queued record
         self._abandon = threading.Event()  # past the stop deadline: estimate no more
         self._stopped = False
 
@@ -215,7 +215,6 @@ class Pipeline:
                         self._deliver(estimates)
             next_health = self._health_due(next_health)
         self._deliver(self.estimator.finish())
-        self._finished.set()
 
     def _health_due(self, next_health: float) -> float:
         depth = self._queue.qsize()
