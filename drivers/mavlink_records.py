@@ -8,7 +8,8 @@ record per message. Which messages become what:
     ATTITUDE                                                       -> AttitudeSample "ATTITUDE"
     PPS_EDGE (drivers/redimu.xml)                                  -> ClockBinding "pps"
 Other valid messages are not records (the raw tlog keeps them). Units and frames as in
-drivers/mavlink_messages.py.
+drivers/mavlink_messages.py. A batch of a few packets, the usual live case, is decoded
+packet by packet instead, with the same results (drivers/mavlink_packet_records.py).
 
 Clock domains: "mavlink:SYSID" per sender (options clock_domain="component":
 "mavlink:SYSID.COMPID"); a message whose own time stamp is 0 is put on
@@ -35,6 +36,7 @@ from redimu_gcs.drivers.mavlink_messages import (
     imu_si,
     own_time,
 )
+from redimu_gcs.drivers.mavlink_packet_records import packet_records
 from redimu_gcs.drivers.mavlink_stream import FramedBatch
 from redimu_gcs.live_records import (
     AttitudeSample,
@@ -46,6 +48,9 @@ from redimu_gcs.live_records import (
 from redimu_gcs.records import InputError
 
 GPS_2D_FIX = 2  # GPS time is valid from a 2D fix on
+PER_PACKET_MAX = 16
+"""Batches of up to this many packets are decoded packet by packet: below it that is
+faster than numpy's pass per message type (bench/latency_floor.py)."""
 
 
 def _imu_map(raw: Mapping | None) -> dict | None:
@@ -81,10 +86,12 @@ class MessageMapper:
     """Maps the framed packets of one link to records, counting what it drops.
 
     options: imu_map, imu_messages, gps_messages, gps_id, clock_domain (see module doc).
-    `notes` counts what was used with a caveat (fallback_time:MESSAGE).
+    `notes` counts what was used with a caveat (fallback_time:MESSAGE); `names`: the
+    message ids mapped, to their names. per_packet_max: batches up to this many packets
+    are decoded packet by packet (the same records; 0: always with numpy).
     """
 
-    def __init__(self, options: Mapping | None = None):
+    def __init__(self, options: Mapping | None = None, per_packet_max: int = PER_PACKET_MAX):
         options = dict(options or {})
         self.imu_map = _imu_map(options.get("imu_map"))
         self.imu_messages = _names(options, "imu_messages", IMU_MESSAGES)
@@ -101,6 +108,8 @@ class MessageMapper:
         handlers.update({n: self._gps for n in self.gps_messages})
         handlers.update(ATTITUDE=self._attitude, PPS_EDGE=self._pps)
         self._handlers = {MSGID[n]: (n, h) for n, h in handlers.items()}
+        self.names = {msgid: n for msgid, (n, _) in self._handlers.items()}
+        self.per_packet_max = per_packet_max
 
     # ------------------------------------------------------------------------------
     def records(self, batch: FramedBatch, dropped: Counter) -> list[LiveRecord]:
@@ -108,6 +117,10 @@ class MessageMapper:
         found = batch.found
         if not len(found):
             return []
+        if len(found) <= self.per_packet_max and found.stamp == 0:
+            records = packet_records(self, batch, dropped)
+            if records is not None:
+                return records
         sysid, compid = found.headers().sender(found.data)
         rows_out: list[np.ndarray] = []
         recs: list[LiveRecord] = []
@@ -122,7 +135,7 @@ class MessageMapper:
             kept, made = handler(ctx)
             rows_out.append(rows[kept])
             recs.extend(made)
-        if len(rows_out) > 1:
+        if len(recs) > 1:  # a GPS_INPUT's fix and binding share a row: fix first
             order = np.argsort(np.concatenate(rows_out), kind="stable")
             recs = [recs[i] for i in order.tolist()]
         return recs
@@ -152,9 +165,13 @@ class MessageMapper:
     def _imu_index(self, name: str, ident: np.ndarray) -> np.ndarray:
         if self.imu_map is None:
             return ident
-        table = self.imu_map
-        return np.array([table.get((name, i), table.get(i, -1)) for i in ident.tolist()],
-                        np.int64)
+        return np.array([self.imu_index(name, i) for i in ident.tolist()], np.int64)
+
+    def imu_index(self, name: str, ident: int) -> int:
+        """The IMU index of message `name` from sender IMU `ident` (-1: not mapped)."""
+        if self.imu_map is None:
+            return ident
+        return self.imu_map.get((name, ident), self.imu_map.get(ident, -1))
 
     def _gps(self, r: _Rows):
         m, fix = r.m, GPS_FIELDS[r.name](r.m)
@@ -191,12 +208,16 @@ class MessageMapper:
         receiver seen from each sender (a GpsFix has no receiver id)."""
         if self.gps_id is not None:
             return gps_id == self.gps_id
-        primary = np.empty(len(gps_id), np.int64)
-        for i, dom in enumerate(r.domain_names()):
-            if keep[i] and dom not in self._primary_gps:
-                self._primary_gps[dom] = int(gps_id[i])
-            primary[i] = self._primary_gps.get(dom, gps_id[i])
-        return gps_id == primary
+        primary = [self.primary_gps(dom, g, k) for dom, g, k in zip(
+            r.domain_names(), gps_id.tolist(), keep.tolist())]
+        return gps_id == np.array(primary, np.int64)
+
+    def primary_gps(self, domain: str, gps_id: int, usable: bool) -> int:
+        """The receiver used for `domain`: the first whose fix was `usable`, or this one's
+        `gps_id` while there is none."""
+        if usable and domain not in self._primary_gps:
+            self._primary_gps[domain] = gps_id
+        return self._primary_gps.get(domain, gps_id)
 
     def _attitude(self, r: _Rows):
         m = r.m

@@ -6,6 +6,10 @@ and stamps every packet with the arrival time of the chunk that completed it. A 
 stream also holds back packets of unknown id at its end until a packet with a good CRC
 confirms where they end (they cannot be checked themselves), so a stream frames the
 same however its reads cut it.
+
+A read of a few whole datagrams (the usual live case) is framed packet by packet in
+plain Python first (drivers/mavlink_packets.py), which gives the same batch far faster
+than a numpy pass; anything else goes through `scan`.
 """
 
 from __future__ import annotations
@@ -17,6 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.drivers.mavlink_frames import MAGIC_V1, MAGIC_V2, PAD, Scan, scan
+from redimu_gcs.drivers.mavlink_packets import frame_whole
+
+PER_PACKET_MAX_BYTES = 4096
+"""Reads of whole datagrams up to this size are framed packet by packet: below it that is
+faster than one numpy pass (bench/latency_floor.py)."""
 
 
 @dataclass(frozen=True)
@@ -50,10 +59,14 @@ class StreamFramer:
 
     Never raises on bad bytes; what it cannot use is counted in `skipped`
     (bad_crc, unknown_msgid, truncated, unparsed_bytes), in total and per feed.
+    per_packet_max_bytes: reads of whole datagrams up to this many bytes are framed
+    packet by packet (the same batch, faster when small); 0: always with numpy.
     """
 
-    def __init__(self, datagrams: bool = False) -> None:
+    def __init__(self, datagrams: bool = False,
+                 per_packet_max_bytes: int = PER_PACKET_MAX_BYTES) -> None:
         self.datagrams = datagrams
+        self.per_packet_max_bytes = per_packet_max_bytes
         self._tail = b""
         self._tail_t = 0.0
         self.skipped: Counter = Counter()
@@ -66,6 +79,11 @@ class StreamFramer:
 
     def feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
         """Frame `chunks` (received at `times_s`, host monotonic s) after what was held."""
+        if (self.datagrams and not self._tail
+                and sum(map(len, chunks)) <= self.per_packet_max_bytes):
+            whole = _per_packet(chunks, times_s)
+            if whole is not None:
+                return whole
         if not self.datagrams or len(chunks) < 2:
             return self._feed(chunks, times_s)
         if not self._tail:
@@ -131,6 +149,20 @@ class StreamFramer:
         found = scan(tail, final=True)
         self.skipped.update(found.skipped)
         return FramedBatch(found, tail, np.full(len(found), t), Counter(found.skipped))
+
+
+def _per_packet(chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch | None:
+    """The batch `scan` would give for whole, good datagrams, framed in plain Python."""
+    framed = frame_whole(chunks, times_s)
+    if framed is None:
+        return None
+    start, end, msgid, arrival = framed
+    buf = b"".join(chunks)
+    found = Scan(data=np.frombuffer(buf + bytes(PAD), np.uint8),
+                 start=np.array(start, np.int64), end=np.array(end, np.int64),
+                 msgid=np.array(msgid, np.int64), stamp=0, skipped=Counter(),
+                 consumed=len(buf))
+    return FramedBatch(found, buf, np.array(arrival, np.float64), Counter())
 
 
 def _concat(batches: list[FramedBatch]) -> FramedBatch:

@@ -205,7 +205,7 @@ def test_clean_datagrams_fed_together_are_scanned_once(monkeypatch):
     real = mavlink_stream.scan
     monkeypatch.setattr(mavlink_stream, "scan", lambda *a, **k: calls.append(1) or real(*a, **k))
     sent = _packets()[:12]
-    framer = StreamFramer(datagrams=True)
+    framer = StreamFramer(datagrams=True, per_packet_max_bytes=0)  # numpy framing only
     batch = framer.feed(sent, [float(i) for i in range(12)])
     assert [batch.packet(i) for i in range(len(batch))] == sent and len(calls) == 1
     assert batch.arrival_s.tolist() == [float(i) for i in range(12)]
