@@ -8,9 +8,11 @@ MAVLink datagram costs the reader.
    no sockets, no decoding, no viewer. The latency (arrival of an epoch's newest sample to
    its estimates at the sinks) is the pipeline's floor: the estimator in the pipeline
    thread, then in a process of its own (estimator_process), in the same run.
-2. One datagram holding one packet, framed and decoded the way the live MAVLink reader
-   does (StreamFramer + MessageMapper), against pymavlink's own parse_buffer of the same
-   packets (the peer); per datagram, medians of 5 passes.
+2. Reads of 1 to 64 single-packet datagrams, framed and decoded the way the live MAVLink
+   reader does (StreamFramer + MessageMapper): with its per-packet path (the default for
+   small reads) and with its numpy path, against pymavlink's own parse_buffer of the same
+   packets (the peer); per read, medians of 5 passes. Where the numpy path overtakes the
+   per-packet one sets PER_PACKET_MAX_BYTES and PER_PACKET_MAX.
 """
 
 import argparse
@@ -66,52 +68,71 @@ def paced(records, estimator_process: bool) -> np.ndarray:
     return np.array(sink.ms[SETTLE_EPOCHS:])
 
 
-def decode_costs(path: Path, n: int) -> tuple[float, float]:
-    """(ours, pymavlink) s per single-packet datagram."""
+def decode_costs(path: Path, n: int, per_read: int) -> tuple[float, float, float]:
+    """(per-packet path, numpy path, pymavlink) s per read of `per_read` single-packet
+    datagrams, medians of 5 passes."""
     packets = [bytes(p) for _, p in iter_frames(path)][:n]
-    ours, theirs = [], []
+    reads = [packets[i:i + per_read] for i in range(0, len(packets), per_read)]
+    costs: dict[str, list[float]] = {"per_packet": [], "numpy": [], "pymavlink": []}
     for _ in range(5):
-        framer, mapper = StreamFramer(datagrams=True), MessageMapper()
-        t = time.perf_counter()
-        for k, p in enumerate(packets):
-            mapper.records(framer.feed([p], [float(k)]), Counter())
-        ours.append((time.perf_counter() - t) / len(packets))
+        for name, size in (("per_packet", None), ("numpy", 0)):
+            framer = StreamFramer(datagrams=True, **(
+                {} if size is None else {"per_packet_max_bytes": size}))
+            mapper = MessageMapper(**({} if size is None else {"per_packet_max": size}))
+            t = time.perf_counter()
+            for k, read in enumerate(reads):
+                mapper.records(framer.feed(read, [float(k)] * len(read)), Counter())
+            costs[name].append((time.perf_counter() - t) / len(reads))
         mav = common.MAVLink(None)
         t = time.perf_counter()
-        for p in packets:
-            mav.parse_buffer(p)
-        theirs.append((time.perf_counter() - t) / len(packets))
-    return statistics.median(ours), statistics.median(theirs)
+        for read in reads:
+            for p in read:
+                mav.parse_buffer(p)
+        costs["pymavlink"].append((time.perf_counter() - t) / len(reads))
+    return tuple(statistics.median(costs[k]) for k in ("per_packet", "numpy", "pymavlink"))
+
+
+def floor_latency(path: Path, seconds: float) -> None:
+    """Part 1: the pipeline's latency without links, estimator in thread and process."""
+    records: list = []
+    src = open_source(f"replay:{path}", records.extend)
+    src.start()
+    src.wait(120)
+    src.close()
+    print(f"{len(records)} records, {seconds:g} s, four IMUs at 200 Hz, fed in real "
+          "time without links (p50 / p99 of the epochs after the first "
+          f"{SETTLE_EPOCHS}):")
+    floor = {}
+    for mode, in_process in (("thread", False), ("process", True)):
+        ms = paced(records, in_process)
+        floor[mode] = np.percentile(ms, [50, 99])
+        print(f"  estimator in its {mode:7s}: p50 {floor[mode][0]:6.2f} ms, p99 "
+              f"{floor[mode][1]:6.2f} ms ({len(ms)} epochs)")
+    ratio = floor["process"] / floor["thread"]
+    print(f"  process / thread: p50 x{ratio[0]:.2f}, p99 x{ratio[1]:.2f}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
     ap.add_argument("--datagrams", type=int, default=3000)
+    ap.add_argument("--decode-only", action="store_true", help="only the decoding costs")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "flight.tlog"
         write_flight_tlog(simulate_flight(seed=0, duration_s=max(48.0, args.seconds),
                                           imu_rate_hz=200.0), path)
-        records: list = []
-        src = open_source(f"replay:{path}", records.extend)
-        src.start()
-        src.wait(120)
-        src.close()
-        print(f"{len(records)} records, {args.seconds:g} s, four IMUs at 200 Hz, fed in real "
-              "time without links (p50 / p99 of the epochs after the first "
-              f"{SETTLE_EPOCHS}):")
-        floor = {}
-        for mode, in_process in (("thread", False), ("process", True)):
-            ms = paced(records, in_process)
-            floor[mode] = np.percentile(ms, [50, 99])
-            print(f"  estimator in its {mode:7s}: p50 {floor[mode][0]:6.2f} ms, p99 "
-                  f"{floor[mode][1]:6.2f} ms ({len(ms)} epochs)")
-        ratio = floor["process"] / floor["thread"]
-        print(f"  process / thread: p50 x{ratio[0]:.2f}, p99 x{ratio[1]:.2f}")
-        ours, theirs = decode_costs(path, args.datagrams)
-        print(f"one single-packet datagram: ours {ours * 1e6:.0f} us, pymavlink parse_buffer "
-              f"{theirs * 1e6:.0f} us (x{ours / theirs:.1f}; medians of 5 passes)")
+        if not args.decode_only:
+            floor_latency(path, args.seconds)
+        print("one read of single-packet datagrams, framed and decoded as the live reader "
+              "does, against pymavlink's parse_buffer of the same packets (medians of 5 "
+              "passes):")
+        for per_read in (1, 4, 16, 64):
+            fast, slow, theirs = decode_costs(path, args.datagrams, per_read)
+            print(f"  {per_read:2d} datagrams: per-packet path {fast * 1e6:7.0f} us, numpy path "
+                  f"{slow * 1e6:7.0f} us, pymavlink {theirs * 1e6:6.0f} us (per-packet / "
+                  f"pymavlink x{fast / theirs:.1f}, numpy / per-packet x{slow / fast:.1f})")
+
 
 
 if __name__ == "__main__":

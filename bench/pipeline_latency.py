@@ -29,8 +29,8 @@ receiving the batch holding the completing record, processing is to the worker s
 the estimates back, "processing cpu" the worker's CPU for that record, and "return" from
 the worker's send to the estimates handed to the sinks; "pipeline cpu" is the pipeline
 thread, the thread handing the estimates to the sinks and the worker together. The MAVLink
-reader's decode batch is a live run's: 4 ms with the estimator in the thread, 1 ms with it
-in its process (--decode-batch S sets both). The default, both, runs each flight with the
+reader's decode batch is a live run's (DECODE_BATCH_S; --decode-batch S sets another:
+datagrams then wait that long to be decoded together). The default, both, runs each flight with the
 estimator in the thread and in its process in turn, the thread being the peer the process
 is measured against.
 
@@ -61,7 +61,6 @@ from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.live_run import PROCESS_DECODE_BATCH_S
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
 
 SETTLE_S = 2.0
@@ -235,8 +234,8 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
     else:
         pipe.add_source(open_source(f"can:virtual:{plan.can_channel}", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
-    if decode_batch_s is None:  # as a live run (LiveRun.add_source)
-        decode_batch_s = PROCESS_DECODE_BATCH_S if estimator_process else DECODE_BATCH_S
+    if decode_batch_s is None:  # as a live run
+        decode_batch_s = DECODE_BATCH_S
     pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest,
                                 {"decode_batch_s": decode_batch_s}))
     pipe.start()
@@ -344,8 +343,7 @@ def main() -> None:
         sys.setswitchinterval(args.switch_interval)
     flight = simulate_flight(seed=0, duration_s=max(48.0, args.seconds), imu_rate_hz=args.rate)
     modes = ("thread", "process") if args.estimator == "both" else (args.estimator,)
-    batch_text = (f"{args.decode_batch:g} s" if args.decode_batch is not None else
-                  f"{DECODE_BATCH_S:g} s (thread), {PROCESS_DECODE_BATCH_S:g} s (process)")
+    batch_text = f"{DECODE_BATCH_S if args.decode_batch is None else args.decode_batch:g} s"
     kinds = []
     for mode in modes:
         suffix = f", estimator {mode}" if len(modes) > 1 else ""

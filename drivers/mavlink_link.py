@@ -8,11 +8,11 @@ Connection strings (after "mavlink:"):
     PATH:BAUD          serial port through pyserial, e.g. /dev/ttyUSB0:921600
 
 The reader thread drains everything the link has (a short select timeout, no pymavlink
-call per datagram), frames it in one numpy pass per read (drivers/mavlink_stream.py),
-writes every packet it framed to the raw tlog, decodes the messages this tool uses in
-batches and emits their records (drivers/mavlink_records.py), with Dropped records for
-damage and unusable messages, and LinkStatus records on every change of state and
-about once a second.
+call per datagram), frames it (drivers/mavlink_stream.py: packet by packet for a few whole
+datagrams, in one numpy pass for more or for damaged input), writes every packet it framed
+to the raw tlog, decodes the messages this tool uses and emits their records at once
+(drivers/mavlink_records.py), with Dropped records for damage and unusable messages, and
+LinkStatus records on every change of state and about once a second.
 
 Options: tlog (path of the raw tlog, appended to), timeout_s (silence before "lost",
 default 1.0), bind, imu_map, imu_messages, gps_messages, gps_id, clock_domain,
@@ -45,12 +45,13 @@ from redimu_gcs.records import InputError
 POLL_S = 0.02  # longest wait for data before the link's bookkeeping runs
 MAX_PEERS = 64  # UDP senders whose partial packets are remembered
 SLICE_CHUNKS = 1024  # datagrams (or stream reads) decoded between two drains of the socket
-DECODE_BATCH_S = 0.004
-"""Datagrams wait up to this long (from the oldest's arrival) to be framed and decoded
-together: a call costs about 0.5 ms of the GIL whether it takes one datagram or ten, and
-an estimator in the same interpreter needs the GIL too. Batched datagrams frame exactly as
-one by one (drivers/mavlink_stream.py). Option decode_batch_s: a live run whose
-estimators have a process of their own waits less (redimu_gcs/live_run.py)."""
+DECODE_BATCH_S = 0.0
+"""How long datagrams wait (from the oldest's arrival) to be framed and decoded together;
+option decode_batch_s. Batched datagrams frame exactly as one by one
+(drivers/mavlink_stream.py). A batch was worth waiting for while every call cost about a
+millisecond of the GIL (numpy's fixed cost); a few datagrams now take tens of
+microseconds packet by packet, and decoding each read at once gave both the lower p50 and
+the lower p99 (bench/pipeline_latency.py --decode-batch, docs/results.md)."""
 MAX_BACKLOG = 500_000  # chunks read but not decoded yet; beyond it the kernel drops
 
 

@@ -124,6 +124,7 @@ class MessageMapper:
         sysid, compid = found.headers().sender(found.data)
         rows_out: list[np.ndarray] = []
         recs: list[LiveRecord] = []
+        gps = []
         for msgid in sorted(set(found.msgid.tolist())):
             if msgid not in self._handlers:
                 continue
@@ -132,8 +133,15 @@ class MessageMapper:
             m = found.decode(name, rows)
             ctx = _Rows(self, name, rows, m, batch.arrival_s[rows], sysid[rows], compid[rows],
                         dropped)
+            if handler == self._gps:  # finished below, once the primary receivers are known
+                gps.append((ctx, self._gps(ctx)))
+                continue
             kept, made = handler(ctx)
             rows_out.append(rows[kept])
+            recs.extend(made)
+        for (ctx, fixes), primary in zip(gps, self._primaries(gps)):
+            kept, made = self._gps_records(ctx, fixes, primary)
+            rows_out.append(ctx.rows[kept])
             recs.extend(made)
         if len(recs) > 1:  # a GPS_INPUT's fix and binding share a row: fix first
             order = np.argsort(np.concatenate(rows_out), kind="stable")
@@ -174,13 +182,36 @@ class MessageMapper:
         return self.imu_map.get((name, ident), self.imu_map.get(ident, -1))
 
     def _gps(self, r: _Rows):
+        """The first half of a GPS message type: what each fix says and whether it is
+        usable; _gps_records makes the records once the primary receivers are known."""
         m, fix = r.m, GPS_FIELDS[r.name](r.m)
-        bindings = self._gps_time(r, fix) if r.name == "GPS_INPUT" else ([], [])
         keep = r.keep(np.ones(len(m), bool), m["fix_type"] >= GPS_3D_FIX, "no_3d_fix")
         keep = r.keep(keep, fix.usable, "no_velocity")
         vel, speed_acc, finite = gps_velocity(fix)
         keep = r.keep(keep, finite, "non_finite")
-        keep = r.keep(keep, self._primary(r, fix.gps_id, keep), "secondary_gps")
+        return fix, keep, vel, speed_acc
+
+    def _primaries(self, gps: list) -> list[np.ndarray]:
+        """Per GPS message type of a batch, whether each row is from the receiver used:
+        options gps_id, else the first receiver whose fix was usable from each sender (a
+        GpsFix has no receiver id), taken in packet order across the message types."""
+        if self.gps_id is not None:
+            return [fields[0].gps_id == self.gps_id for _, fields in gps]
+        rows = [(row, t, i) for t, (ctx, _) in enumerate(gps)
+                for i, row in enumerate(ctx.rows.tolist())]
+        primary = [np.zeros(len(ctx.rows), bool) for ctx, _ in gps]
+        for _, t, i in sorted(rows):
+            ctx, (fix, keep, _, _) = gps[t]
+            gps_id = int(fix.gps_id[i])
+            primary[t][i] = gps_id == self.primary_gps(ctx.domain_names()[i], gps_id,
+                                                       bool(keep[i]))
+        return primary
+
+    def _gps_records(self, r: _Rows, fields, primary: np.ndarray):
+        fix, keep, vel, speed_acc = fields
+        m = r.m
+        bindings = self._gps_time(r, fix) if r.name == "GPS_INPUT" else ([], [])
+        keep = r.keep(keep, primary, "secondary_gps")
         idx = np.flatnonzero(keep)
         local, domains = r.times(idx)
         fixes = [GpsFix(t, v, sa, tow, wk, la, lo, d, arr) for t, v, sa, tow, wk, la, lo, d, arr
@@ -202,15 +233,6 @@ class MessageMapper:
         return idx, [ClockBinding(d, t, tow, wk, "gps_time", arr) for d, t, tow, wk, arr in zip(
             domains, local, fix.tow_s[idx].tolist(), fix.week[idx].tolist(),
             r.arrival[idx].tolist())]
-
-    def _primary(self, r: _Rows, gps_id: np.ndarray, keep: np.ndarray) -> np.ndarray:
-        """Whether each row is from the receiver used: options gps_id, else the first
-        receiver seen from each sender (a GpsFix has no receiver id)."""
-        if self.gps_id is not None:
-            return gps_id == self.gps_id
-        primary = [self.primary_gps(dom, g, k) for dom, g, k in zip(
-            r.domain_names(), gps_id.tolist(), keep.tolist())]
-        return gps_id == np.array(primary, np.int64)
 
     def primary_gps(self, domain: str, gps_id: int, usable: bool) -> int:
         """The receiver used for `domain`: the first whose fix was `usable`, or this one's

@@ -21,10 +21,6 @@ from redimu_gcs.live_records import Dropped, ImuSample, LinkStatus
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
 from redimu_gcs.records import InputError
 
-PROCESS_DECODE_BATCH_S = 0.001
-"""A MAVLink link's decode batch (drivers/mavlink_link.DECODE_BATCH_S, 4 ms) when the
-estimators have a process of their own: the batch spares the GIL an in-process estimator
-needs; without one, a shorter wait cuts the latency (bench/pipeline_latency.py)."""
 RECENT_BACK_S = 5.0
 """For this long after a link comes back, the status line says "back" (then "up")."""
 
@@ -116,8 +112,6 @@ class LiveRun:
     def add_source(self, spec: str, options: dict | None = None):
         from redimu_gcs.drivers.source import open_source
 
-        if spec.startswith("mavlink:") and self.pipe.estimator_process:
-            options = {"decode_batch_s": PROCESS_DECODE_BATCH_S, **(options or {})}
         source = open_source(spec, self.pipe.ingest, options)
         self.pipe.add_source(source)
         return source

@@ -3,10 +3,10 @@ station of this tool.
 
 `mavlink_packet` only queues the packet's bytes with its arrival time (MAVProxy calls it
 from its one main loop, which must never wait for us). A feed thread wakes on the first
-packet, waits a decode batch for more (as the MAVLink link does: 1 ms with the estimators
-in their own process, else 4 ms), frames the queued packets with the project's dialect
-and hands the records to the live pipeline, which runs in its own threads (the estimators
-in a process of their own with pipeline.estimator_process). `unload` stops all of them.
+packet, waits a decode batch for more (the MAVLink link's DECODE_BATCH_S, 0: none), frames
+the queued packets with the project's dialect and hands the records to the live pipeline,
+which runs in its own threads (the estimators in a process of their own with
+pipeline.estimator_process). `unload` stops all of them.
 The `redimu` command:
     redimu status                 epochs, latency, drops, the primary estimate
     redimu primary NAME           show NAME (imu1, m1, m3:1+2, ...) as the primary estimator
@@ -29,7 +29,6 @@ from MAVProxy.modules.lib import mp_module
 from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.mavlink_link import DECODE_BATCH_S
 from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.live_run import PROCESS_DECODE_BATCH_S
 from redimu_gcs.pipeline import Pipeline, Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
@@ -58,8 +57,7 @@ class RedimuModule(mp_module.MPModule):
         self._packets: deque = deque()
         self._stop = threading.Event()
         self._arrived = threading.Event()
-        self._batch_s = (PROCESS_DECODE_BATCH_S if self.config.estimator_process
-                         else DECODE_BATCH_S)
+        self._batch_s = DECODE_BATCH_S
         self._tlog = None
         self._feed = threading.Thread(target=self._run_feed, name="redimu-feed", daemon=True)
         self.pipeline.start()
