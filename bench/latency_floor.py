@@ -8,7 +8,7 @@ MAVLink datagram costs the reader.
    no sockets, no decoding, no viewer. The latency (arrival of an epoch's newest sample to
    its estimates at the sinks) is the pipeline's floor: the estimator in the pipeline
    thread, then in a process of its own (estimator_process), in the same run.
-2. Reads of 1 to 64 single-packet datagrams, framed and decoded the way the live MAVLink
+2. Reads of 1 to 1024 single-packet datagrams, framed and decoded the way the live MAVLink
    reader does (StreamFramer + MessageMapper): with its per-packet path (the default for
    small reads) and with its numpy path, against pymavlink's own parse_buffer of the same
    packets (the peer); per read, medians of 5 passes. Where the numpy path overtakes the
@@ -127,7 +127,7 @@ def main() -> None:
         print("one read of single-packet datagrams, framed and decoded as the live reader "
               "does, against pymavlink's parse_buffer of the same packets (medians of 5 "
               "passes):")
-        for per_read in (1, 4, 16, 64):
+        for per_read in (1, 4, 16, 64, 256, 1024):
             fast, slow, theirs = decode_costs(path, args.datagrams, per_read)
             print(f"  {per_read:2d} datagrams: per-packet path {fast * 1e6:7.0f} us, numpy path "
                   f"{slow * 1e6:7.0f} us, pymavlink {theirs * 1e6:6.0f} us (per-packet / "

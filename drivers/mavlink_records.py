@@ -48,9 +48,10 @@ from redimu_gcs.live_records import (
 from redimu_gcs.records import InputError
 
 GPS_2D_FIX = 2  # GPS time is valid from a 2D fix on
-PER_PACKET_MAX = 16
+PER_PACKET_MAX = 512
 """Batches of up to this many packets are decoded packet by packet: below it that is
-faster than numpy's pass per message type (bench/latency_floor.py)."""
+faster than numpy's pass per message type (up to about 1000 packets here,
+bench/latency_floor.py)."""
 
 
 def _imu_map(raw: Mapping | None) -> dict | None:

@@ -23,9 +23,9 @@ import numpy as np
 from redimu_gcs.drivers.mavlink_frames import MAGIC_V1, MAGIC_V2, PAD, Scan, scan
 from redimu_gcs.drivers.mavlink_packets import frame_whole
 
-PER_PACKET_MAX_BYTES = 4096
+PER_PACKET_MAX_BYTES = 32_768
 """Reads of whole datagrams up to this size are framed packet by packet: below it that is
-faster than one numpy pass (bench/latency_floor.py)."""
+faster than one numpy pass (up to about 1000 packets here, bench/latency_floor.py)."""
 
 
 @dataclass(frozen=True)

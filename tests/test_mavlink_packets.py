@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 
 from redimu_gcs.drivers import mavlink_packet_records, mavlink_packets
 from redimu_gcs.drivers.mavlink_env import common
-from redimu_gcs.drivers.mavlink_records import MessageMapper
-from redimu_gcs.drivers.mavlink_stream import StreamFramer
+from redimu_gcs.drivers.mavlink_records import PER_PACKET_MAX, MessageMapper
+from redimu_gcs.drivers.mavlink_stream import PER_PACKET_MAX_BYTES, StreamFramer
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.drivers.tlog import iter_frames
@@ -99,9 +99,14 @@ OPTIONS = [{}, {"imu_map": {1: 0, "RAW_IMU:2": 3, 3: 1}}, {"gps_id": 1},
            {"clock_domain": "component", "imu_messages": ["HIGHRES_IMU", "SCALED_IMU2"]}]
 
 
-def _run(groups, options, per_packet: bool):
-    framer = StreamFramer(datagrams=True, per_packet_max_bytes=4096 if per_packet else 0)
-    mapper = MessageMapper(options, per_packet_max=16 if per_packet else 0)
+LIMITS = {"per_packet": (PER_PACKET_MAX_BYTES, PER_PACKET_MAX), "numpy": (0, 0),
+          "mixed": (1024, 8)}  # mixed: larger reads go through numpy, smaller ones not
+
+
+def _run(groups, options, path: str = "per_packet"):
+    max_bytes, max_packets = LIMITS[path]
+    framer = StreamFramer(datagrams=True, per_packet_max_bytes=max_bytes)
+    mapper = MessageMapper(options, per_packet_max=max_packets)
     records, dropped, packets = [], Counter(), []
     for group in groups:
         batch = framer.feed([d for d, _ in group], [t for _, t in group])
@@ -154,8 +159,8 @@ def test_per_packet_path_gives_the_numpy_records_bit_for_bit(seed, options, raw_
         k = min(int(where * len(grams)), len(grams) - 1)
         grams[k] = _mutate(grams[k], [(kind, where, blob)])
     groups = _groups(grams, sizes)
-    fast, records = _run(groups, options, per_packet=True)
-    assert fast == _run(groups, options, per_packet=False)[0]
+    fast, records = _run(groups, options)
+    assert fast == _run(groups, options, "numpy")[0] == _run(groups, options, "mixed")[0]
     if not mutations and not options:  # every branch of the mapper was taken
         kinds = {type(r).__name__ for r in records}
         assert {"ImuSample", "GpsFix", "ClockBinding", "AttitudeSample"} <= kinds
@@ -170,10 +175,10 @@ def test_the_per_packet_path_is_taken_for_small_reads(monkeypatch):
     monkeypatch.setattr("redimu_gcs.drivers.mavlink_records.packet_records",
                         lambda *a: calls.update(["decode"]) or decode(*a))
     sent = _stream(0)
-    _, records = _run(_groups(sent, [1]), {}, per_packet=True)
+    _, records = _run(_groups(sent, [1]), {})
     assert calls == {"frame": len(sent), "decode": len(sent)} and records
     calls.clear()
-    _run(_groups(sent, [1]), {}, per_packet=False)
+    _run(_groups(sent, [1]), {}, "numpy")
     assert not calls
 
 
@@ -187,8 +192,8 @@ def flight(tmp_path_factory):
 @pytest.mark.parametrize("per_read", [1, 3])
 def test_a_whole_flight_read_datagram_by_datagram_gives_the_same_records(flight, per_read):
     groups = _groups(flight, [per_read])
-    fast, records = _run(groups, {}, per_packet=True)
-    assert fast == _run(groups, {}, per_packet=False)[0]
+    fast, records = _run(groups, {})
+    assert fast == _run(groups, {}, "numpy")[0]
     imu = [r for r in records if isinstance(r, ImuSample)]
     assert len(imu) > 4 * 200 * 40 and sum(isinstance(r, GpsFix) for r in records) > 100
     assert {r.imu for r in imu} == {0, 1, 2, 3}
