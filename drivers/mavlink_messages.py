@@ -19,11 +19,12 @@ G0 = 9.80665  # standard gravity: defines the milli-g unit of RAW_IMU / SCALED_I
 IMU_MESSAGES = ("HIGHRES_IMU", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3")
 GPS_MESSAGES = ("GPS_INPUT", "HIL_GPS", "GPS_RAW_INT")
 GPS_3D_FIX = 3  # GPS_FIX_TYPE_3D_FIX: fix_type at or above it has a velocity
+GPS_2D_FIX = 2  # GPS time is valid from a 2D fix on
 WEEK_S = 604_800
 
-_IGNORE_VEL_HORIZ = common.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ
-_IGNORE_VEL_VERT = common.GPS_INPUT_IGNORE_FLAG_VEL_VERT
-_IGNORE_SPEED_ACC = common.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+IGNORE_VEL_HORIZ = common.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ
+IGNORE_VEL_VERT = common.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+IGNORE_SPEED_ACC = common.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
 
 
 def imu_si(name: str, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,9 +71,9 @@ class GpsFields:
 def _gps_input(m: np.ndarray) -> GpsFields:
     flags = m["ignore_flags"].astype(np.int64)
     vel = np.stack([m["vn"], m["ve"], m["vd"]], 1).astype(np.float64)
-    speed_acc = np.where(flags & _IGNORE_SPEED_ACC, np.nan, m["speed_accuracy"])
+    speed_acc = np.where(flags & IGNORE_SPEED_ACC, np.nan, m["speed_accuracy"])
     known = (m["time_week"] != 0) | (m["time_week_ms"] != 0)
-    return GpsFields(vel, (flags & _IGNORE_VEL_VERT) == 0, (flags & _IGNORE_VEL_HORIZ) == 0,
+    return GpsFields(vel, (flags & IGNORE_VEL_VERT) == 0, (flags & IGNORE_VEL_HORIZ) == 0,
                      speed_acc, np.where(known, m["time_week_ms"] / 1e3, np.nan),
                      np.where(known, m["time_week"], -1).astype(np.int32), m["gps_id"])
 

@@ -19,16 +19,16 @@ from collections import Counter
 from redimu_gcs.drivers.mavlink_env import common
 from redimu_gcs.drivers.mavlink_frames import MAGIC_V2, MSGID
 from redimu_gcs.drivers.mavlink_messages import (
-    _IGNORE_SPEED_ACC,
-    _IGNORE_VEL_HORIZ,
-    _IGNORE_VEL_VERT,
     G0,
+    GPS_2D_FIX,
     GPS_3D_FIX,
+    IGNORE_SPEED_ACC,
+    IGNORE_VEL_HORIZ,
+    IGNORE_VEL_VERT,
     WEEK_S,
 )
 from redimu_gcs.live_records import AttitudeSample, ClockBinding, GpsFix, ImuSample
 
-GPS_2D_FIX = 2  # as in drivers/mavlink_records.py: GPS time is valid from a 2D fix on
 _MILLI_G = G0 / 1000.0  # the constant numpy multiplies by (drivers/mavlink_messages.imu_si)
 _NAN = float("nan")
 
@@ -90,8 +90,8 @@ def _gps_fields(p: _Packet):
         flags = f["ignore_flags"]
         known = f["time_week"] != 0 or f["time_week_ms"] != 0
         return ((float(f["vn"]), float(f["ve"]), float(f["vd"])),
-                (flags & _IGNORE_VEL_VERT) == 0, (flags & _IGNORE_VEL_HORIZ) == 0,
-                _NAN if flags & _IGNORE_SPEED_ACC else float(f["speed_accuracy"]),
+                (flags & IGNORE_VEL_VERT) == 0, (flags & IGNORE_VEL_HORIZ) == 0,
+                _NAN if flags & IGNORE_SPEED_ACC else float(f["speed_accuracy"]),
                 f["time_week_ms"] / 1e3 if known else _NAN,
                 f["time_week"] if known else -1, f["gps_id"])
     return ((f["vn"] / 100.0, f["ve"] / 100.0, f["vd"] / 100.0), True, True, _NAN, _NAN,

@@ -26,6 +26,7 @@ import numpy as np
 
 from redimu_gcs.drivers.mavlink_frames import MSGID
 from redimu_gcs.drivers.mavlink_messages import (
+    GPS_2D_FIX,
     GPS_3D_FIX,
     GPS_FIELDS,
     GPS_MESSAGES,
@@ -47,7 +48,6 @@ from redimu_gcs.live_records import (
 )
 from redimu_gcs.records import InputError
 
-GPS_2D_FIX = 2  # GPS time is valid from a 2D fix on
 PER_PACKET_MAX = 512
 """Batches of up to this many packets are decoded packet by packet: below it that is
 faster than numpy's pass per message type (up to about 1000 packets here,
