@@ -170,15 +170,15 @@ def packet_records(mapper, batch, dropped: Counter) -> list | None:
         if msgid in used:
             if msgid not in _DECODE:
                 return None
-            todo.append(i)
+            todo.append((i, msgid))
     if not todo:
         return []
     start = found.start.tolist()
     arrival = batch.arrival_s.tolist()
     out: list = []
-    for i in todo:
+    for i, msgid in todo:
         s = start[i]
-        name, kind, unpack, width, names = _DECODE[int(found.msgid[i])]
+        name, kind, unpack, width, names = _DECODE[msgid]
         if buf[s] == MAGIC_V2:
             head, sysid, compid = 10, buf[s + 5], buf[s + 6]
         else:

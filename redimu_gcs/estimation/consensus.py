@@ -59,17 +59,21 @@ def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: n
     others = usable[..., None, :] & ~np.eye(n, dtype=bool)  # (k, j): j may judge k
     m = others.sum(axis=-1)  # (..., N)
     info = np.where(others[..., None], 1.0 / var, 0.0)  # (..., N, N, 6)
+    fast = median_of_three_others(u) if usable.all() else None
+    if fast is not None:  # four usable IMUs: no IMU lacks others, the mean is not needed
+        cons = fast
+        with np.errstate(divide="ignore", invalid="ignore"):
+            c_var = MEDIAN_VARIANCE_FACTOR * (1.0 / info.sum(axis=-2))
+        ok = present[..., None]
+        return (np.where(ok, u - cons, np.nan), np.where(ok, var + c_var, np.nan),
+                np.where(ok, cons, np.nan))
     with np.errstate(divide="ignore", invalid="ignore"):
         mean_var = 1.0 / info.sum(axis=-2)
         mean = (info * np.where(usable[..., None], u, 0.0)[..., None, :, :]).sum(axis=-2) \
             * mean_var
     cons, c_var = mean, mean_var
     robust = m >= 3
-    fast = median_of_three_others(u) if usable.all() else None
-    if fast is not None:
-        cons = fast
-        c_var = MEDIAN_VARIANCE_FACTOR * mean_var
-    elif robust.any():
+    if robust.any():
         # median per axis over the others: NaNs sort last, so the middle of the first m
         ordered = np.sort(np.where(others[..., None], u[..., None, :, :], np.nan), axis=-2)
         cons = np.where(robust[..., None], middle(ordered, m), mean)

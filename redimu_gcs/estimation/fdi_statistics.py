@@ -74,9 +74,10 @@ def window_stats(n_valid, res_sum, var_sum, sq_sum, cons_sum, spread, usable, to
     spread_triad = per_triad(spread)
     with np.errstate(invalid="ignore", divide="ignore"):
         against_model = spread_triad / per_triad(model)
-    against_model[~enough] = 0.0
     num = np.maximum(0.0, np.abs(mean) - tol)
-    mean[~enough] = np.nan
+    if not enough.all():  # the usual epoch has enough everywhere: no masking to do
+        against_model[~enough] = 0.0
+        mean[~enough] = np.nan
     judges = usable & enough
     return WindowStats(n_div, enough, mean, num, model, spread, np.maximum(spread, plain),
                        spread_triad, against_model, judges,
@@ -105,10 +106,13 @@ def excess_statistics(w: WindowStats, learned: np.ndarray):
     with np.errstate(invalid="ignore", divide="ignore"):
         excess = w.num / sd
         own = w.spread_triad / per_triad(baseline)
-    excess[~w.enough] = 0.0
-    own[~w.enough] = 0.0
+    short = None if w.enough.all() else ~w.enough
+    if short is not None:
+        excess[short] = 0.0
+        own[short] = 0.0
     stat = per_triad(excess**2)
-    stat[~w.enough] = np.nan
+    if short is not None:
+        stat[short] = np.nan
     # noisier than its own usual level AND than the others now
     noisy = own.max(axis=(-2, -1)) > 1.0
     noise = own

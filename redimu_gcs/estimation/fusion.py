@@ -53,15 +53,17 @@ def fuse_estimates(x: np.ndarray, p: np.ndarray, present: np.ndarray | None = No
     The first present source is the reference for the wrapped components. Absent
     sources get zero information (their P may hold anything finite).
     """
-    if present is None:
-        present = np.ones(x.shape[:-1], dtype=bool)
-    ref_index = np.argmax(present, axis=-1)
-    ref = np.take_along_axis(x, ref_index[..., None, None], axis=-2)
+    if present is None or present.all():  # the live m3's every epoch: fewer numpy calls
+        ref = x[..., :1, :]
+        info = inv(p)
+    else:
+        ref_index = np.argmax(present, axis=-1)
+        ref = np.take_along_axis(x, ref_index[..., None, None], axis=-2)
+        safe_p = np.where(present[..., None, None], p, np.eye(p.shape[-1]))
+        info = inv(safe_p) * present[..., None, None]
     diff = x - ref
     diff[..., wrapped] = wrap_angle(diff[..., wrapped])
-    safe_p = np.where(present[..., None, None], p, np.eye(p.shape[-1]))
-    info = np.linalg.inv(safe_p) * present[..., None, None]
-    p_eq = np.linalg.inv(info.sum(axis=-3))
+    p_eq = inv(info.sum(axis=-3))
     weights = p_eq[..., None, :, :] @ info
     x_eq = ref[..., 0, :] + np.einsum("...nij,...nj->...i", weights, diff)
     x_eq[..., wrapped] = wrap_angle(x_eq[..., wrapped])
