@@ -22,9 +22,11 @@ from redimu_gcs.drivers.mavlink_messages import (
     G0,
     GPS_2D_FIX,
     GPS_3D_FIX,
+    GPS_MESSAGES,
     IGNORE_SPEED_ACC,
     IGNORE_VEL_HORIZ,
     IGNORE_VEL_VERT,
+    IMU_MESSAGES,
     WEEK_S,
 )
 from redimu_gcs.live_records import AttitudeSample, ClockBinding, GpsFix, ImuSample
@@ -154,9 +156,9 @@ def _pps(mapper, p: _Packet, dropped: Counter, out: list) -> None:
                                 f["gps_week"], "pps", p.arrival))
 
 
-_KINDS = {"HIGHRES_IMU": _imu, "RAW_IMU": _imu, "SCALED_IMU": _imu, "SCALED_IMU2": _imu,
-          "SCALED_IMU3": _imu, "GPS_INPUT": _gps, "HIL_GPS": _gps, "ATTITUDE": _attitude,
-          "PPS_EDGE": _pps}
+_KINDS = {**dict.fromkeys(IMU_MESSAGES, _imu),
+          **dict.fromkeys((n for n in GPS_MESSAGES if n != "GPS_RAW_INT"), _gps),
+          "ATTITUDE": _attitude, "PPS_EDGE": _pps}
 _DECODE = {MSGID[name]: (name, kind, *_fields(name)) for name, kind in _KINDS.items()}
 
 

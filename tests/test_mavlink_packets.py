@@ -23,6 +23,7 @@ from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.drivers.tlog import iter_frames
 from redimu_gcs.live_records import GpsFix, ImuSample
+from tests.test_mavlink_stream import _mutate
 
 NAN = float("nan")
 IGNORE_VERT = common.GPS_INPUT_IGNORE_FLAG_VEL_VERT
@@ -125,19 +126,6 @@ def _groups(datagrams, sizes):
         groups.append(stamped[at:at + n])
         at, k = at + n, k + 1
     return groups
-
-
-def _mutate(data: bytes, mutations) -> bytes:
-    data = bytearray(data)
-    for kind, where, blob in mutations:
-        at = min(int(where * len(data)), max(len(data) - 1, 0))
-        if kind == "flip" and data:
-            data[at] ^= blob[0] or 1
-        elif kind == "insert":
-            data[at:at] = blob
-        else:
-            del data[at:at + len(blob)]
-    return bytes(data)
 
 
 _MUTATION = st.tuples(st.sampled_from(["flip", "insert", "delete"]), st.floats(0, 1),

@@ -57,7 +57,6 @@ def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: n
     """
     n = u.shape[-2]
     others = usable[..., None, :] & ~np.eye(n, dtype=bool)  # (k, j): j may judge k
-    m = others.sum(axis=-1)  # (..., N)
     info = np.where(others[..., None], 1.0 / var, 0.0)  # (..., N, N, 6)
     fast = median_of_three_others(u) if usable.all() else None
     if fast is not None:  # four usable IMUs: no IMU lacks others, the mean is not needed
@@ -72,6 +71,7 @@ def leave_one_out(u: np.ndarray, var: np.ndarray, usable: np.ndarray, present: n
         mean = (info * np.where(usable[..., None], u, 0.0)[..., None, :, :]).sum(axis=-2) \
             * mean_var
     cons, c_var = mean, mean_var
+    m = others.sum(axis=-1)  # (..., N)
     robust = m >= 3
     if robust.any():
         # median per axis over the others: NaNs sort last, so the middle of the first m
