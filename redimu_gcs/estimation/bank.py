@@ -264,6 +264,29 @@ class RowInputs:
         self._single_imu = layout.row_imu[self._single]
         self._groups = [g[g >= 0] for g in layout.group_rows]
         self._tolerant_single = self._single[layout.row_tolerant[self._single]]
+        # the usual epoch, every IMU present and admitted: the fusion's weights and every
+        # row's variance are fixed, computed here as fuse_inputs computes them
+        self._members = {r: list(layout.lane_imus[layout.row_lane[r]]) for r in self._fused}
+        self._info = {r: (1.0 / input_var[m]) * np.ones(len(m), dtype=bool)[:, None]
+                      for r, m in self._members.items()}
+        self._total = {r: info.sum(axis=-2) for r, info in self._info.items()}
+        self._v_usual = np.empty((len(layout.row_lane), 6))
+        self._v_usual[self._single] = input_var[self._single_imu] * 1.0
+        for r in self._fused:
+            self._v_usual[r] = 1.0 / self._total[r]
+
+    def _all_present(self, u: np.ndarray):
+        """next() for an epoch with every IMU present and admitted: the same values."""
+        self.held[:] = u
+        self.gap = np.zeros(len(self.gap), dtype=np.int64)
+        u_rows = np.empty_like(self._v_usual)
+        u_rows[self._single] = u[self._single_imu]
+        for r in self._fused:
+            u_eq = (self._info[r] * u[self._members[r]]).sum(axis=-2) / self._total[r]
+            self._fused_held[r] = u_eq
+            self._fused_gap[r] = 0
+            u_rows[r] = u_eq
+        return u_rows, self._v_usual.copy(), np.ones(len(u_rows), dtype=bool)
 
     def next(self, u: np.ndarray, count: np.ndarray, admitted: np.ndarray | None = None):
         """Row inputs for one epoch: u (N, 6) mean input per IMU (NaN where absent),
@@ -272,6 +295,8 @@ class RowInputs:
         lay = self.layout
         present = count > 0
         usable = present if admitted is None else present & admitted
+        if usable.all():
+            return self._all_present(u)
         self.held[present] = u[present]
         self.gap = np.where(present, 0, np.minimum(self.gap + 1, NEVER))
         inflate = np.where(self.gap > 1, HELD_VARIANCE_FACTOR, 1.0)
@@ -422,7 +447,9 @@ class BankState:
 
     def estimates(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every estimator now: {name: (state (6,), 1-sigma (6,))}."""
-        var = self.p.reshape(self.n_lanes, 36)[:, ::7]
+        # every lane's state and 1-sigma at once; each estimator gets its rows of them
+        x_all = self.x.copy()
+        sigma_all = np.sqrt(self.p.reshape(self.n_lanes, 36)[:, ::7])
         out = {}
         for s in self.specs:
             if _as_m3(s, self.dead_reckoning):
@@ -434,7 +461,7 @@ class BankState:
                 out[s.name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
                 continue
             li = self.lanes.get(lane_key(s), self.lanes.get(("single", s.imus)))
-            out[s.name] = (self.x[li].copy(), np.sqrt(var[li]))
+            out[s.name] = (x_all[li], sigma_all[li])
         return out
 
 

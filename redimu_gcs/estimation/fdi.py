@@ -43,6 +43,7 @@ from redimu_gcs.estimation.fdi_statistics import (
     robust_spread,
     window_stats,
 )
+from redimu_gcs.estimation.fdi_usual import UsualEpoch
 from redimu_gcs.estimation.sliding_median import SlidingDiffMedians
 
 HEALTHY, SUSPECT, FAULTY, STALE, MISSING = "healthy", "suspect", "faulty", "stale", "missing"
@@ -51,6 +52,9 @@ ADMITTED_STATES = (HEALTHY, SUSPECT)
 """States whose IMU the fault-tolerant estimators fuse."""
 AXES = ("x", "y", "z")
 TRIADS = ("accel", "gyro")
+RING_COLUMNS = {"res": slice(0, 6), "res_var": slice(6, 12), "res_sq": slice(12, 18),
+                "cons_norm": slice(18, 20)}
+RING_WIDTH = 20
 
 
 @dataclass(frozen=True)
@@ -138,13 +142,11 @@ class HealthMonitor:
                                      "stuck_s", "hold_s")}
         self.tolerance = np.array([s.accel_tolerance_mps2] * 3
                                   + [np.deg2rad(s.gyro_tolerance_dps)] * 3)
-        # the window: residuals and variances (0 where there is none), and which are valid
-        self.res = np.zeros((self.window, imu_count, 6))
-        self.res_var = np.zeros((self.window, imu_count, 6))
-        self.res_sq = np.zeros((self.window, imu_count, 6))
+        # the window, one ring of slots (RING_COLUMNS): residuals, their model variances
+        # and squares (0 where there is none) and the consensus norms; and which are valid
+        self.ring = np.zeros((self.window, imu_count, RING_WIDTH))
         self.learned = np.zeros((imu_count, 6))  # residual variance learned while healthy
         self.valid = np.zeros((self.window, imu_count), dtype=bool)
-        self.cons_norm = np.zeros((self.window, imu_count, 2))
         self._slot = 0
         self._diff_medians = SlidingDiffMedians(imu_count, 6, self.window - 1)
         self.states = [MISSING] * imu_count
@@ -161,6 +163,18 @@ class HealthMonitor:
         self._healthy = np.zeros(imu_count, dtype=bool)
         self._all_healthy = False
         self.epoch = 0
+        self.scalar_usual = True
+        """Step the usual epoch in plain floats (estimation/fdi_usual.py); the same values."""
+        self._usual = UsualEpoch(self, HealthStep)
+
+    res = property(lambda self: self.ring[..., RING_COLUMNS["res"]],
+                   doc="(window, N, 6) residuals per slot")
+    res_var = property(lambda self: self.ring[..., RING_COLUMNS["res_var"]],
+                       doc="(window, N, 6) their model variances")
+    res_sq = property(lambda self: self.ring[..., RING_COLUMNS["res_sq"]],
+                      doc="(window, N, 6) their squares")
+    cons_norm = property(lambda self: self.ring[..., RING_COLUMNS["cons_norm"]],
+                         doc="(window, N, 2) the consensus' norm per triad")
 
     @property
     def admitted(self) -> np.ndarray:
@@ -171,15 +185,26 @@ class HealthMonitor:
         """One epoch: u (N, 6) mean inputs (NaN where absent), count (N,) samples in it;
         bad_samples (N,): non-finite samples dropped before the epoch; time_anomalies (N,):
         samples whose time stamp went backwards or jumped."""
+        if self.scalar_usual:
+            health = self._usual.step(u, count, bad_samples, time_anomalies)
+            if health is not None:
+                return health
         present = np.asarray(count) > 0
         self._seen |= present
         self._gap = np.where(present, 0, self._gap + 1)
         raw_reason = self._sample_checks(u, present)
         usable = present & self._admitted & np.array([r is None for r in raw_reason])
         self._push(u, present, usable)
-        window = window_stats(self.valid.sum(axis=0), self.res.sum(axis=0),
-                              self.res_var.sum(axis=0), self.res_sq.sum(axis=0),
-                              self.cons_norm.sum(axis=0), self._robust_spread(), usable,
+        return self.judge(present, raw_reason, usable, bad_samples, time_anomalies)
+
+    def judge(self, present, raw_reason, usable, bad_samples=None,
+              time_anomalies=None) -> HealthStep:
+        """The rest of a step once the epoch is in the window: its statistics, decisions
+        and window restarts."""
+        sums = self.ring.sum(axis=0)
+        window = window_stats(self.valid.sum(axis=0), sums[:, RING_COLUMNS["res"]],
+                              sums[:, RING_COLUMNS["res_var"]], sums[:, RING_COLUMNS["res_sq"]],
+                              sums[:, RING_COLUMNS["cons_norm"]], self._robust_spread(), usable,
                               self.tolerance, self.settings.tolerance_fraction, self.min_valid,
                               others=False)
         health, resets = self.conclude(present, raw_reason, window, bad_samples,
@@ -290,10 +315,7 @@ class HealthMonitor:
         for k in imus:
             self._diff_medians.clear(k)
         self.valid[:, imus] = False
-        self.res[:, imus] = 0.0
-        self.res_sq[:, imus] = 0.0
-        self.res_var[:, imus] = 0.0
-        self.cons_norm[:, imus] = 0.0
+        self.ring[:, imus] = 0.0
 
     def _sample_checks(self, u, present) -> list[str | None]:
         """Per IMU the reason its samples themselves are unusable now, or None."""

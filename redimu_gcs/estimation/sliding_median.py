@@ -33,14 +33,17 @@ class SlidingDiffMedians:
     def push(self, diffs: np.ndarray, ok: np.ndarray) -> None:
         """diffs (groups, axes) this step's differences, ok (groups,) bool: which count;
         the differences pushed `size` steps ago leave."""
+        self.push_rows(diffs.tolist(), ok.tolist())
+
+    def push_rows(self, rows: list[list[float]], ok: list[bool]) -> None:
+        """push() with the differences and flags as lists."""
         old = self._ring[self._pos]
         if old is not None:
             for g, values in enumerate(old):
                 if values is not None:
                     self._remove(g, values)
-        rows = diffs.tolist()
         entry: list[list[float] | None] = []
-        for g, use in enumerate(ok.tolist()):
+        for g, use in enumerate(ok):
             if use:
                 self._add(g, rows[g])
                 entry.append(rows[g])
@@ -88,6 +91,14 @@ class SlidingDiffMedians:
     def medians(self) -> np.ndarray:
         """(groups, axes) median per column (the mean of the two middle values when the
         count is even); inf where a group has none."""
+        return np.array(self.median_rows())
+
+    def count_list(self) -> list[int]:
+        """counts() as a list."""
+        return list(self._count)
+
+    def median_rows(self) -> list[list[float]]:
+        """medians() as lists."""
         out = []
         for g in range(self.groups):
             m = self._count[g]
@@ -101,7 +112,7 @@ class SlidingDiffMedians:
                 b = column[hi] if hi < len(column) else np.nan
                 row.append(0.5 * (a + b))
             out.append(row)
-        return np.array(out)
+        return out
 
     def _add(self, g: int, values: list[float]) -> None:
         self._count[g] += 1
