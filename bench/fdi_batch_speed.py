@@ -1,11 +1,14 @@
 """The fault detection over a recording at once (monitor_epochs) against stepping it epoch
-by epoch as the live pipeline does, on the same epochs, in the same run.
+by epoch as the live pipeline does, on the same epochs, in the same run; and the live step
+(its usual epoch in plain floats, estimation/fdi_usual.py) against the numpy step.
 
     .venv/bin/python bench/fdi_batch_speed.py [--seconds 60] [--repeats 3] [--log PATH.bin]
+        [--config PATH.yaml]
 
 For a nominal simulated 4-IMU flight and one per kind of fault (from 20 s), and for the
-real flight log when it is there, it prints the median time of each way, their ratio, and
-whether the two gave the same values bit for bit (they must).
+real flight log when it is there, it prints the median time of each way, the ratios, and
+whether the three gave the same values bit for bit (they must). --config: the vehicle's
+configuration for the flight log (its noise model decides how many epochs are usual).
 """
 
 import argparse
@@ -39,21 +42,35 @@ def stepped(monitor, u, count):
             [(k, *c) for k, h in enumerate(steps) for c in h.changes])
 
 
+def numpy_monitor(config, n):
+    monitor = health_monitor(config, n)
+    monitor.scalar_usual = False
+    return monitor
+
+
 def compare(name, config, epochs, n, repeats):
-    times = {"batch": [], "step": []}
+    times = {"batch": [], "step": [], "numpy step": []}
     for _ in range(repeats):
         t = time.perf_counter()
         batch = monitor_epochs(health_monitor(config, n), epochs.u, epochs.count)
         times["batch"].append(time.perf_counter() - t)
         t = time.perf_counter()
-        steps = stepped(health_monitor(config, n), epochs.u, epochs.count)
+        monitor = health_monitor(config, n)
+        steps = stepped(monitor, epochs.u, epochs.count)
         times["step"].append(time.perf_counter() - t)
-    same = batch.events == steps[4] and all(
-        np.array_equal(np.array(b), a, equal_nan=True) for a, b in
-        zip((batch.admitted, batch.residual, batch.statistic, batch.noise), steps[:4]))
-    a, b = statistics.median(times["batch"]), statistics.median(times["step"])
-    print(f"  {name:20s} {len(epochs.u):6d} epochs: at once {a:6.2f} s, stepped {b:6.2f} s, "
-          f"x{b / a:4.1f} faster, identical: {same}")
+        t = time.perf_counter()
+        numpy_steps = stepped(numpy_monitor(config, n), epochs.u, epochs.count)
+        times["numpy step"].append(time.perf_counter() - t)
+    same = batch.events == steps[4] == numpy_steps[4] and all(
+        np.array_equal(np.array(b), a, equal_nan=True)
+        and np.array(b).tobytes() == np.array(c).tobytes() for a, b, c in
+        zip((batch.admitted, batch.residual, batch.statistic, batch.noise), steps[:4],
+            numpy_steps[:4]))
+    a, b, c = (statistics.median(times[k]) for k in ("batch", "step", "numpy step"))
+    print(f"  {name:20s} {len(epochs.u):6d} epochs: at once {a:6.2f} s, stepped {b:6.2f} s "
+          f"(x{b / a:4.1f} the batch), numpy step {c:6.2f} s (x{c / b:4.2f} the step; "
+          f"{monitor._usual.decided / len(epochs.u):4.0%} of epochs in floats), "
+          f"identical: {same}")
     return same
 
 
@@ -62,6 +79,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated flight length, s")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--log", type=Path, default=LOG171, help="a real flight log (.bin)")
+    ap.add_argument("--config", type=Path, default=None,
+                    help="the configuration for the flight log (default: the embedded one)")
     args = ap.parse_args()
     config = load_config()
     sigma = np.array([config.imu(k).sigma for k in range(4)])
@@ -77,6 +96,7 @@ def main() -> None:
 
         rec = read_recording(args.log)
         n = rec.imu_count
+        config = load_config(args.config) if args.config else config
         ok &= compare(args.log.name, config, build_epochs(to_body_frame(rec.imu, config, n), n,
                                                           config.epoch_rate_hz), n, args.repeats)
     if not ok:

@@ -375,6 +375,7 @@ class BankState:
         self._has_groups, self._has_consistent = bool(len(g_rows)), bool(len(self._c_lanes))
         self.full_lanes = _m3_lanes(specs, self.lanes, dead_reckoning)
         self.admitted: np.ndarray | None = None
+        self._readout = self._readouts()
 
     def step(self, u_rows: np.ndarray, v_rows: np.ndarray, valid: np.ndarray,
              gps_z: np.ndarray | None = None, gps_r: np.ndarray | None = None,
@@ -451,17 +452,30 @@ class BankState:
         x_all = self.x.copy()
         sigma_all = np.sqrt(self.p.reshape(self.n_lanes, 36)[:, ::7])
         out = {}
+        for name, li, m3 in self._readout:
+            if m3 is None:
+                out[name] = (x_all[li], sigma_all[li])
+                continue
+            imus, tolerant = m3
+            mask = None
+            if tolerant and self.admitted is not None:
+                mask = _fallback_all(self.admitted[imus][None])
+            fused = fuse_estimates(self.x[None, li], self.p[None, li], mask)
+            out[name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
+        return out
+
+    def _readouts(self) -> list[tuple]:
+        """Per estimator (name, its lane, None) or, for a Method 3 one, (name, the single
+        lanes it fuses, (its IMUs, whether it is fault-tolerant))."""
+        out = []
         for s in self.specs:
             if _as_m3(s, self.dead_reckoning):
-                idx = [self.lanes[("single", (i,))] for i in s.imus]
-                mask = None
-                if s.tolerant and self.admitted is not None:
-                    mask = _fallback_all(self.admitted[list(s.imus)][None])
-                fused = fuse_estimates(self.x[None, idx], self.p[None, idx], mask)
-                out[s.name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
-                continue
-            li = self.lanes.get(lane_key(s), self.lanes.get(("single", s.imus)))
-            out[s.name] = (x_all[li], sigma_all[li])
+                out.append((s.name, [self.lanes[("single", (i,))] for i in s.imus],
+                            (list(s.imus), s.tolerant)))
+            else:
+                out.append((s.name, self.lanes.get(lane_key(s), self.lanes.get(("single",
+                                                                                 s.imus))),
+                            None))
         return out
 
 

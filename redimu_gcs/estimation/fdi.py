@@ -36,6 +36,8 @@ import numpy as np
 from redimu_gcs.estimation.consensus import leave_one_out
 from redimu_gcs.estimation.fdi_batch import run_epochs
 from redimu_gcs.estimation.fdi_statistics import (
+    RING_COLUMNS,
+    RING_WIDTH,
     WindowStats,
     combined_score,
     excess_statistics,
@@ -52,9 +54,6 @@ ADMITTED_STATES = (HEALTHY, SUSPECT)
 """States whose IMU the fault-tolerant estimators fuse."""
 AXES = ("x", "y", "z")
 TRIADS = ("accel", "gyro")
-RING_COLUMNS = {"res": slice(0, 6), "res_var": slice(6, 12), "res_sq": slice(12, 18),
-                "cons_norm": slice(18, 20)}
-RING_WIDTH = 20
 
 
 @dataclass(frozen=True)
@@ -124,7 +123,9 @@ class HealthMonitor:
     """Streaming FDI over epochs of N IMUs at `dt` s.
 
     input_var (N, 6): each IMU's input variance for one epoch (Config.input_variance);
-    ranges (N, 6): each input's full-scale range (m/s^2, rad/s).
+    ranges (N, 6): each input's full-scale range (m/s^2, rad/s). The usual epoch (every
+    IMU healthy and calm, clean samples) is stepped in plain floats (estimation/
+    fdi_usual.py), with the same values as the numpy path bit for bit.
     """
 
     def __init__(self, imu_count: int, dt: float, input_var: np.ndarray, ranges: np.ndarray,

@@ -15,6 +15,12 @@ import numpy as np
 
 from redimu_gcs.estimation.consensus import median_of_three_others, middle
 
+RING_COLUMNS = {"res": slice(0, 6), "res_var": slice(6, 12), "res_sq": slice(12, 18),
+                "cons_norm": slice(18, 20)}
+"""The columns of a slot of the fault detection's window (HealthMonitor.ring) per IMU: the
+residual against the consensus, its model variance, its square and the consensus' norm per
+triad."""
+RING_WIDTH = 20
 SPREAD_MEDIAN = 0.6745
 """For Gaussian noise of variance v successive differences have median 0.6745 sqrt(2 v)."""
 

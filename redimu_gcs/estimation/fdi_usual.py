@@ -17,12 +17,14 @@ Pure: no clocks, threads or I/O.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
 from redimu_gcs.estimation.consensus import leave_one_out
-from redimu_gcs.estimation.fdi_statistics import SPREAD_MEDIAN
+from redimu_gcs.estimation.fdi_statistics import RING_COLUMNS, RING_WIDTH, SPREAD_MEDIAN
 
+_RES, _VAR, _SQ, _CONS = (RING_COLUMNS[k] for k in ("res", "res_var", "res_sq", "cons_norm"))
 MAX_IMUS = 4
 """Up to four IMUs each one's consensus is a selection (the median of three) or a weighted
 mean of at most two, both cheap in floats; more IMUs take the numpy path."""
@@ -50,7 +52,7 @@ class UsualEpoch:
         with np.errstate(divide="ignore"):
             self.mean_var = (1.0 / info.sum(axis=-2)).tolist()
         self.info = info.tolist()
-        self.limit = monitor.limit.tolist()
+        self.limit = monitor.limit.ravel().tolist()
         self.tolerance = monitor.tolerance.tolist()
 
     def step(self, u: np.ndarray, count: np.ndarray, bad_samples=None, time_anomalies=None):
@@ -64,18 +66,16 @@ class UsualEpoch:
             return None
         if min(np.asarray(count).tolist()) <= 0:
             return None
-        rows = np.asarray(u, dtype=float).tolist()
-        flat = [x for row in rows for x in row]
-        if not all(map(math.isfinite, flat)):
+        flat = np.asarray(u, dtype=float).ravel().tolist()
+        if not math.isfinite(sum(flat)):  # a NaN or inf anywhere makes the sum one
             return None
         if 0.0 in flat:
             # where +0.0 and -0.0 meet (a tie in the median of three, a sum of zeros) the
             # sign could differ from numpy's: such an epoch goes the numpy way
             return None
-        for row, limit in zip(rows, self.limit):
-            for x, lim in zip(row, limit):
-                if abs(x) >= lim:
-                    return None
+        if any(map(operator.ge, map(abs, flat), self.limit)):  # saturated
+            return None
+        rows = [flat[6 * k:6 * k + 6] for k in range(m.n)]
         last = m._last_u.tolist()
         stuck = [s + 1 if rows[k] == last[k] else 0 for k, s in enumerate(m._stuck.tolist())]
         if max(stuck) >= m._epochs["stuck_s"]:
@@ -128,7 +128,10 @@ class UsualEpoch:
             res = [x - c for x, c in zip(rows[k], cons[k])]
             sq = [c * c for c in cons[k]]
             norms = [math.sqrt(sq[0] + sq[1] + sq[2]), math.sqrt(sq[3] + sq[4] + sq[5])]
-            ring.append(res + self.res_var[k] + [r * r for r in res] + norms)
+            slot_row = [0.0] * RING_WIDTH
+            slot_row[_RES], slot_row[_VAR], slot_row[_CONS] = res, self.res_var[k], norms
+            slot_row[_SQ] = [r * r for r in res]
+            ring.append(slot_row)
             diffs.append([abs(r - p) for r, p in zip(res, previous[k])])
         m.ring[slot] = ring
         m.valid[slot] = True
@@ -140,9 +143,9 @@ class UsualEpoch:
         epoch, else by the numpy path."""
         m = self.m
         n, s = m.n, m.settings
-        everyone = np.ones(n, dtype=bool)
 
         def numpy_path():
+            everyone = np.ones(n, dtype=bool)
             return m.judge(everyone, [None] * n, everyone, bad_samples, time_anomalies)
 
         n_valid = m.valid.sum(axis=0).tolist()
@@ -160,7 +163,7 @@ class UsualEpoch:
                                for x in medians])
             else:
                 spread.append([0.0] * 6)
-        if not all(map(math.isfinite, (x for row in spread for x in row))):
+        if not math.isfinite(sum(map(sum, spread))):  # a NaN median (NaN differences)
             return numpy_path()
         learned = m.learned.tolist()
         stats = [self._imu(sums[k], n_valid[k], spread[k], learned[k]) for k in range(n)]
@@ -199,19 +202,20 @@ class UsualEpoch:
 
     def _imu(self, sums, n_valid, spread, learned):
         """One IMU's window statistics (window_stats, excess_statistics) from its ring sums
-        (RING_COLUMNS order), valid count, robust spread and learned variance: the mean
+        (RING_COLUMNS), valid count, robust spread and learned variance: the mean
         residual (6), its excess statistic T (2), its spread against its usual level (2)
         and against the model (2), each triad accel then gyro; None where numpy would
         give inf or NaN. Ties of np.maximum need no care: no value here is -0.0."""
         nd = n_valid if n_valid > 1 else 1
         dof = nd - 1 if nd > 2 else 1
         fraction = self.m.settings.tolerance_fraction
-        cons = (sums[18] / nd, sums[19] / nd)
+        res_sum, var_sum, sq_sum, cons_sum = sums[_RES], sums[_VAR], sums[_SQ], sums[_CONS]
+        cons = (cons_sum[0] / nd, cons_sum[1] / nd)
         mean, baseline, model, sq = [], [], [], []
         for a in range(6):
-            x = sums[a] / nd
-            v = sums[6 + a] / nd
-            plain = sums[12 + a] - nd * (x * x)
+            x = res_sum[a] / nd
+            v = var_sum[a] / nd
+            plain = sq_sum[a] - nd * (x * x)
             plain = (plain if plain > 0.0 else 0.0) / dof
             num = abs(x) - (self.tolerance[a] + fraction * cons[a // 3])
             lv = learned[a]
