@@ -13,6 +13,7 @@ The first `initialization.rest_window_s` of epochs are held to initialize the fi
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass
 
@@ -144,11 +145,11 @@ class LiveEstimator:
             self.counts["imu"] += 1
             origin = self.builder.origin_s
             if origin is not None:
-                k = int(np.ceil((t - origin - self.builder.tolerance_s) / self.dt))
+                k = math.ceil((t - origin - self.builder.tolerance_s) / self.dt)
                 if rec.arrival_s > self._arrival.get(k, -np.inf):
                     self._arrival[k] = rec.arrival_s
             accel, gyro = rec.accel, rec.gyro
-            if not (np.isfinite(accel).all() and np.isfinite(gyro).all()):
+            if not (all(map(math.isfinite, accel)) and all(map(math.isfinite, gyro))):
                 # never into the filters; the fault detection reports it
                 self.counts["imu_non_finite"] += 1
                 if 0 <= rec.imu < self.imu_count:
