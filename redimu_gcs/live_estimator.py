@@ -269,8 +269,7 @@ class LiveEstimator:
     def _monitor(self, epoch):
         """The fault detection's step for one epoch, with what only the live path sees:
         non-finite samples dropped and samples out of time order (late, duplicate)."""
-        c = self.builder.counts
-        disorder = c.late + c.duplicate + c.invalid
+        disorder = self.builder.out_of_order()
         fresh, self._disorder_seen = disorder - self._disorder_seen, disorder
         bad, self._nonfinite = self._nonfinite, np.zeros(self.imu_count, dtype=np.int64)
         return self.monitor.step(epoch.u, epoch.count, bad, fresh)

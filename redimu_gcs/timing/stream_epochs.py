@@ -104,8 +104,9 @@ class EpochBuilder:
         self._next = 0
         self._last = -1
         n = self.imu_count
-        self._received, self._used, self._late, self._duplicate, self._invalid = (
-            np.zeros(n, dtype=np.int64) for _ in range(5))
+        self._received = [0] * n  # a list: counted for every sample
+        self._used, self._late, self._duplicate, self._invalid = (
+            np.zeros(n, dtype=np.int64) for _ in range(4))
 
     @property
     def watermark_s(self) -> float:
@@ -123,8 +124,13 @@ class EpochBuilder:
             held += [len(samples) for samples in bucket]
         for imu, _, _ in self._pending:
             held[imu] += 1
-        return SampleCounts(self._received.copy(), self._used.copy(), held, self._late.copy(),
-                            self._duplicate.copy(), self._invalid.copy())
+        return SampleCounts(np.array(self._received, dtype=np.int64), self._used.copy(), held,
+                            self._late.copy(), self._duplicate.copy(), self._invalid.copy())
+
+    def out_of_order(self) -> np.ndarray:
+        """(N,) samples so far that were late, duplicated or without a valid time stamp
+        (counts.late + counts.duplicate + counts.invalid, without counting the held ones)."""
+        return self._late + self._duplicate + self._invalid
 
     def add(self, imu: int, time_s: float, accel, gyro) -> list[Epoch]:
         """Add one sample (IMU index from 0, time s, accel (3) m/s^2, gyro (3) rad/s); returns
@@ -137,7 +143,7 @@ class EpochBuilder:
         if not math.isfinite(t):
             self._invalid[imu] += 1
             return []
-        values = tuple(float(v) for v in accel) + tuple(float(v) for v in gyro)
+        values = (*map(float, accel), *map(float, gyro))
         if len(values) != 6:
             raise ValueError("an IMU sample needs 3 accel and 3 gyro values")
         self._newest = max(self._newest, t)
@@ -167,9 +173,8 @@ class EpochBuilder:
         limit = self.watermark_s
         due = limit
         if self.complete_early:
-            limit = max(limit, min(t for t in self._latest if t > -math.inf))
-            due = max(limit, min(t for t in self._due if t > -math.inf)) if (
-                self.expect_next) else limit
+            limit = max(limit, _min_seen(self._latest))
+            due = max(limit, _min_seen(self._due)) if self.expect_next else limit
         tol, hold = self.tolerance_s, self.hold_after_s
 
         def finished(k: int) -> bool:
@@ -235,6 +240,12 @@ class EpochBuilder:
             u[imu] = [s / n for s in sums]
         self._used += count
         return Epoch(k, self._epoch_time(k), u, count)
+
+
+def _min_seen(times: list[float]) -> float:
+    """The smallest of `times` that is not -inf (an IMU not seen yet)."""
+    least = min(times)
+    return least if least > -math.inf else min(t for t in times if t > -math.inf)
 
 
 def stack_epochs(epochs: list[Epoch], imu_count: int, rate_hz: float) -> Epochs:
