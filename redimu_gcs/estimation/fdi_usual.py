@@ -3,8 +3,8 @@
 HealthMonitor.step spends most of its time on the fixed cost of about 300 numpy calls on
 arrays of N x 6 values. In flight nearly every epoch is the usual one: every IMU present,
 healthy and calm, its samples finite, within range and not stuck, and the window full
-enough to judge. Such an epoch is stepped here in Python floats, with one numpy call that
-sums the window. The floating-point operations and their order are those of the numpy
+enough to judge. Such an epoch is stepped here in Python floats, with numpy only to sum
+the window. The floating-point operations and their order are those of the numpy
 path (estimation/consensus.py, estimation/fdi_statistics.py). So every value and every
 decision is the same, bit for bit; tests/test_fdi_usual.py runs the two side by side.
 
@@ -192,9 +192,8 @@ class UsualEpoch:
         m._fail[:] = 0
         alpha = m.dt / s.learn_s
         keep = 1.0 - alpha
-        m.learned = np.array([[keep * x + alpha * v for x, v in zip(learned, spread[k])]
-                              if calm[k] else learned
-                              for k, learned in enumerate(m.learned.tolist())])
+        m.learned = np.array([[keep * x + alpha * v for x, v in zip(row, spread[k])]
+                              if calm[k] else row for k, row in enumerate(learned)])
         m.epoch += 1
         self.decided += 1
         return self.health_step(tuple(m.states), tuple(m.reasons), m._fused.copy(),
