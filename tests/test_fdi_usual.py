@@ -17,7 +17,8 @@ from tests.test_fdi_batch import CONFIG, FAULTS, LOG171, flight_epochs
 
 PIXHAWK = load_config(Path(__file__).resolve().parents[1] / "config" / "pixhawk-multirotor.yaml")
 STATE = ("ring", "valid", "learned", "_seen", "_gap", "_stuck", "_last_u", "_calm", "_fail",
-         "_admitted", "_fused", "_healthy", "_recovering")
+         "_admitted", "_fused", "_healthy", "_recovering", "_spread", "noise_ratio",
+         "_noise_dominant")
 
 
 def same_bits(a, b, what):
@@ -133,3 +134,25 @@ def test_random_epochs_step_as_numpy_bit_for_bit(n, seed, events, window, quantu
     ranges = np.full((n, 6), 100.0 * scale)
     fdi = FdiSettings(window_s=window, learn_s=2.0)
     step_both(lambda: HealthMonitor(n, dt, var, ranges, fdi), u, count, bad, disorder)
+
+
+def _calm_epochs(n, e, seed=1):
+    rng = np.random.default_rng(seed)
+    return 0.1 + rng.normal(0, 0.01, (e, n, 6)), np.full((e, n), 4)
+
+
+def test_overflowing_consensus_and_shared_ranges_step_as_numpy():
+    """A weighted mean that overflows to NaN (numpy marks the residual invalid), and ranges
+    given once for every IMU (numpy broadcasts them), once every IMU is healthy."""
+    u, count = _calm_epochs(3, 160)
+    u[120, 1, 0], u[120, 2, 0] = 1e308, -1e308
+    var = np.full((3, 6), 0.25)
+    with np.errstate(all="ignore"):  # numpy's own path overflows here, as it should
+        floats = step_both(lambda: HealthMonitor(3, 0.02, var, np.full((3, 6), np.inf),
+                                                 FdiSettings()), u, count)
+    assert floats._usual.decided > 50
+    u, count = _calm_epochs(4, 160)
+    u[120:, 2, 1] = 9.95  # at the shared range: saturated
+    floats = step_both(lambda: HealthMonitor(4, 0.02, np.full((4, 6), 1e-4), np.full(6, 10.0),
+                                             FdiSettings()), u, count)
+    assert floats.states[2] == "faulty"

@@ -447,7 +447,8 @@ class BankState:
                 self.x[lane] = fused.x[0]
 
     def estimates(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Every estimator now: {name: (state (6,), 1-sigma (6,))}."""
+        """Every estimator now: {name: (state (6,), 1-sigma (6,))}; read-only (they are
+        rows of one copy of the lanes, and estimators reading one lane share them)."""
         # every lane's state and 1-sigma at once; each estimator gets its rows of them
         x_all = self.x.copy()
         sigma_all = np.sqrt(self.p.reshape(self.n_lanes, 36)[:, ::7])

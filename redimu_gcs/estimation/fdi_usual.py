@@ -26,13 +26,14 @@ from redimu_gcs.estimation.fdi_statistics import RING_COLUMNS, RING_WIDTH, SPREA
 
 _RES, _VAR, _SQ, _CONS = (RING_COLUMNS[k] for k in ("res", "res_var", "res_sq", "cons_norm"))
 MAX_IMUS = 4
-"""Up to four IMUs each one's consensus is a selection (the median of three) or a weighted
+"""Up to four IMUs, each one's consensus is a selection (the median of three) or a weighted
 mean of at most two, both cheap in floats; more IMUs take the numpy path."""
 
 
 class UsualEpoch:
     """The usual epoch of `monitor` (a HealthMonitor, whose state it reads and advances),
-    returning `health_step` (HealthStep) values."""
+    returning `health_step` (HealthStep) values. The monitor's noise model, ranges and
+    tolerances are read once, here: they are fixed for a monitor's life."""
 
     def __init__(self, monitor, health_step):
         self.m = monitor
@@ -52,7 +53,7 @@ class UsualEpoch:
         with np.errstate(divide="ignore"):
             self.mean_var = (1.0 / info.sum(axis=-2)).tolist()
         self.info = info.tolist()
-        self.limit = monitor.limit.ravel().tolist()
+        self.limit = np.broadcast_to(monitor.limit, (n, 6)).ravel().tolist()
         self.tolerance = monitor.tolerance.tolist()
 
     def step(self, u: np.ndarray, count: np.ndarray, bad_samples=None, time_anomalies=None):
@@ -93,7 +94,8 @@ class UsualEpoch:
 
     def _consensus(self, rows: list[list[float]]) -> list[list[float]] | None:
         """Each IMU's consensus of the others (leave_one_out with every IMU usable); None
-        if a weighted sum underflows to zero (its sign is numpy's to choose)."""
+        if a weighted sum is zero (its sign is numpy's to choose) or not finite (numpy
+        then marks the residual invalid)."""
         n = self.m.n
         if n == 4:  # median of the three others, as median_of_three_others selects it
             cons = [[0.0] * 6 for _ in range(4)]
@@ -111,7 +113,7 @@ class UsualEpoch:
                 total = info[0][a] * rows[0][a]
                 for j in range(1, n):
                     total += info[j][a] * rows[j][a]
-                if total == 0.0:
+                if total == 0.0 or not math.isfinite(total):
                     return None
                 row.append(total * mean_var[a])
             cons.append(row)
@@ -177,12 +179,13 @@ class UsualEpoch:
                      for k in range(n)]
         else:
             noise = own
-        t_max = []
+        t_max, dominant = [], []
         for k in range(n):  # combined_score
             mean_part = max(excess_stats[k]) / s.fault_level
             noise_part = max(noise[k]) / s.noise_level
             noise_part = noise_part * noise_part
             t_max.append(max(mean_part, noise_part) * s.fault_level)
+            dominant.append(noise_part > mean_part)
         if not (max(t_max) < s.suspect_level and all(map(math.isfinite, t_max))):
             return numpy_path()
         # conclude's usual epoch: every IMU healthy and calm, nothing to decide
@@ -194,10 +197,13 @@ class UsualEpoch:
         keep = 1.0 - alpha
         m.learned = np.array([[keep * x + alpha * v for x, v in zip(row, spread[k])]
                               if calm[k] else row for k, row in enumerate(learned)])
+        # what conclude keeps of the epoch
+        m._spread, m.noise_ratio = np.array(spread), np.array(noise)
+        m._noise_dominant = np.array(dominant)
         m.epoch += 1
         self.decided += 1
         return self.health_step(tuple(m.states), tuple(m.reasons), m._fused.copy(),
-                                np.array(means), np.array(excess_stats), np.array(noise), ())
+                                np.array(means), np.array(excess_stats), m.noise_ratio, ())
 
     def _imu(self, sums, n_valid, spread, learned):
         """One IMU's window statistics (window_stats, excess_statistics) from its ring sums
@@ -222,9 +228,10 @@ class UsualEpoch:
             sp = spread[a]
             wide = sp if sp >= plain else plain
             wide = base if base >= wide else wide
-            if wide <= 0.0:
+            sd = math.sqrt(wide / nd)
+            if sd == 0.0:  # numpy's excess is then inf or NaN
                 return None
-            excess = (num if num > 0.0 else 0.0) / math.sqrt(wide / nd)
+            excess = (num if num > 0.0 else 0.0) / sd
             mean.append(x)
             model.append(v)
             baseline.append(base)
