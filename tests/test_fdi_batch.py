@@ -84,6 +84,29 @@ def test_the_real_flight_decides_as_the_step_bit_for_bit():
     assert len(h.events) > 5
 
 
+def apply_fault(kind, imu, start, length, u, count, rng, scale=1.0) -> bool:
+    """One event of the random epochs on u (E, N, 6) and count (E, N), at `scale` times
+    the inputs' size: a dropout, stuck IMU, offset, noise, a NaN axis or a huge value.
+    False for a kind it does not know."""
+    imu, span = imu % u.shape[1], slice(start, start + length)
+    if kind == "drop":
+        count[span, imu] = 0
+        u[span, imu] = np.nan
+    elif kind == "stuck":
+        u[span, imu] = u[start, imu]
+    elif kind == "offset":
+        u[span, imu, rng.integers(6)] += 0.5 * scale
+    elif kind == "noise":
+        u[span, imu] += rng.normal(0, 0.3 * scale, u[span, imu].shape)
+    elif kind == "nan":
+        u[span, imu, 2] = np.nan
+    elif kind == "huge":
+        u[span, imu, 0] = 1e3 * scale
+    else:
+        return False
+    return True
+
+
 _EVENT = st.tuples(st.sampled_from(["drop", "stuck", "offset", "noise", "nan", "huge"]),
                    st.integers(0, 4), st.integers(0, 280), st.integers(1, 60))
 
@@ -98,21 +121,8 @@ def test_random_epochs_decide_as_the_step_bit_for_bit(n, seed, events, window):
     truth = np.cumsum(rng.normal(0, 0.05, (e, 1, 6)), axis=0)
     u = truth + rng.normal(0, 0.02, (e, n, 6))
     count = np.full((e, n), 4)
-    for kind, imu, start, length in events:
-        imu, span = imu % n, slice(start, start + length)
-        if kind == "drop":
-            count[span, imu] = 0
-            u[span, imu] = np.nan
-        elif kind == "stuck":
-            u[span, imu] = u[start, imu]
-        elif kind == "offset":
-            u[span, imu, rng.integers(6)] += 0.5
-        elif kind == "noise":
-            u[span, imu] += rng.normal(0, 0.3, u[span, imu].shape)
-        elif kind == "nan":
-            u[span, imu, 2] = np.nan
-        else:
-            u[span, imu, 0] = 1e3
+    for event in events:
+        apply_fault(*event, u, count, rng)
     var = np.full((n, 6), 0.02**2)
     ranges = np.full((n, 6), 100.0)
     fdi = FdiSettings(window_s=window, learn_s=2.0)

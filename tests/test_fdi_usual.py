@@ -13,7 +13,7 @@ from redimu_gcs.configuration import load_config
 from redimu_gcs.estimate import health_monitor, to_body_frame
 from redimu_gcs.estimation.fdi import FdiSettings, HealthMonitor
 from redimu_gcs.timing.epochs import build_epochs
-from tests.test_fdi_batch import CONFIG, FAULTS, LOG171, flight_epochs
+from tests.test_fdi_batch import CONFIG, FAULTS, LOG171, apply_fault, flight_epochs
 
 PIXHAWK = load_config(Path(__file__).resolve().parents[1] / "config" / "pixhawk-multirotor.yaml")
 STATE = ("ring", "valid", "learned", "_seen", "_gap", "_stuck", "_last_u", "_calm", "_fail",
@@ -108,21 +108,11 @@ def test_random_epochs_step_as_numpy_bit_for_bit(n, seed, events, window, quantu
     bad = np.zeros((e, n), dtype=np.int64)
     disorder = np.zeros((e, n), dtype=np.int64)
     for kind, imu, start, length in events:
-        imu, span = imu % n, slice(start, start + length)
-        if kind == "drop":
-            count[span, imu] = 0
-            u[span, imu] = np.nan
-        elif kind == "stuck":
-            u[span, imu] = u[start, imu]
-        elif kind == "offset":
-            u[span, imu, rng.integers(6)] += 0.5 * scale
-        elif kind == "noise":
-            u[span, imu] += rng.normal(0, 0.3 * scale, u[span, imu].shape)
-        elif kind == "nan":
-            u[span, imu, 2] = np.nan
-        elif kind == "huge":
-            u[span, imu, 0] = 1e3 * scale
-        elif kind == "zero":
+        if apply_fault(kind, imu, start, length, u, count, rng, scale):
+            continue
+        imu = imu % n
+        span = slice(start, start + length)
+        if kind == "zero":
             u[span, imu, rng.integers(6)] = -0.0 if length % 2 else 0.0
         elif kind == "bad":
             bad[start, imu] = 1

@@ -265,13 +265,13 @@ class RowInputs:
         self._groups = [g[g >= 0] for g in layout.group_rows]
         self._tolerant_single = self._single[layout.row_tolerant[self._single]]
         # the usual epoch, every IMU present and admitted: the fusion's weights and every
-        # row's variance are fixed, computed here as fuse_inputs computes them
+        # row's variance are fixed, computed here as fuse_inputs computes them (its
+        # multiplies by an all-True mask and a factor of 1 change no bit)
         self._members = {r: list(layout.lane_imus[layout.row_lane[r]]) for r in self._fused}
-        self._info = {r: (1.0 / input_var[m]) * np.ones(len(m), dtype=bool)[:, None]
-                      for r, m in self._members.items()}
+        self._info = {r: 1.0 / input_var[m] for r, m in self._members.items()}
         self._total = {r: info.sum(axis=-2) for r, info in self._info.items()}
         self._v_usual = np.empty((len(layout.row_lane), 6))
-        self._v_usual[self._single] = input_var[self._single_imu] * 1.0
+        self._v_usual[self._single] = input_var[self._single_imu]
         for r in self._fused:
             self._v_usual[r] = 1.0 / self._total[r]
 

@@ -148,9 +148,8 @@ class Aligner:
         """
         fit = self._fits.get(domain)
         if fit is not None and fit.model.bound:
-            if isinstance(local_s, float):  # a live record: the same operations in floats
-                m = fit.model
-                return float(m.offset_s + (1.0 + m.drift) * (local_s - m.local_ref_s)), True
+            if isinstance(local_s, float):  # a live record: no array round trip
+                return fit.model.to_gps(local_s), True
             return _as_given(fit.model.to_gps(local_s), local_s), True
         if fit is None:
             self._unbound_seen.add(domain)

@@ -26,8 +26,12 @@ class ClockModel:
     """Median absolute residual of the fit (s)."""
 
     def to_gps(self, local_s: np.ndarray) -> np.ndarray:
+        """GPS time (s) of local time(s) `local_s`; a Python float for a float (a live
+        record), with the same operations."""
         if not self.bound:
             return np.asarray(local_s, dtype=float)
+        if isinstance(local_s, float):
+            return float(self.offset_s + (1.0 + self.drift) * (local_s - self.local_ref_s))
         return self.offset_s + (1.0 + self.drift) * (np.asarray(local_s) - self.local_ref_s)
 
 
