@@ -2,7 +2,7 @@
 the virtual bus, IMU 3-4 MAVLink over UDP), every default estimator running.
 
     .venv/bin/python bench/pipeline_latency.py [--seconds 48] [--runs 3] [--rate 200]
-        [--no-viewer] [--peer-rule] [--switch-interval S] [--sender thread|process]
+        [--no-viewer] [--peer-rule] [--switch-interval S[,S...]] [--sender thread|process]
         [--estimator thread|process|both] [--decode-batch S]
 
 Latency of an epoch runs from the host arrival time (the driver's stamp) of the newest
@@ -17,7 +17,9 @@ of the record that completed the epoch: the epoch rule), reader hand-off (that a
 the reader's ingest() call: decoding and batching in the reader thread), queue (ingest()
 to the pipeline thread starting on that record: the records ahead of it, waiting for the
 GIL), processing (to the estimates handed to the sinks: alignment, epoch, bank step;
-"processing cpu" is the pipeline thread's CPU time for it, which load does not inflate).
+"processing cpu" is the pipeline thread's CPU time for it, which load does not inflate;
+"processing runq" the time it was runnable but had no core (/proc schedstat), and
+"processing blocked" the rest, when it was not runnable: waiting for the GIL).
 The epochs held for initialization are not counted; "to sinks, steady" leaves out the
 SETTLE_S after them too. --sender process runs the simulated hardware in a process of its
 own, as real hardware is (IMU 1-2 then on a pseudo-terminal: the CAN virtual bus is
@@ -41,6 +43,11 @@ the old completion rule (an epoch waits until every IMU is past it) as a second 
 CPU: the pipeline thread's own share of a core (from /proc), and the whole process's
 (sender, readers and viewer included). The sender runs in the same process and competes
 for the GIL, as it would not on a real bench. Mention the machine's load with the figures.
+The viewer's sends wait for the estimation to go idle (SinkGate, as in a live run);
+--ungated-peer adds a viewer run per round without that, as its peer.
+--switch-interval sets Python's GIL switch interval for the runs (sys.setswitchinterval; a
+live run keeps Python's 5 ms); several values, comma separated, run each flight with each in
+turn, the peers of one another.
 Targets (issue 4): p99 to sinks under 5 ms, pipeline thread under half a core.
 """
 
@@ -50,6 +57,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -62,6 +70,7 @@ from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
+from redimu_gcs.sink_gate import GatedStream, SinkGate
 
 SETTLE_S = 2.0
 """'to sinks, steady' leaves out the epochs this long after the first estimate: while the
@@ -81,7 +90,7 @@ class Stamps(Sink):
             self.handed[e.index] = now
 
 
-def viewer_sink(folder: Path, logged: dict, clock):
+def viewer_sink(folder: Path, logged: dict, clock, gate: SinkGate | None):
     import rerun as rr
 
     from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
@@ -89,7 +98,7 @@ def viewer_sink(folder: Path, logged: dict, clock):
 
     rec = rr.RecordingStream("redimu-gcs-bench")
     rec.save(str(folder / "bench.rrd"))
-    live = RerunLiveSink(rec, "m1", imu_count=4)
+    live = RerunLiveSink(rec if gate is None else GatedStream(rec, gate), "m1", imu_count=4)
     waiting: list[int] = []
     flush = live.flush
 
@@ -122,6 +131,18 @@ def cpu_s(stat_path: str) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+_schedstat = threading.local()
+
+
+def run_queue_s() -> float:
+    """Time (s) the calling thread has waited for a core, runnable (/proc schedstat; the
+    file is opened once per thread and re-read, about 5 us)."""
+    fd = getattr(_schedstat, "fd", None)
+    if fd is None:
+        fd = _schedstat.fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+    return int(os.pread(fd, 128, 0).split()[1]) * 1e-9
+
+
 def thread_cpu_s(native_id: int) -> float:
     """CPU time (s) a thread of this process has used."""
     return cpu_s(f"/proc/self/task/{native_id}/stat")
@@ -138,6 +159,7 @@ def instrument(pipe: Pipeline, clock) -> dict:
     process, poll = est.process, est.builder.poll
     current = {"ingest": np.nan, "start": np.nan, "epochs": []}
     cpu: dict[int, float] = {}
+    runq: dict[int, float] = {}
 
     def timed_ingest(batch):
         now = clock()
@@ -150,11 +172,12 @@ def instrument(pipe: Pipeline, clock) -> dict:
         current["ingest"] = np.nan
         for rec in records:
             current["ingest"] = ingested.pop(id(rec), np.nan)
-        cpu0, waiting = time.thread_time(), list(current["epochs"])
+        cpu0, waiting, runq0 = time.thread_time(), list(current["epochs"]), run_queue_s()
         out = process(records)
         if out:  # CPU the pipeline thread spent on the record that completed these epochs
             for k in current["epochs"][len(waiting):]:
                 cpu[k] = time.thread_time() - cpu0
+                runq[k] = run_queue_s() - runq0
         current["epochs"] = []
         return out
 
@@ -166,7 +189,7 @@ def instrument(pipe: Pipeline, clock) -> dict:
         return out
 
     pipe.ingest, est.process, est.builder.poll = timed_ingest, timed_process, timed_poll
-    return done, cpu
+    return done, cpu, runq
 
 
 def sender_main(port: int, seconds: float, rate: float) -> None:
@@ -205,25 +228,29 @@ def process_cpu_s(pid: int) -> float:
 
 
 def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "thread",
-        estimator_process: bool = False, decode_batch_s: float | None = None) -> dict:
+        estimator_process: bool = False, decode_batch_s: float | None = None,
+        switch_interval_s: float = 0.005, gated: bool = True) -> dict:
     config = load_config()
     clock = time.monotonic
+    sys.setswitchinterval(switch_interval_s)
     port = free_udp_port()
     plan = LinkPlan(can_channel=f"latency{port}", can_imus=(0, 1), serial=False,
                     mavlink_target=f"udpout:127.0.0.1:{port}", mavlink_imus=(2, 3))
     stamps, logged = Stamps(clock), {}
     sinks: list = [stamps]
+    gate = SinkGate() if gated and not estimator_process else None
     if viewer:
-        view, rec = viewer_sink(tmp, logged, clock)
+        view, rec = viewer_sink(tmp, logged, clock, gate)
         sinks.append(view)
     estimator = LiveEstimator(config, 4, gps_domain="mavlink:1")
     if not early:
         estimator.builder.expect_next = False
-    pipe = Pipeline(estimator, sinks=sinks, estimator_process=estimator_process)
+    pipe = Pipeline(estimator, sinks=sinks, estimator_process=estimator_process,
+                    sink_gate=gate)
     if estimator_process:
-        done, cpu_s, ingested_at = {}, {}, ingest_stamps(pipe, clock)
+        done, cpu_s, runq_s, ingested_at = {}, {}, {}, ingest_stamps(pipe, clock)
     else:
-        done, cpu_s = instrument(pipe, clock)
+        done, cpu_s, runq_s = instrument(pipe, clock)
     child = None
     if sender == "process":
         child = subprocess.Popen([sys.executable, __file__, "--sender-child", str(port),
@@ -284,7 +311,8 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
         completing, ingested, start = done[e.index]
         handed = stamps.handed[e.index]
         rows.append((e.arrival_s, completing, ingested, start, handed,
-                     logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan), sent))
+                     logged.get(e.index, np.nan), cpu_s.get(e.index, np.nan), sent,
+                     runq_s.get(e.index, np.nan)))
     a = np.array(rows).T * 1e3
     steady = a[0] - a[0, 0] >= SETTLE_S * 1e3
     return {
@@ -297,6 +325,8 @@ def run(flight, rate, viewer: bool, early: bool, tmp: Path, sender: str = "threa
         "processing": np.where(np.isfinite(a[7]), a[7] - a[3], a[4] - a[3]),
         "return": a[4] - a[7],
         "processing cpu": a[6],
+        "processing runq": a[8],
+        "processing blocked": np.where(np.isfinite(a[7]), np.nan, a[4] - a[3] - a[6] - a[8]),
         "pipeline cpu": pipe_cpu / wall,
         "process cpu": cpu / wall,
         "arrival": a[0] / 1e3,
@@ -336,30 +366,47 @@ def main() -> None:
     ap.add_argument("--no-viewer", action="store_true", help="only the runs without viewer")
     ap.add_argument("--peer-rule", action="store_true",
                     help="also run the old completion rule (every IMU past the epoch)")
-    ap.add_argument("--switch-interval", type=float, default=None, metavar="S",
-                    help="sys.setswitchinterval for the run (Python's default: 0.005 s)")
+    ap.add_argument("--ungated-peer", action="store_true",
+                    help="also run the viewer with its sends not waiting for the "
+                         "estimation to go idle (no SinkGate), as the peer of the gated one")
+    ap.add_argument("--switch-interval", default="0.005", metavar="S",
+                    help="sys.setswitchinterval for the runs, s; several, comma separated, "
+                         "are run in turn (default: Python's own, 0.005)")
     args = ap.parse_args()
-    if args.switch_interval is not None:
-        sys.setswitchinterval(args.switch_interval)
+    try:
+        intervals = [float(v) for v in args.switch_interval.split(",")]
+    except ValueError:
+        ap.error(f"--switch-interval: not a number or list of numbers: {args.switch_interval}")
+    if not all(v > 0 for v in intervals):
+        ap.error(f"--switch-interval: every interval must be > 0 s: {args.switch_interval}")
     flight = simulate_flight(seed=0, duration_s=max(48.0, args.seconds), imu_rate_hz=args.rate)
     modes = ("thread", "process") if args.estimator == "both" else (args.estimator,)
     batch_text = f"{DECODE_BATCH_S if args.decode_batch is None else args.decode_batch:g} s"
     kinds = []
     for mode in modes:
-        suffix = f", estimator {mode}" if len(modes) > 1 else ""
-        if not args.no_viewer:
-            kinds.append((f"viewer{suffix}", True, True, mode == "process"))
-        kinds.append((f"no viewer{suffix}", False, True, mode == "process"))
-        if args.peer_rule:
-            kinds.append((f"old rule, no viewer{suffix}", False, False, mode == "process"))
+        for interval in intervals:
+            suffix = f", estimator {mode}" if len(modes) > 1 else ""
+            if len(intervals) > 1:
+                suffix += f", switch {interval * 1e3:g} ms"
+            in_process = mode == "process"
+            if not args.no_viewer:
+                kinds.append((f"viewer{suffix}", True, True, in_process, interval, True))
+                if args.ungated_peer and not in_process:
+                    kinds.append((f"viewer ungated{suffix}", True, True, in_process, interval,
+                                  False))
+            kinds.append((f"no viewer{suffix}", False, True, in_process, interval, True))
+            if args.peer_rule:
+                kinds.append((f"old rule, no viewer{suffix}", False, False, in_process,
+                              interval, True))
     results: dict[str, list[dict]] = {k[0]: [] for k in kinds}
     load = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.runs):
-            for name, viewer, early, in_process in kinds:
+            for name, viewer, early, in_process, interval, gated in kinds:
                 load.append(os.getloadavg()[0])
                 results[name].append(run(flight, args.rate, viewer, early, Path(tmp),
-                                         args.sender, in_process, args.decode_batch))
+                                         args.sender, in_process, args.decode_batch,
+                                         interval, gated))
                 r = results[name][-1]
                 p50, p99 = percentiles(r["to sinks"])
                 print(f"  run {i + 1} {name}: to sinks p50 {p50:.2f} ms p99 {p99:.2f} ms, "
@@ -367,18 +414,20 @@ def main() -> None:
     print(f"{args.seconds:g} s flight, 4 IMUs at {args.rate:g} Hz, every default estimator; "
           f"medians of {args.runs} runs; load average (1 min) during the runs "
           f"{min(load):.1f}-{max(load):.1f} on {os.cpu_count()} cores; nice {os.nice(0)}, "
-          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms; sender: {args.sender}; "
+          f"GIL switch interval {', '.join(f'{v * 1e3:g}' for v in intervals)} ms; "
+          f"sender: {args.sender}; "
           f"decode batch {batch_text}; "
           f"estimator: {', '.join(modes)}")
     med = {}
-    for name, viewer, _, in_process in kinds:
+    for name, viewer, _, in_process, _, _ in kinds:
         rs = results[name]
         print(f"{name}: epochs {rs[0]['epochs']}, dropped records "
               f"{max(r['dropped'] for r in rs)}, max queue depth "
               f"{max(r['queue max'] for r in rs)}, viewer epochs skipped "
               f"{max(r['skipped'] for r in rs)}")
         for part in ("to sinks", "to sinks, steady", "viewer", "completion wait",
-                     "reader hand-off", "queue", "processing", "processing cpu", "return"):
+                     "reader hand-off", "queue", "processing", "processing cpu",
+                     "processing runq", "processing blocked", "return"):
             if (part == "viewer" and not viewer) or (part == "return" and not in_process):
                 continue
             p = [percentiles(r[part]) for r in rs]
@@ -398,9 +447,21 @@ def main() -> None:
     for mode in modes:
         suffix = f", estimator {mode}" if len(modes) > 1 else ""
         ratio(f"viewer / no viewer{suffix}", f"viewer{suffix}", f"no viewer{suffix}")
+        for part in ("to sinks", "to sinks, steady"):
+            ratio(f"viewer gated / ungated{suffix}", f"viewer{suffix}",
+                  f"viewer ungated{suffix}", part)
         ratio(f"early completion / old rule{suffix}", f"no viewer{suffix}",
               f"old rule, no viewer{suffix}")
-    if len(modes) > 1:
+    for mode in modes if len(intervals) > 1 else ():
+        suffix = f", estimator {mode}" if len(modes) > 1 else ""
+        first = f"switch {intervals[0] * 1e3:g} ms"
+        for interval in intervals[1:]:
+            other = f"switch {interval * 1e3:g} ms"
+            for what in ("viewer", "no viewer"):
+                for part in ("to sinks", "to sinks, steady"):
+                    ratio(f"{other} / {first}, {what}{suffix}", f"{what}{suffix}, {other}",
+                          f"{what}{suffix}, {first}", part)
+    if len(modes) > 1 and len(intervals) == 1:
         for what in ("viewer", "no viewer"):
             for part in ("to sinks", "to sinks, steady"):
                 ratio(f"process / thread, {what}", f"{what}, estimator process",

@@ -196,6 +196,7 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     print each state change as it happens. estimator_process: the estimators in a process
     of their own (a live run; the estimates are the same bit for bit).
     """
+    from redimu_gcs.sink_gate import GatedStream, SinkGate
     from redimu_gcs.sinks.pipeline_sinks import HealthEventSink, RawRecordSink, RerunViewSink
     from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
     from redimu_gcs.sinks.rrd_recorder import RawRecorder
@@ -206,23 +207,31 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
         primary = estimator.specs[0].name
     stream = open_view_stream(rrd_path, viewer_args)
     streams = [stream]
+    # Live, the sinks send while the estimation waits for samples; a replay reads as fast
+    # as it estimates, and with the estimator in a process the GIL is not shared.
+    gate = None if lossless or estimator_process else SinkGate()
+
+    def gated(s):
+        return s if gate is None else GatedStream(s, gate)
+
     monitor = LinkMonitor()
     raw = [monitor, *raw_sinks]
     view_sink = None
     try:
         if stream.is_enabled():  # else nothing would see the view: do not compute it
             view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
-                stream, primary, imu_count, batch_epochs=view_batch_epochs)),
+                gated(stream), primary, imu_count, batch_epochs=view_batch_epochs)),
                 decimate=decimate_view)
         if record_raw:
-            raw.append(ThreadedSink(RawRecordSink(RawRecorder(stream, close_stream=False)),
+            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(stream),
+                                                              close_stream=False)),
                                     decimate=False))
         save = getattr(viewer_args, "save", None) if record_raw else None
         if save:
             say(f"  also saving the raw inputs to {save}")
             extra = open_recording_stream("redimu-gcs", save=save)
             streams.append(extra)
-            raw.append(ThreadedSink(RawRecordSink(RawRecorder(extra)), decimate=False))
+            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(extra))), decimate=False))
     except (InputError, OSError):
         for s in streams:
             if s.is_enabled():
@@ -232,5 +241,5 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     if events_path or show_events:
         sinks.append(HealthEventSink(say if show_events else None, events_path))
     pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
-                    estimator_process=estimator_process)
+                    estimator_process=estimator_process, sink_gate=gate)
     return LiveRun(pipe, monitor, view_sink, streams)

@@ -14,6 +14,10 @@
   for bit; the estimator no longer waits for the GIL behind the readers and the viewer.
 - `stop(timeout)` closes everything against one deadline: sources first, then the rest of
   the queue is estimated, then the sinks are flushed and closed.
+- `sink_gate` (a live run, estimator in the thread): closed from each ingest() until the
+  pipeline thread has emptied the queue, so the sinks' sends to Rerun, which wait at it,
+  fill the pipeline thread's idle time instead of sharing the GIL with its epochs
+  (redimu_gcs/sink_gate.py).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import numpy as np
 
 from redimu_gcs.estimator_process import EstimatorProcess
 from redimu_gcs.live_estimator import EpochEstimate, LiveEstimator
+from redimu_gcs.sink_gate import SinkGate
 
 
 class Sink:
@@ -138,7 +143,10 @@ class Pipeline:
 
     def __init__(self, estimator: LiveEstimator, sinks: list[Sink] = (),
                  raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic,
-                 lossless: bool = False, estimator_process: bool = False):
+                 lossless: bool = False, estimator_process: bool = False,
+                 sink_gate: SinkGate | None = None):
+        """sink_gate: the gate the sinks' streams wait at (GatedStream); unused with
+        estimator_process (the estimation has its own GIL there)."""
         self.estimator = estimator
         self.lossless = lossless
         self.estimator_process = estimator_process
@@ -161,6 +169,7 @@ class Pipeline:
         self._finished = threading.Event()  # the worker has estimated every queued record
         self._abandon = threading.Event()  # past the stop deadline: estimate no more
         self._stopped = False
+        self.sink_gate = None if estimator_process else sink_gate
 
     # input ---------------------------------------------------------------------------
     def ingest(self, batch) -> None:
@@ -171,6 +180,8 @@ class Pipeline:
         replay, whose source can wait): a full queue blocks the source instead of dropping.
         """
         with self._ingest_lock:
+            if self.sink_gate is not None:
+                self.sink_gate.close()
             self.records_in += len(batch)
             for sink in self.raw_sinks:
                 sink.on_records(batch)
@@ -199,13 +210,25 @@ class Pipeline:
 
     # the pipeline thread ---------------------------------------------------------------
     def _run(self) -> None:
+        try:
+            self._estimate()
+        finally:
+            if self.sink_gate is not None:
+                self.sink_gate.open()
+
+    def _estimate(self) -> None:
         next_health = self._clock() + 1.0
+        gate = self.sink_gate
         while not (self._stop.is_set() and self._queue.empty()):
+            if gate is not None and self._queue.empty():
+                gate.open()  # nothing to estimate: the sinks may send meanwhile
             try:
                 batch = self._queue.get(timeout=0.1)
             except queue.Empty:
                 batch = None
             if batch is not None:
+                if gate is not None:  # ingest() closed it, unless it raced the open above
+                    gate.close()
                 # Record by record: an epoch's estimates leave as soon as the record that
                 # completes it is processed, not after the rest of its batch (a reader's
                 # batch can hold many epochs). The estimates do not depend on the split.
