@@ -207,12 +207,13 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
         primary = estimator.specs[0].name
     stream = open_view_stream(rrd_path, viewer_args)
     streams = [stream]
-    # Live, the sinks send while the estimation waits for samples; a replay reads as fast
-    # as it estimates, and with the estimator in a process the GIL is not shared.
+    # Live, the sinks send while the estimation waits for samples. A replay (lossless)
+    # waits for the estimation instead of being dropped, so it is not gated; with the
+    # estimator in a process the GIL is not shared.
     gate = None if lossless or estimator_process else SinkGate()
 
     def gated(s):
-        return s if gate is None else GatedStream(s, gate)
+        return s if gate is None or not s.is_enabled() else GatedStream(s, gate)
 
     monitor = LinkMonitor()
     raw = [monitor, *raw_sinks]

@@ -212,9 +212,11 @@ class Pipeline:
     def _run(self) -> None:
         try:
             self._estimate()
+        except Exception as exc:  # one line for the run's summary, as from the worker
+            self.estimator_error = f"the estimator failed: {type(exc).__name__}: {exc}"
         finally:
             if self.sink_gate is not None:
-                self.sink_gate.open()
+                self.sink_gate.end()
 
     def _estimate(self) -> None:
         next_health = self._clock() + 1.0
@@ -330,6 +332,8 @@ class Pipeline:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(max(0.0, deadline - self._clock()))
+        if self.sink_gate is not None:  # the sinks drain unhindered, even if it is behind
+            self.sink_gate.end()
         if self._collector is not None:
             self._collector.join(max(0.0, deadline - self._clock()))
             # Past the deadline the worker is ended: what it had not estimated is recorded.

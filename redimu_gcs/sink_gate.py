@@ -2,15 +2,18 @@
 
 The pipeline thread and the sinks' threads (the view, the raw recorder) share one GIL,
 which Python hands between busy threads by turns. Sending 10 epochs of 7 estimators to
-Rerun is about 6 ms of Python, so an epoch's 1.6 ms of estimation that meets it takes
-twice as long or more. A `SinkGate` is closed from the moment a batch is queued for
-estimation until the pipeline thread has emptied the queue; a `GatedStream` waits at it
-before each send, so the sinks' Python work fills the time the pipeline thread spends
-waiting for samples (over 80% of a live run).
+Rerun is about 6 ms of Python (about half of it inside send_columns, the rest building
+its arrays), so an epoch's 1.5 ms of estimation that meets it takes twice as long or
+more. A `SinkGate` is closed from the moment a batch is queued for estimation until the
+pipeline thread has emptied its queue again; a `GatedStream` waits at it before each
+send_columns and log (not flush or send_blueprint, which are rare), and the sinks call
+`wait_turn` before they build the arrays of a send, so that Python work falls in the
+time the pipeline thread waits for samples (over 80% of a live run).
 
-A send waits at most `max_wait_s`: when the estimation is always busy (behind, or a
-recording replayed as fast as it reads), the sinks go on at that pace and the view is
-decimated by its ThreadedSink, as before. Nothing is dropped by the gate itself.
+A send waits at most `max_wait_s`; after one such wait the sends go on without waiting
+until the gate next opens, so an estimation that is always busy (behind) slows its sinks
+by one wait, not one per send. Nothing is dropped by the gate. Once the pipeline thread
+has ended, `end()` opens the gate for good and the sinks drain unhindered.
 """
 
 from __future__ import annotations
@@ -28,16 +31,30 @@ class SinkGate:
         self.max_wait_s = max_wait_s
         self._open = threading.Event()
         self._open.set()
+        self._lock = threading.Lock()
+        self._ended = False
+        self._behind = False  # a wait timed out: no more waits until the next open()
+        # Counts for tests and benches, updated without a lock by the sinks' threads.
         self.waits = 0  # sends that waited for the estimation
         self.timeouts = 0  # of those, sends that went on after max_wait_s
 
     def close(self) -> None:
-        """Work is queued for the pipeline thread (called by ingest())."""
-        self._open.clear()
+        """Work is queued for the pipeline thread (ingest(), or the thread taking a
+        batch); nothing once the gate has ended."""
+        with self._lock:
+            if not self._ended:
+                self._open.clear()
 
     def open(self) -> None:
-        """The pipeline thread has nothing queued (or has ended)."""
+        """The pipeline thread has nothing queued."""
+        self._behind = False
         self._open.set()
+
+    def end(self) -> None:
+        """The pipeline thread has ended: open for good."""
+        with self._lock:
+            self._ended = True
+            self._open.set()
 
     @property
     def is_open(self) -> bool:
@@ -45,11 +62,12 @@ class SinkGate:
 
     def wait(self) -> None:
         """Before a sink's send: until the estimation is idle, at most max_wait_s."""
-        if self._open.is_set():
+        if self._open.is_set() or self._behind:
             return
         self.waits += 1
         if not self._open.wait(self.max_wait_s):
             self.timeouts += 1
+            self._behind = True
 
 
 class GatedStream:
@@ -65,6 +83,10 @@ class GatedStream:
         """The stream behind the gate."""
         return self._stream
 
+    def wait_turn(self) -> None:
+        """Wait at the gate (before building what is sent: see wait_turn())."""
+        self._gate.wait()
+
     def send_columns(self, *args, **kwargs):
         self._gate.wait()
         return self._stream.send_columns(*args, **kwargs)
@@ -75,3 +97,11 @@ class GatedStream:
 
     def __getattr__(self, name: str):
         return getattr(self._stream, name)
+
+
+def wait_turn(stream) -> None:
+    """Before a sink builds the arrays it sends: wait at the stream's gate if it is a
+    GatedStream (building them is Python work too); any other stream goes on at once."""
+    turn = getattr(stream, "wait_turn", None)
+    if turn is not None:
+        turn()

@@ -18,6 +18,7 @@ from redimu_gcs.estimate import EstimateRun, gps_on_epochs
 from redimu_gcs.estimation.fdi import HEALTHY, MISSING, HealthStep, state_series
 from redimu_gcs.live_records import LinkStatus
 from redimu_gcs.records import InputError
+from redimu_gcs.sink_gate import wait_turn
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
     DEFAULT_GRPC_PORT,
@@ -119,6 +120,7 @@ def _index(time_s) -> rr.TimeColumn:
 def send_scalars(rec: rr.RecordingStream, path: str, time_s, values) -> None:
     """time_s: (n,) s, or a TimeColumn already built (shared by several entities)."""
     # A ComponentColumn from a prebuilt descriptor costs ~70 µs a call, Scalars.columns ~100.
+    wait_turn(rec)
     column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(
         np.asarray(values, dtype=np.float64)))
     rec.send_columns(path, indexes=[_index(time_s)], columns=[column])
@@ -129,6 +131,7 @@ def send_attitude(rec: rr.RecordingStream, name: str, time_s, x: np.ndarray) -> 
     x = np.asarray(x, dtype=float)
     if len(x) == 0:
         return
+    wait_turn(rec)
     index = _index(time_s)
     deg = layout.attitude_deg(x)
     for i, axis in enumerate(layout.ATTITUDE_AXES):
@@ -295,6 +298,7 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
 
 def send_series(rec: rr.RecordingStream, path: str, time_s, values) -> None:
     """Several series in one entity: values (n, m), m scalars per row."""
+    wait_turn(rec)
     values = np.asarray(values, dtype=np.float64)
     n, m = values.shape
     column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values.ravel())

@@ -33,6 +33,7 @@ from redimu_gcs.live_records import (
     LinkStatus,
     LiveRecord,
 )
+from redimu_gcs.sink_gate import wait_turn
 
 RECORD_INDEX = "arrival"
 ARRIVAL_TIME = "arrival_time"
@@ -158,6 +159,7 @@ class RawRecorder:
             rows.append(r)
         for cls, (seq, rows) in groups.items():
             path, fields = RAW_SCHEMA[cls]
+            wait_turn(self.rec)  # building the columns is the sinks' Python work too
             arrival = np.array([r.arrival_s for r in rows], dtype=np.float64)
             self.rec.send_columns(
                 path,
