@@ -136,7 +136,7 @@ _schedstat = threading.local()
 
 def run_queue_s() -> float:
     """Time (s) the calling thread has waited for a core, runnable (/proc schedstat; the
-    file is opened once per thread and re-read, about 5 us)."""
+    file is opened once per thread and re-read, a few us)."""
     fd = getattr(_schedstat, "fd", None)
     if fd is None:
         fd = _schedstat.fd = os.open("/proc/thread-self/schedstat", os.O_RDONLY)

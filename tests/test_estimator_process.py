@@ -6,30 +6,14 @@ import signal
 import threading
 
 import numpy as np
-import pytest
 
 from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.estimator_process import EstimatorProcess
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.live_records import ImuSample
 from redimu_gcs.pipeline import Pipeline
 
 CONFIG = load_config()
-
-
-@pytest.fixture(scope="module")
-def records(tmp_path_factory):
-    path = tmp_path_factory.mktemp("worker") / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=5, duration_s=48.0), path)
-    got = []
-    src = open_source(f"replay:{path}", got.extend)
-    src.start()
-    assert src.wait(60)
-    src.close()
-    return got
 
 
 def run_pipeline(records, estimator_process, batch=97, timeout_s=120.0):

@@ -3,14 +3,10 @@
 import threading
 import time
 
-import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
 
 from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.live_estimator import LiveEstimator
 from redimu_gcs.live_run import assemble
 from redimu_gcs.pipeline import Pipeline, Sink
@@ -114,18 +110,6 @@ class Probe(Sink):
 
     def on_estimates(self, estimates):
         self.open_at_delivery.append(self.gate.is_open)
-
-
-@pytest.fixture(scope="module")
-def records(tmp_path_factory):
-    path = tmp_path_factory.mktemp("gate") / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=3, duration_s=48.0), path)
-    got = []
-    src = open_source(f"replay:{path}", got.extend)
-    src.start()
-    assert src.wait(60)
-    src.close()
-    return got
 
 
 def test_ingest_closes_the_gate():
