@@ -30,7 +30,7 @@ import numpy as np
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.estimation.allan import overlapping_adev
+from redimu_gcs.estimation.calibration.allan import overlapping_adev
 
 RATE_HZ = 50.0
 

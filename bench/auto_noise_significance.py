@@ -26,12 +26,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from redimu_gcs.calibrate_command import auto_noise_config  # noqa: E402
-from redimu_gcs.cli import parse_window  # noqa: E402
-from redimu_gcs.configuration import load_config  # noqa: E402
-from redimu_gcs.drivers.recording_reader import read_recording  # noqa: E402
-from redimu_gcs.estimate import estimate  # noqa: E402
+from redimu_gcs.cli.arguments import parse_window  # noqa: E402
+from redimu_gcs.cli.calibrate import auto_noise_config  # noqa: E402
 from redimu_gcs.estimation.metrics import attitude_errors  # noqa: E402
+from redimu_gcs.pipeline.batch import estimate  # noqa: E402
+from redimu_gcs.pipeline.configuration import load_config  # noqa: E402
+from redimu_gcs.pipeline.recordings import read_recording  # noqa: E402
 
 LOG171 = Path(__file__).resolve().parents[2] / "shared" / "data" / "log171.bin"
 

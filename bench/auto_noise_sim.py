@@ -15,11 +15,11 @@ import io
 
 import numpy as np
 
-from redimu_gcs.calibrate_command import auto_noise_config
-from redimu_gcs.configuration import load_config
+from redimu_gcs.cli.calibrate import auto_noise_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.estimate import estimate
 from redimu_gcs.estimation.metrics import attitude_errors, score
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
 
 NAMES = ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m2c", "m3"]
 

@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-from redimu_gcs.drivers import dronecan_codec as codec
+from redimu_gcs.drivers.can import dronecan_codec as codec
 
 
 def make_frames(n: int) -> tuple[list, list]:

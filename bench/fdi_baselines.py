@@ -74,11 +74,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.faults import BiasStep, Dropout, NoiseBurst, Saturation, Stuck
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.estimate import health_monitor, to_body_frame
-from redimu_gcs.estimation.fdi import FAULTY, HEALTHY, STALE
+from redimu_gcs.estimation.fdi.monitor import FAULTY, HEALTHY, STALE
+from redimu_gcs.pipeline.batch import health_monitor, to_body_frame
+from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.timing.epochs import Epochs, build_epochs
 
 PX4_GYRO_RATE = np.deg2rad(7.0)  # EKF2_SEL_IMU_RAT, rad/s

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim import faults as F
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.estimate import health_monitor, to_body_frame
-from redimu_gcs.estimation.fdi import monitor_epochs
+from redimu_gcs.estimation.fdi.monitor import monitor_epochs
+from redimu_gcs.pipeline.batch import health_monitor, to_body_frame
+from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.timing.epochs import build_epochs
 
 LOG171 = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "log171.bin"
@@ -92,7 +92,7 @@ def main() -> None:
         ok &= compare(name, config, build_epochs(to_body_frame(rec.imu, config, 4), 4,
                                                  config.epoch_rate_hz), 4, args.repeats)
     if args.log.is_file():
-        from redimu_gcs.drivers.recording_reader import read_recording
+        from redimu_gcs.pipeline.recordings import read_recording
 
         rec = read_recording(args.log)
         n = rec.imu_count

@@ -91,8 +91,8 @@ def live_records():
 
 def epoch_ms(records):
     """Median wall time per epoch of LiveEstimator.process, past the initialization."""
-    from redimu_gcs.configuration import load_config
-    from redimu_gcs.live_estimator import LiveEstimator
+    from redimu_gcs.pipeline.configuration import load_config
+    from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 
     live, times = LiveEstimator(load_config(), 4), []
     for i in range(0, min(len(records), 20000), 20):  # about one epoch's records a call

@@ -25,16 +25,17 @@ from pathlib import Path
 
 import numpy as np
 
-from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.mavlink_env import common
-from redimu_gcs.drivers.mavlink_records import MessageMapper
-from redimu_gcs.drivers.mavlink_stream import StreamFramer
+from redimu_gcs.drivers.logs.tlog import iter_frames
+from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.mapping import MessageMapper
+from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.drivers.source import open_source
-from redimu_gcs.drivers.tlog import iter_frames
-from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.pipeline import Pipeline, Sink
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks.sink import Sink
 
 SETTLE_EPOCHS = 200  # left out: the held initialization epochs and the catch-up after
 

@@ -18,7 +18,7 @@ import numpy as np
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
-from redimu_gcs.live_records import ClockBinding, ImuSample
+from redimu_gcs.records.stream import ClockBinding, ImuSample
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.stream_epochs import EpochBuilder
 

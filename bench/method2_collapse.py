@@ -11,10 +11,10 @@ import argparse
 
 import numpy as np
 
-from redimu_gcs.configuration import load_config
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.estimate import estimate
 from redimu_gcs.estimation.metrics import attitude_errors, score
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
 
 
 def main() -> None:

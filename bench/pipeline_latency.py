@@ -63,14 +63,15 @@ from pathlib import Path
 
 import numpy as np
 
-from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.mavlink_link import DECODE_BATCH_S
+from redimu_gcs.drivers.mavlink.link import DECODE_BATCH_S
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.drivers.source import open_source
-from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.pipeline import Pipeline, Sink, ThreadedSink
-from redimu_gcs.sink_gate import GatedStream, SinkGate
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks.gate import GatedStream, SinkGate
+from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 SETTLE_S = 2.0
 """'to sinks, steady' leaves out the epochs this long after the first estimate: while the

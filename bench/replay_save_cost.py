@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from redimu_gcs.cli import main as cli
+from redimu_gcs.cli.main import main as cli
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.drivers.source import open_source

@@ -14,12 +14,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.mavlink_env import mavutil
-from redimu_gcs.drivers.recording_reader import read_recording
+from redimu_gcs.drivers.mavlink.dialect import mavutil
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.estimate import estimate
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.sinks.export import write_export
 
 

@@ -1,5 +1,5 @@
 # A small IMU board on a USB serial port sending the compact frame of
-# drivers/compact_frame.md (IMU samples and PPS edges from the GPS receiver's pulse), and
+# redimu_gcs/drivers/serial/compact_frame.md (IMU samples and PPS edges from the GPS receiver's pulse), and
 # an autopilot's telemetry over UDP (e.g. forwarded by MAVProxy --out udp:127.0.0.1:14550).
 #
 #   redimu-gcs live --config config/serial-board.yaml

@@ -1,3 +1,3 @@
-from redimu_gcs.cli import main
+from redimu_gcs.cli.main import main
 
 raise SystemExit(main())

@@ -26,10 +26,14 @@ from pathlib import Path
 import numpy as np
 from MAVProxy.modules.lib import mp_module
 
-from redimu_gcs.configuration import load_config
-from redimu_gcs.drivers.mavlink_link import DECODE_BATCH_S
-from redimu_gcs.live_estimator import LiveEstimator
-from redimu_gcs.pipeline import Pipeline, Sink
+from redimu_gcs.drivers.mavlink.link import DECODE_BATCH_S
+from redimu_gcs.drivers.mavlink.mapping import MessageMapper
+from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
+from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks.sink import Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
 
@@ -74,8 +78,6 @@ class RedimuModule(mp_module.MPModule):
 
     # the feed thread -------------------------------------------------------------------
     def _run_feed(self) -> None:
-        from redimu_gcs.drivers.mavlink_records import MessageMapper
-        from redimu_gcs.drivers.mavlink_stream import StreamFramer
 
         framer, mapper = StreamFramer(datagrams=True), MessageMapper()
         while not self._stop.is_set() or self._packets:
@@ -127,7 +129,6 @@ class RedimuModule(mp_module.MPModule):
         return line
 
     def _record(self, what: str, path: str | None) -> None:
-        from redimu_gcs.drivers.raw_tlog import RawTlog
 
         if what == "stop":
             tlog, self._tlog = self._tlog, None

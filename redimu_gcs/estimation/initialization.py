@@ -13,7 +13,7 @@ import numpy as np
 
 from redimu_gcs.estimation.bank import InitialState
 from redimu_gcs.estimation.model import GRAVITY
-from redimu_gcs.records import AttitudeReference, GpsVelocities
+from redimu_gcs.records.batch import AttitudeReference, GpsVelocities
 from redimu_gcs.timing.epochs import Epochs
 
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.estimation.model import wrap_angle
-from redimu_gcs.records import AttitudeReference
+from redimu_gcs.records.batch import AttitudeReference
 
 
 @dataclass(frozen=True)

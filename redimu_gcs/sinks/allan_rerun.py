@@ -15,7 +15,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from redimu_gcs.estimation.imu_noise import ImuNoise
+from redimu_gcs.estimation.calibration.imu_noise import ImuNoise
 
 TIMELINE = "log10_tau"
 SENSORS = ("accel", "gyro")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from redimu_gcs.pipeline import PipelineHealth, Sink
+from redimu_gcs.records.stream import PipelineHealth
+from redimu_gcs.sinks.events import EventLog, format_event
+from redimu_gcs.sinks.sink import Sink
 
 
 class RerunViewSink(Sink):
@@ -34,7 +36,6 @@ class HealthEventSink(Sink):
     not news) and, with `path`, every one to the events CSV (--events), flushed per row."""
 
     def __init__(self, say=print, path: str | None = None):
-        from redimu_gcs.sinks.events import EventLog
 
         self.say = say
         self.log = EventLog(path) if path else None
@@ -42,7 +43,6 @@ class HealthEventSink(Sink):
         self.changes = 0
 
     def on_estimates(self, estimates) -> None:
-        from redimu_gcs.sinks.events import format_event
 
         for e in estimates:
             if e.health is None:

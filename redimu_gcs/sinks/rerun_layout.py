@@ -33,7 +33,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from redimu_gcs.estimation.fdi import STATES
+from redimu_gcs.estimation.fdi.monitor import STATES
 
 TIMELINE = "time"
 REFERENCE = "reference"

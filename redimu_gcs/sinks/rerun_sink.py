@@ -14,12 +14,14 @@ from collections.abc import Mapping
 import numpy as np
 import rerun as rr
 
-from redimu_gcs.estimate import EstimateRun, gps_on_epochs
-from redimu_gcs.estimation.fdi import HEALTHY, MISSING, HealthStep, state_series
-from redimu_gcs.live_records import LinkStatus
-from redimu_gcs.records import InputError
-from redimu_gcs.sink_gate import wait_turn
+from redimu_gcs.estimation.fdi.monitor import HEALTHY, MISSING, HealthStep, state_series
+from redimu_gcs.estimation.gps_measurements import gps_on_epochs
+from redimu_gcs.estimation.run import EstimateRun
+from redimu_gcs.records.batch import InputError
+from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
+from redimu_gcs.sinks.gate import wait_turn
+from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
 from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
     DEFAULT_GRPC_PORT,
     DEFAULT_WEB_PORT,
@@ -57,7 +59,6 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     With none of these the stream is disabled: logging costs nearly nothing.
     blueprint: the default blueprint sent to every sink (also stored in the file).
     """
-    from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
 
     wanted = bool(save or serve or spawn)
     if connect and recording_id is None:

@@ -3,7 +3,7 @@
 Each record type has its own entity, one column per field (RAW_SCHEMA), logged as
 untyped (AnyValues-style) component columns through send_columns with explicit Arrow
 types: floats as float64, integers as int64, strings as UTF-8, flags as bool, so every value
-reads back bit for bit (drivers/rrd_reader.py). Every row carries
+reads back bit for bit (redimu_gcs/drivers/logs/rrd_reader.py). Every row carries
 two indexes: RECORD_INDEX, a sequence numbering the records in the order they were given
 (the exact arrival order, across entities), and ARRIVAL_TIME, arrival_s as a duration (for
 looking at the raw inputs in the viewer only; arrival_s itself is a column).
@@ -24,51 +24,12 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
-from redimu_gcs.live_records import (
-    AttitudeSample,
-    ClockBinding,
-    Dropped,
-    GpsFix,
-    ImuSample,
-    LinkStatus,
+from redimu_gcs.records.raw_schema import ARRIVAL_TIME, RAW_SCHEMA, RECORD_INDEX, column_names
+from redimu_gcs.records.stream import (
     LiveRecord,
 )
-from redimu_gcs.sink_gate import wait_turn
-
-RECORD_INDEX = "arrival"
-ARRIVAL_TIME = "arrival_time"
-
-# Field kinds: "f" float64, "i" int64, "s" string, a tuple of suffixes: a tuple of float64
-# (one column per suffix), with "?" appended to the tuple: the tuple or None (plus a
-# "<field>_present" bool column, the values NaN when absent).
-_XYZ = ("x", "y", "z")
-_NED = ("n", "e", "d")
-_RPY = ("roll", "pitch", "yaw")
-RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
-    ImuSample: ("/raw/imu", (("imu", "i"), ("local_s", "f"), ("accel", _XYZ), ("gyro", _XYZ),
-                             ("domain", "s"), ("arrival_s", "f"))),
-    GpsFix: ("/raw/gps", (("local_s", "f"), ("vel_ned", _NED), ("speed_acc", "f"),
-                          ("tow_s", "f"), ("week", "i"), ("lat_deg", "f"), ("lon_deg", "f"),
-                          ("domain", "s"), ("arrival_s", "f"), ("ecef_sigma", (*_XYZ, "?")))),
-    ClockBinding: ("/raw/binding", (("domain", "s"), ("local_s", "f"), ("gps_s", "f"),
-                                    ("week", "i"), ("kind", "s"), ("arrival_s", "f"))),
-    AttitudeSample: ("/raw/attitude", (("local_s", "f"), ("euler", _RPY), ("name", "s"),
-                                       ("domain", "s"), ("arrival_s", "f"))),
-    LinkStatus: ("/raw/link", (("link", "s"), ("state", "s"), ("rate_hz", "f"),
-                               ("last_age_s", "f"), ("arrival_s", "f"))),
-    Dropped: ("/raw/dropped", (("link", "s"), ("reason", "s"), ("count", "i"),
-                               ("arrival_s", "f"))),
-}
-
-
-def column_names(field: str, kind) -> list[str]:
-    """The columns one field is stored in."""
-    if isinstance(kind, tuple):
-        optional = kind[-1] == "?"
-        names = [f"{field}_{s}" for s in (kind[:-1] if optional else kind)]
-        return names + ([f"{field}_present"] if optional else [])
-    return [field]
-
+from redimu_gcs.sinks.gate import wait_turn
+from redimu_gcs.sinks.rerun_sink import open_recording_stream
 
 _ARROW_TYPES = {"f": pa.float64(), "i": pa.int64(), "s": pa.utf8()}
 
@@ -129,7 +90,6 @@ class RawRecorder:
     def to_file(cls, path, app_id: str = "redimu-gcs", **options) -> RawRecorder:
         """A recorder writing its own stream to the .rrd at `path` (InputError at once if
         the path cannot be written)."""
-        from redimu_gcs.sinks.rerun_sink import open_recording_stream
 
         return cls(open_recording_stream(app_id, save=path), close_stream=True, **options)
 

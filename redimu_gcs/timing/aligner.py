@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redimu_gcs.live_records import ClockBinding
+from redimu_gcs.records.stream import ClockBinding
 from redimu_gcs.timing.clock import ClockModel, SlidingClockFit, WindowSettings
 
 WEEK_S = 604800

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from redimu_gcs.records import ImuSamples
+from redimu_gcs.records.batch import ImuSamples
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,161 @@
+"""`redimu-gcs live`: the threaded pipeline (pipeline.assembly) on the configured links.
+
+`live` reads the configured links until --duration, SIGINT or SIGTERM, records the raw
+inputs (and the view) to OUT/live-<UTC stamp>.rrd and each MAVLink link's raw packets to a
+tlog beside it, prints a status line about every second, then stops against one deadline,
+prints what it found and writes --export from the live estimates.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from redimu_gcs.cli.arguments import parse_estimator_list
+from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S, StopRequest
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.pipeline.assembly import assemble
+from redimu_gcs.pipeline.configuration import LinkConfig, load_config
+from redimu_gcs.records.batch import InputError, check_writable
+from redimu_gcs.sinks.export import write_export
+from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+
+
+def recording_folder(out: str | Path) -> Path:
+    """The folder for a run's recordings, created; InputError (one line) if it cannot be
+    created or written."""
+    folder = Path(out)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".write-test"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot write the recording folder: "
+                         f"{exc.strerror or exc}") from None
+    return folder
+
+
+def unused_path(path: Path) -> Path:
+    """`path`, or path-2, path-3, ... when it exists (two runs in the same second)."""
+    k, candidate = 2, path
+    while candidate.exists():
+        candidate = path.with_name(f"{path.stem}-{k}{path.suffix}")
+        k += 1
+    return candidate
+
+
+def _links_with_tlogs(config, out: Path, stamp: str) -> list[tuple[str, dict]]:
+    """Every link with its options; a MAVLink link without a `tlog:` option of its own
+    gets OUT/live-STAMP-raw[-N].tlog."""
+    mavlink = [link for link in config.links if link.url.startswith("mavlink:")]
+    links = []
+    for link in config.links:
+        options = dict(link.options)
+        if link in mavlink and "tlog" not in options:
+            suffix = "" if len(mavlink) == 1 else f"-{mavlink.index(link) + 1}"
+            options["tlog"] = str(unused_path(out / f"live-{stamp}-raw{suffix}.tlog"))
+        links.append((link.url, options))
+    return links
+
+
+def _discard(batch) -> None:
+    pass
+
+
+def cmd_live(args) -> int:
+    config = load_config(args.config)
+    config = replace(config, links=config.links + tuple(LinkConfig(u, {}) for u in args.link))
+    if not config.links:
+        raise InputError(f"{config.path}: no links configured (see config/hil-bench.yaml)")
+    if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
+        raise InputError(f"--duration: expected a positive number, got {args.duration}")
+    for path in (args.export, getattr(args, "events", None)):
+        if path:
+            check_writable(path)
+    out = recording_folder(args.out)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    rrd_path = unused_path(out / f"live-{stamp}.rrd")
+    links = _links_with_tlogs(config, out, stamp)
+    for url, options in links:  # a wrong link or option fails before any file is made
+        open_source(url, _discard, options)
+    run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=args,
+                   names=parse_estimator_list(args.estimators),
+                   events_path=getattr(args, "events", None), show_events=True,
+                   say=lambda line: print(line, flush=True),
+                   estimator_process=config.estimator_process)
+    with StopRequest() as request:
+        try:
+            for url, options in links:
+                run.add_source(url, options)
+            run.start()
+        except BaseException:
+            run.stop(STOP_TIMEOUT_S)
+            if run.pipe.records_in == 0:  # a link could not be opened: nothing to keep
+                _remove_empty_recordings(rrd_path, links)
+            raise
+        try:
+            print("live: " + ", ".join(url for url, _ in links), flush=True)
+            tlogs = [o["tlog"] for _, o in links if "tlog" in o]
+            print(f"  recording {rrd_path}" + (f"; raw MAVLink {', '.join(tlogs)}"
+                                              if tlogs else ""), flush=True)
+            why = _wait(run, args.duration, request)
+        finally:
+            run.stop(STOP_TIMEOUT_S)
+    return _finish(run, args, why, rrd_path)
+
+
+def _remove_empty_recordings(rrd_path: Path, links) -> None:
+    """The run's .rrd and its empty raw tlogs (a tlog named in the configuration is appended
+    to: one that holds anything stays), when it stopped before a single record came."""
+    tlogs = [Path(o["tlog"]) for _, o in links if "tlog" in o]
+    for path in [rrd_path, *(p for p in tlogs if p.is_file() and p.stat().st_size == 0)]:
+        try:
+            path.unlink()
+        except OSError:
+            pass
+
+
+def _wait(run, duration_s: float | None, request: StopRequest) -> str:
+    """Print a status line every second until the duration is up or a signal comes."""
+    end = None if duration_s is None else run.started_s + duration_s
+    next_line = run.started_s + 1.0
+    while True:
+        now = time.monotonic()
+        if request.signal is not None:
+            return request.name
+        if end is not None and now >= end:
+            return f"--duration {duration_s:g}"
+        if now >= next_line:
+            next_line += 1.0
+            print("  " + run.status_line(), flush=True)
+        time.sleep(min(0.1, max(0.0, next_line - now)))
+
+
+def _finish(run, args, why: str, rrd_path: Path) -> int:
+    pipe = run.pipe
+    estimates = list(pipe.estimates)  # a snapshot, should the estimator thread lag on
+    p50, p99 = pipe.health.latency_percentiles()
+    print(f"live: stopped on {why} after {time.monotonic() - run.started_s:.1f} s: "
+          f"{len(estimates)} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms")
+    for line in run.summary_lines():
+        print(line)
+    for source in pipe.sources:
+        if source.error is not None:
+            print(f"  {source.spec}: the reader stopped: {source.error}")
+    print(f"  recording {rrd_path} (open it with: rerun {rrd_path}; replay it with: "
+          f"redimu-gcs replay {rrd_path})")
+    if not estimates:
+        raise InputError("live: no IMU samples were estimated (none received, or their "
+                         "clocks never bound to GPS time)")
+    if args.export:
+        rows = write_export(args.export, *estimates_to_columns(estimates))
+        print(f"  wrote {rows} rows to {args.export}")
+    if getattr(args, "events", None):
+        print(f"  fault-detection events in {args.events}")
+    return 0
+
+

@@ -1,0 +1,24 @@
+"""`redimu-gcs report PATH`: the paper's Tables 4-6 against the recording's reference."""
+
+from __future__ import annotations
+
+from redimu_gcs.cli.arguments import parse_window
+from redimu_gcs.cli.calibrate import auto_noise_config
+from redimu_gcs.cli.summary import recording_summary
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.paper_tables import format_tables, paper_tables
+from redimu_gcs.pipeline.recordings import read_recording
+
+
+def cmd_report(args) -> int:
+    config = load_config(args.config)
+    window = parse_window(args.window)
+    rec = read_recording(args.path)
+    print(recording_summary(rec))
+    if getattr(args, "auto_noise", False):
+        config = auto_noise_config(rec, config)
+    print()
+    print(format_tables(paper_tables(rec, config, window)))
+    return 0
+
+

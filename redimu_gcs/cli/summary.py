@@ -1,0 +1,70 @@
+"""What the console says about a recording, a run and its fault detection."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from redimu_gcs.estimation.run import EstimateRun
+from redimu_gcs.records.batch import Recording
+from redimu_gcs.sinks.events import event_rows, format_event, write_events
+
+
+def recording_summary(rec: Recording) -> str:
+    st = rec.stats
+    t = rec.imu.time_s
+    per_imu = ", ".join(f"IMU{k + 1} {int(np.sum(rec.imu.imu == k))}" for k in range(rec.imu_count))
+    skipped = ", ".join(f"{n} {r}" for r, n in sorted(st.skipped.items())) or "none"
+    if st.skipped_bytes:
+        skipped += f"; {st.skipped_bytes} bytes in no valid record"
+    span = f"{t[0]:.2f} s to {t[-1]:.2f} s ({t[-1] - t[0]:.1f} s)" if len(t) else "empty"
+    ref = (f"{rec.reference.name} ({len(rec.reference)} rows)"
+           if rec.reference is not None and len(rec.reference) else "none")
+    return "\n".join([
+        f"{rec.path}",
+        f"  messages read {st.total_read}, skipped {st.total_skipped} ({skipped})",
+        f"  samples per IMU: {per_imu}",
+        f"  GPS fixes: {len(rec.gps)}; attitude reference: {ref}",
+        f"  time span: {span} on the {rec.imu.domain} clock",
+    ])
+
+
+def run_summary(run: EstimateRun) -> str:
+    lines = [f"  epochs: {len(run.epochs)} at {1 / run.epochs.dt:g} Hz; GPS updates: "
+             f"{run.gps_used}{'' if run.use_gps else ' (dead reckoning)'}",
+             f"  initial roll/pitch {run.init.attitude_source}; yaw {run.init.yaw_source}; "
+             f"velocity {run.init.velocity_source}",
+             "  time_s in the export: " + ("GPS time of week" if run.clock.bound
+                                           else "source clock (no GPS time in the recording)")]
+    return "\n".join(lines)
+
+
+MAX_EVENT_LINES = 40
+
+
+def report_health(time_s, events, path: str | None = None, say=print) -> None:
+    """Print the fault detection's state changes (the first MAX_EVENT_LINES; an IMU's
+    first `healthy` is not news) and write them all to `path` (--events)."""
+
+    started: set[int] = set()
+    news = []
+    for e, imu, state, reason in events:
+        if imu not in started:
+            if state == "suspect" and reason.startswith("first samples"):
+                continue
+            started.add(imu)
+            if state == "healthy":
+                continue
+        news.append((e, imu, state, reason))
+    faulty = sorted({imu + 1 for _, imu, state, _ in events if state == "faulty"})
+    say(f"  fault detection: {len(news)} state changes"
+        + (f"; isolated IMU {', '.join(map(str, faulty))}" if faulty else "; nobody isolated"))
+    for e, imu, state, reason in news[:MAX_EVENT_LINES]:
+        say(format_event(time_s[e], imu, state, reason))
+    if len(news) > MAX_EVENT_LINES:
+        say(f"  ... {len(news) - MAX_EVENT_LINES} more" + (f" in {path}" if path else
+                                                            " (--events FILE writes them all)"))
+    if path:
+        rows = write_events(path, event_rows(time_s, events))
+        say(f"  wrote {rows} events to {path}")
+
+

@@ -1,0 +1,274 @@
+"""Fast tlog reader (numpy) and a tiny tlog writer.
+
+A tlog record is an 8-byte big-endian receive time in µs, then one raw MAVLink
+packet: MAVLink 1 (magic 0xFE, 6-byte header) or MAVLink 2 (magic 0xFD, 10-byte
+header, 13 signature bytes when incompat_flags & 1), payload, X.25 CRC.
+
+Reading has three steps, none of them a Python loop per byte or a pymavlink
+decode per message; the first two are drivers/mavlink/framing.py, shared with the
+live MAVLink links:
+1. `scan_tlog` follows the record lengths, checks every CRC with numpy over all
+   frames at once, and resynchronises after damage by trying every later 0xFD/0xFE
+   byte as a record start, so spliced garbage or a flipped bit costs only the
+   damaged records. A file's clean part is framed without a Python step per record
+   (drivers/logs/tlog_scan.py: the same records, about 3x faster on a four-hour log); from
+   the first damage on, mavlink_frames.scan walks the rest.
+2. `TlogFrames.decode` turns the payloads of one message type into a numpy
+   structured array whose layout is built from pymavlink's own message class.
+3. `read_tlog` converts IMU, GPS and ATTITUDE messages into a `Recording`
+   (SI units, body FRD, NED).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from redimu_gcs.drivers.logs.tlog_scan import decode_records, scan_file
+from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.framing import (  # noqa: F401  (message_dtype, MAGIC_*: API)
+    MAGIC_V1,
+    MAGIC_V2,
+    MSGID,
+    message_dtype,
+)
+from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
+    G0,
+    GPS_3D_FIX,
+    GPS_FIELDS,
+    GPS_MESSAGES,
+    gps_velocity,
+    imu_instance,
+    imu_si,
+)
+from redimu_gcs.records.batch import (
+    AttitudeReference,
+    GpsVelocities,
+    ImuSamples,
+    ReadStats,
+    Recording,
+    empty_gps,
+    empty_imu,
+)
+
+DOMAIN = "mavlink"
+STAMP_LEN = 8
+
+
+@dataclass(frozen=True)
+class TlogFrames:
+    """The valid MAVLink records of a tlog, in file order.
+
+    data: the file's bytes followed by zero padding; start, end: (n,) byte offsets
+    of each record (timestamp included); msgid: (n,) message ids, ids unknown to the
+    dialect included; t_us: (n,) tlog receive times in µs; skipped: damage found,
+    by reason: "bad_crc", "unknown_msgid", "truncated" (records where a record was
+    due) and "unparsed_bytes" (bytes in no valid record).
+    """
+
+    data: np.ndarray
+    start: np.ndarray
+    end: np.ndarray
+    msgid: np.ndarray
+    t_us: np.ndarray
+    skipped: Counter
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+    def read_counts(self) -> Counter:
+        """Number of records per message name, for ids in the dialect."""
+        ids, counts = np.unique(self.msgid, return_counts=True)
+        return Counter({common.mavlink_map[int(i)].msgname: int(c)
+                        for i, c in zip(ids, counts, strict=True)
+                        if int(i) in common.mavlink_map})
+
+    def rows(self, name: str) -> np.ndarray:
+        """Indices of the records holding message `name`."""
+        return np.flatnonzero(self.msgid == MSGID[name])
+
+    def decode(self, name: str, rows: np.ndarray | None = None) -> np.ndarray:
+        """Structured array of message `name` with pymavlink's field names, wire order.
+
+        MAVLink 2 drops trailing zero bytes of the payload: they are restored here.
+        """
+        rows = self.rows(name) if rows is None else rows
+        return decode_records(self.data, self.start[rows], STAMP_LEN, name)
+
+    def packets(self) -> Iterator[tuple[int, bytes]]:
+        """(receive time µs, raw packet) per record."""
+        raw = self.data
+        for t, s, e in zip(self.t_us.tolist(), self.start.tolist(), self.end.tolist(),
+                           strict=True):
+            yield t, raw[s + STAMP_LEN:e].tobytes()
+
+
+def scan_tlog(buf: bytes) -> TlogFrames:
+    """Find every valid record of a tlog held in `buf`; never raises on bad bytes."""
+    found = scan_file(buf, STAMP_LEN)
+    stamps = sliding_window_view(found.data, STAMP_LEN)[found.start]
+    t_us = np.ascontiguousarray(stamps).view(">u8").reshape(-1).astype(np.uint64)
+    return TlogFrames(found.data, found.start, found.end, found.msgid, t_us, found.skipped)
+
+
+def iter_frames(source: str | os.PathLike | bytes) -> Iterator[tuple[int, bytes]]:
+    """(receive time µs, raw MAVLink packet) for every valid record of a tlog."""
+    buf = source if isinstance(source, bytes | bytearray) else _read_bytes(source)
+    return scan_tlog(bytes(buf)).packets()
+
+
+def write_tlog(path: str | os.PathLike, records: Iterable[tuple[int, bytes]]) -> None:
+    """Write (receive time µs, raw packet) records as a tlog."""
+    with open(path, "wb") as f:
+        for t_us, packet in records:
+            f.write(struct.pack(">Q", t_us) + bytes(packet))
+
+
+def _read_bytes(path) -> bytes:
+    with open(path, "rb") as f:
+        return f.read()
+
+
+# ----------------------------------------------------------------------------
+# Messages to records
+
+_IMU_PREFERENCE = (("HIGHRES_IMU",), ("RAW_IMU",), ("SCALED_IMU", "SCALED_IMU2", "SCALED_IMU3"))
+
+
+_CLOCK_SLACK_S = 60.0
+
+
+def _time_order(t: np.ndarray, rows: np.ndarray) -> np.ndarray | slice:
+    """np.lexsort((rows, t)), or slice(None) when the rows are in that order already
+    (the usual case, and a sort of millions of samples saved)."""
+    step, later = np.diff(t), np.diff(rows) > 0
+    if np.all((step > 0) | ((step == 0) & later)):
+        return slice(None)
+    return np.lexsort((rows, t))
+
+
+class _Converter:
+    """Turns the decoded messages of one tlog into record arrays, counting what it drops."""
+
+    def __init__(self, frames: TlogFrames, stats: ReadStats):
+        self.frames, self.stats = frames, stats
+        self.t0_us = int(frames.t_us[0]) if len(frames) else 0
+        self.imu_clock: tuple[float, float, float] | None = None  # (first s, last s, offset)
+
+    def decode(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        rows = self.frames.rows(name)
+        return rows, self.frames.decode(name, rows)
+
+    def keep(self, keep: np.ndarray, good: np.ndarray, reason: str) -> np.ndarray:
+        """keep & good, counting the rows this drops under `reason`."""
+        dropped = int((keep & ~good).sum())
+        if dropped:
+            self.stats.skipped[reason] += dropped
+        return keep & good
+
+    def time_s(self, name: str, rows: np.ndarray, own: np.ndarray, per_s: float) -> np.ndarray:
+        """The message's own time (`per_s` ticks a second) in s; where it is 0, the
+        tlog receive time since the first record."""
+        t = own.astype(np.float64) / per_s
+        recv = self.receive_s(rows)
+        zero = own == 0
+        if zero.any():
+            t[zero] = recv[zero]
+            self.stats.notes[f"fallback_time:{name}"] += int(zero.sum())
+        if self.imu_clock is not None and len(t):
+            first, last, offset = self.imu_clock
+            # A sender may stamp GPS in UNIX time and IMU samples since boot (MAVLink
+            # allows both): a stream that does not overlap the IMU clock at all is moved
+            # onto it through the log's receive times.
+            if t.max() < first - _CLOCK_SLACK_S or t.min() > last + _CLOCK_SLACK_S:
+                t = recv + offset
+                self.stats.notes[f"rebased_time:{name}"] += len(t)
+        return t
+
+    def receive_s(self, rows: np.ndarray) -> np.ndarray:
+        """Log receive times (s) of records `rows`, since the first record."""
+        return (self.frames.t_us[rows] - np.uint64(self.t0_us)).view(np.int64) / 1e6
+
+    def imu(self) -> ImuSamples:
+        names = next((g for g in _IMU_PREFERENCE if any(self.stats.read[n] for n in g)), ())
+        parts = [self._imu(name) for name in names if self.stats.read[name]]
+        if not parts:
+            return empty_imu(DOMAIN)
+        rows, imu, t, acc, gyr = (np.concatenate(c) for c in zip(*parts, strict=True))
+        order = _time_order(t, rows)
+        if len(t):
+            self.imu_clock = (float(t.min()), float(t.max()),
+                              float(np.median(t - self.receive_s(rows))))
+        return ImuSamples(imu[order].astype(np.int16), t[order], acc[order], gyr[order], DOMAIN)
+
+    def _imu(self, name: str):
+        rows, m = self.decode(name)
+        acc, gyr = imu_si(name, m)
+        ok = self.keep(np.ones(len(m), bool),
+                       np.isfinite(acc).all(1) & np.isfinite(gyr).all(1), "non_finite")
+        if not ok.all():
+            rows, m, acc, gyr = rows[ok], m[ok], acc[ok], gyr[ok]
+        if name.startswith("SCALED_IMU"):
+            t = self.time_s(name, rows, m["time_boot_ms"], 1e3)
+        else:
+            t = self.time_s(name, rows, m["time_usec"], 1e6)
+        return rows, imu_instance(name, m), t, acc, gyr
+
+    def gps(self) -> GpsVelocities:
+        name = next((n for n in GPS_MESSAGES if self.stats.read[n]), None)
+        if name is None:
+            return empty_gps(DOMAIN)
+        rows, m = self.decode(name)
+        fix = GPS_FIELDS[name](m)
+        keep = self.keep(np.ones(len(m), bool), m["fix_type"] >= GPS_3D_FIX, "no_3d_fix")
+        keep = self.keep(keep, fix.usable, "no_velocity")
+        # one receiver per recording: GpsVelocities has no receiver id
+        primary = fix.gps_id[keep].min() if keep.any() else 0
+        keep = self.keep(keep, fix.gps_id == primary, "secondary_gps")
+        vel, speed_acc, finite = gps_velocity(fix)
+        keep = self.keep(keep, finite, "non_finite")
+        t = self.time_s(name, rows[keep], m["time_usec"][keep], 1e6)
+        order = np.lexsort((rows[keep], t))
+        cols = [c[keep][order] for c in (vel, speed_acc, m["lat"] / 1e7, m["lon"] / 1e7,
+                                          fix.tow_s, fix.week)]
+        return GpsVelocities(t[order], cols[0], cols[1], np.full((len(t), 3), np.nan),
+                             *cols[2:], DOMAIN)
+
+    def attitude(self) -> AttitudeReference | None:
+        if not self.stats.read["ATTITUDE"]:
+            return None
+        rows, m = self.decode("ATTITUDE")
+        euler = np.stack([m["roll"], m["pitch"], m["yaw"]], 1).astype(np.float64)
+        keep = self.keep(np.ones(len(m), bool), np.isfinite(euler).all(1), "non_finite")
+        t = self.time_s("ATTITUDE", rows[keep], m["time_boot_ms"][keep], 1e3)
+        order = np.lexsort((rows[keep], t))
+        return AttitudeReference(t[order], euler[keep][order], "ATTITUDE", DOMAIN)
+
+
+def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Recording:
+    """Read a tlog (a path, or its bytes) into a Recording on the "mavlink" clock domain.
+
+    Never raises on damaged content: bad records are dropped and counted in
+    `stats.skipped`. IMU samples come from HIGHRES_IMU if the log has any, else
+    RAW_IMU, else SCALED_IMU/2/3; GPS from GPS_INPUT, else HIL_GPS, else
+    GPS_RAW_INT (horizontal only: vel_ned[:, 2] is NaN); ATTITUDE is the reference.
+    """
+    if isinstance(source, bytes | bytearray):
+        buf, path = bytes(source), path or "<bytes>"
+    else:
+        buf, path = _read_bytes(source), path or os.fspath(source)
+    frames = scan_tlog(buf)
+    skipped = Counter(frames.skipped)
+    stats = ReadStats(read=frames.read_counts(), skipped=skipped,
+                      skipped_bytes=skipped.pop("unparsed_bytes", 0))
+    conv = _Converter(frames, stats)
+    imu = conv.imu()
+    gps, reference = conv.gps(), conv.attitude()
+    imu_count = int(imu.imu.max()) + 1 if len(imu) else 0
+    return Recording(path, imu, gps, reference, stats, imu_count)

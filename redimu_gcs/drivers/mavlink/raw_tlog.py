@@ -1,0 +1,76 @@
+"""The raw tlog a live MAVLink link writes: every packet it received, as it came.
+
+Each record is the receive time (8-byte big-endian µs since the UNIX epoch, host clock)
+then the raw packet, the format drivers/logs/tlog.py reads. Every framed packet is written,
+including those with message ids outside the dialect and those the link has no use
+for; bytes in no packet (line noise, damaged packets) are counted by the link, not
+written. The file is appended to, so an existing log is never overwritten. Data is
+flushed to the operating system every `flush_s` and on close.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import threading
+import time
+
+import numpy as np
+
+_STAMP = struct.Struct(">Q").pack
+
+
+class RawTlog:
+    """An open raw tlog; `write` and `close` may be called from different threads."""
+
+    def __init__(self, path: str | os.PathLike, flush_s: float = 0.5):
+        self.path = os.fspath(path)
+        self._file = open(self.path, "ab", buffering=1 << 20)  # closed in close()
+        self._lock = threading.Lock()
+        self._flush_s = flush_s
+        self._next_flush = time.monotonic() + flush_s
+        # host monotonic s -> UNIX µs, fixed once so stamps never go backwards
+        self._unix_offset_s = time.time() - time.monotonic()
+        self.packets = 0
+        self._dirty = False  # written since the last flush
+
+    def unix_us(self, monotonic_s: np.ndarray) -> list[int]:
+        return np.round((np.asarray(monotonic_s) + self._unix_offset_s) * 1e6).astype(
+            np.int64).tolist()
+
+    def write(self, buf: bytes, start: np.ndarray, end: np.ndarray,
+              arrival_s: np.ndarray) -> None:
+        """Append the packets buf[start[i]:end[i]] received at arrival_s (monotonic s)."""
+        if not len(start):
+            return
+        out = b"".join(_STAMP(t) + buf[s:e] for t, s, e in zip(
+            self.unix_us(arrival_s), start.tolist(), end.tolist()))
+        with self._lock:
+            if self._file.closed:
+                return
+            self._file.write(out)
+            self.packets += len(start)
+            self._dirty = True
+        self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        """Flush what was written if flush_s has passed since the last flush."""
+        now = time.monotonic()
+        if self._dirty and now >= self._next_flush:
+            self.flush()
+            self._next_flush = now + self._flush_s
+
+    def flush(self) -> None:
+        with self._lock:
+            if not self._file.closed:
+                self._file.flush()
+                self._dirty = False
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._file.closed:
+                self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed

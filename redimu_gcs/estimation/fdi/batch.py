@@ -1,0 +1,238 @@
+"""The fault detection over a whole recording, many epochs at once, deciding exactly as
+HealthMonitor.step does one epoch at a time (the live pipeline).
+
+Stepping costs about 1 ms per epoch of small numpy calls; a replay with --save runs the
+fault detection over every epoch. Most of an epoch's work depends only on the inputs and
+the window, not on the decisions, as long as the set of admitted IMUs stays the same and
+no window restarts. So for a chunk of epochs this module computes, as arrays over the
+chunk: the sample checks, the residuals against the consensus, the window sums and the
+medians of successive differences. The decisions then run epoch by epoch with the step's
+own code (HealthMonitor.conclude), except through stretches of the usual epoch (every IMU
+healthy and calm), which are also decided as arrays. A chunk ends at the first epoch
+that changes the admitted set or restarts a window; the monitor's state is then set as if
+it had stepped, and the next chunk starts from it.
+
+Every value is computed with the same floating-point operations in the same order as the
+step (estimation/fdi_statistics.py), so the results are the same bit for bit; tests
+compare them on flights with every kind of fault. Pure: no clocks, threads or I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from redimu_gcs.estimation.fdi.consensus import leave_one_out, middle
+from redimu_gcs.estimation.fdi.statistics import (
+    WindowStats,
+    combined_score,
+    excess_statistics,
+    per_triad,
+    robust_spread,
+    window_stats,
+)
+
+CHUNK_EPOCHS = (16, 512)
+"""Smallest and largest chunk; a chunk is twice what the last one got through."""
+AHEAD_EPOCHS = 64
+"""Epochs whose statistics are computed together: the learned variance is run ahead this
+far."""
+
+
+def run_epochs(monitor, u: np.ndarray, count: np.ndarray, record) -> None:
+    """Decide every epoch of u (E, N, 6) mean inputs and count (E, N) samples with
+    `monitor` (a HealthMonitor), calling record(first, last, admitted, residual,
+    statistic, noise, changes) for each run of epochs decided together (arrays with a
+    leading axis of last - first epochs; changes of the run's last epoch)."""
+    e = count.shape[0]
+    k, size = 0, CHUNK_EPOCHS[0]
+    while k < e:
+        chunk = _Chunk(monitor, u[k:k + size], count[k:k + size]) if monitor.n > 1 else None
+        done = chunk.run(k, record) if chunk else 0
+        if done == 0:  # nothing to share here: epochs one by one, as the live path does
+            for j in range(k, min(e, k + (chunk.retry_after if chunk else e))):
+                h = monitor.step(u[j], count[j])
+                record(j, j + 1, h.admitted[None], h.residual[None], h.statistic[None],
+                       h.noise[None], h.changes)
+                done += 1
+        k += done
+        size = int(np.clip(2 * done, *CHUNK_EPOCHS))
+
+
+class _Chunk:
+    """What the epochs of a chunk compute independently of the decisions, as arrays over
+    the chunk (leading axis L), from the monitor's state at the chunk's start. `length`
+    epochs of it can be decided (0: step the next `retry_after` epochs instead)."""
+
+    def __init__(self, monitor, u: np.ndarray, count: np.ndarray):
+        self.m = monitor
+        self.admitted = monitor._admitted.copy()
+        self.present = count > 0
+        self.retry_after = 1
+        raw_ok = self._sample_checks(u)
+        usable = self.present & self.admitted & raw_ok
+        self.length = self._residuals(u, usable)
+        if self.length:
+            self.stats = window_stats(*self._window_sums(), self._robust_spread(),
+                                      usable[:self.length], monitor.tolerance,
+                                      monitor.settings.tolerance_fraction, monitor.min_valid)
+
+    def _sample_checks(self, u) -> np.ndarray:
+        """HealthMonitor._sample_checks over the chunk, as running counts: sets seen, gap,
+        stuck, last_u after each epoch, `clean` (L,) (nothing to report) and the reasons;
+        returns which samples are fit for a consensus (L, N)."""
+        m, present = self.m, self.present
+        length, n = present.shape
+        t = np.arange(length)[:, None]
+        imus = np.arange(n)[None]
+        self.seen = m._seen | np.logical_or.accumulate(present, axis=0)
+        last = np.maximum.accumulate(np.where(present, t, -1), axis=0)
+        self.gap = np.where(last >= 0, t - last, m._gap + t + 1)
+        before = np.vstack([np.full((1, n), -1), last[:-1]])  # last present before t
+        known = np.concatenate([m._last_u[None], u])
+        same = present & (u == known[before + 1, imus]).all(axis=2)
+        self.last_u = known[last + 1, imus]
+        restart = np.maximum.accumulate(np.where(present & ~same, t, -1), axis=0)
+        sames = np.cumsum(same, axis=0)
+        self.stuck = np.where(restart >= 0, sames - sames[np.maximum(restart, 0), imus],
+                              m._stuck + sames)
+        over = present[..., None] & (np.abs(u) >= m.limit)
+        self.clean = present.all(axis=1) & ~over.any(axis=(1, 2)) \
+            & (self.stuck < m._epochs["stuck_s"]).all(axis=1)
+        self.reasons = [None if self.clean[i] else
+                        m.sample_reasons(present[i], over[i], self.seen[i], self.gap[i],
+                                         self.stuck[i]) for i in range(length)]
+        return np.array([[True] * n if r is None else [x is None for x in r]
+                         for r in self.reasons]).reshape(length, n)
+
+    def _residuals(self, u, usable) -> int:
+        """HealthMonitor._push over the chunk: the rows each epoch writes into the window
+        and the successive differences it pushes. Returns the epochs that can be decided
+        here: up to the first non-finite difference (the step orders those)."""
+        m = self.m
+        length, w = len(u), m.window
+        res, res_var, cons = leave_one_out(u, m.var, usable, self.present)
+        ok = ~np.isnan(res[..., 0])
+        r = np.where(ok[..., None], res, 0.0)
+        rows = {"res": r, "res_sq": r**2, "res_var": np.where(ok[..., None], res_var, 0.0),
+                "valid": ok,
+                "cons_norm": np.sqrt(per_triad(np.where(ok[..., None], cons, 0.0) ** 2))}
+        order = (m._slot + np.arange(w)) % w  # the ring's slots, oldest first
+        self.ext = {name: np.concatenate([getattr(m, name)[order], new])
+                    for name, new in rows.items()}
+        diffs = np.abs(r - self.ext["res"][w - 1:w - 1 + length])
+        pushed = ok & self.ext["valid"][w - 1:w - 1 + length]
+        old, had = m._diff_medians.window()
+        if (had[..., None] & ~np.isfinite(old)).any():
+            # a NaN difference orders apart from an absent one: let the step do it until
+            # the window has moved past it
+            self.retry_after = w - 1
+            return 0
+        bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
+        length = int(np.argmax(bad)) if bad.any() else length
+        self.rows = {name: v[:length] for name, v in rows.items()}
+        self.diffs = np.concatenate([np.where(had[..., None], old, np.nan),
+                                     np.where(pushed[..., None], diffs, np.nan)[:length]])
+        self.had = np.concatenate([had, pushed[:length]])
+        return length
+
+    def _window_sums(self):
+        """Per epoch the window's valid count and sums, added in slot order as the step's
+        numpy sums over the ring add them."""
+        m, length = self.m, self.length
+        w, t = m.window, np.arange(length)[:, None]
+        # slot j at epoch t holds the newest epoch written to it
+        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ext
+        sums = {name: self.ext[name][at].sum(axis=1) for name in self.rows}
+        self.n_valid = sums["valid"]
+        return sums["valid"], sums["res"], sums["res_var"], sums["res_sq"], sums["cons_norm"]
+
+    def _robust_spread(self) -> np.ndarray:
+        """Per epoch the medians of the window's last w - 1 differences (SlidingDiffMedians)
+        and the robust spread from them."""
+        size, length = self.m.window - 1, self.length
+        windows = np.lib.stride_tricks.sliding_window_view(self.diffs, size, axis=0)
+        ordered = np.sort(windows[1:length + 1], axis=-1).swapaxes(-1, -2)  # (L, N, size, 6)
+        counted = np.concatenate([np.zeros((1, self.had.shape[1]), dtype=np.int64),
+                                  np.cumsum(self.had, axis=0)])
+        self.counts = counted[size + 1:size + 1 + length] - counted[1:length + 1]
+        return robust_spread(middle(ordered, self.counts), self.counts)
+
+    def run(self, offset: int, record) -> int:
+        """Decide the chunk's epochs until one changes the admitted set or restarts a
+        window; set the monitor's state after the last one decided; return how many."""
+        if self.length == 0:
+            return 0
+        i, resets, end = 0, [], False
+        while i < self.length and not end:
+            i, resets, end = self._ahead(i, offset, record)
+        self._commit(i)
+        self.m.reset_windows(resets)
+        return i
+
+    def _ahead(self, i: int, offset: int, record) -> tuple[int, list[int], bool]:
+        """Decide epochs from i on with the learned variance run ahead, assuming each IMU
+        that is healthy now stays healthy and calm (so it keeps learning). Returns the next
+        epoch to decide, the windows to restart, and whether the chunk ends there.
+
+        The run-ahead holds as long as every decision keeps the learned variance where it
+        was assumed to go; it is checked after every epoch the step's own code decides,
+        and runs of usual epochs (every IMU healthy and calm, clean samples) need no
+        decision at all."""
+        m, s = self.m, self.m.settings
+        stop = min(i + AHEAD_EPOCHS, self.length)
+        w = WindowStats(*(f[i:stop] for f in self.stats))
+        alpha = m.dt / s.learn_s
+        step = alpha * w.spread
+        learning = m._healthy[:, None]
+        learned = np.empty((stop - i + 1,) + m.learned.shape)
+        learned[0] = m.learned
+        for t in range(stop - i):  # as HealthMonitor._learn
+            learned[t + 1] = np.where(learning, (1.0 - alpha) * learned[t] + step[t], learned[t])
+        stat, noise, excess = excess_statistics(w, learned[:-1])
+        t_max, dominant = combined_score(stat, noise, s)
+        usual = self.clean[i:stop] & ((t_max < s.clear_level) & np.isfinite(t_max)).all(axis=1) \
+            & bool(m._healthy.all())
+        t = 0
+        while t < stop - i:
+            if usual[t] and m._all_healthy:
+                n = stop - i - t if usual[t:].all() else int(np.argmin(usual[t:]))
+                record(offset + i + t, offset + i + t + n, np.broadcast_to(m._fused, (n, m.n)),
+                       w.mean[t:t + n], stat[t:t + n], noise[t:t + n], ())
+                t += n
+                m.learned = learned[t].copy()
+                m._calm = m._calm + n
+                m._fail[:] = 0
+                m.epoch += n
+                continue
+            e = i + t
+            m.learned, m._seen = learned[t].copy(), self.seen[e]
+            h, resets = m.conclude(self.present[e], self.reasons[e] or [None] * m.n,
+                                   WindowStats(*(f[t] for f in w)),
+                                   scores=(stat[t], noise[t], excess[t], t_max[t], dominant[t]))
+            record(offset + e, offset + e + 1, h.admitted[None], h.residual[None],
+                   h.statistic[None], h.noise[None], h.changes)
+            t += 1
+            # restarting a window that holds nothing (an IMU still silent) changes nothing
+            resets = [k for k in resets if self.n_valid[e, k] or self.counts[e, k]]
+            if resets or not np.array_equal(m._admitted, self.admitted):
+                return i + t, resets, True
+            if h.changes or not np.array_equal(m.learned, learned[t]):
+                return i + t, [], False  # the run-ahead no longer holds: start it again here
+        return stop, [], False
+
+    def _commit(self, done: int) -> None:
+        """The monitor's window and sample state after the chunk's first `done` epochs."""
+        m, w = self.m, self.m.window
+        s0 = m._slot
+        for t in range(max(0, done - w), done):
+            slot = (s0 + t) % w
+            for name, rows in self.rows.items():
+                getattr(m, name)[slot] = rows[t]
+        m._slot = (s0 + done) % w
+        size = w - 1
+        m._diff_medians.load(self.diffs[done:done + size], self.had[done:done + size])
+        last = done - 1
+        m._seen = self.seen[last].copy()
+        m._gap = self.gap[last].copy()
+        m._stuck = self.stuck[last].copy()
+        m._last_u = self.last_u[last].copy()

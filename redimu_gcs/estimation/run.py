@@ -1,0 +1,34 @@
+"""The estimates of one batch run and what went into them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from redimu_gcs.estimation.bank import BankResult
+from redimu_gcs.estimation.fdi.monitor import HealthHistory
+from redimu_gcs.estimation.initialization import InitialReport
+from redimu_gcs.estimation.names import EstimatorSpec
+from redimu_gcs.records.batch import Recording
+from redimu_gcs.timing.clock import ClockModel
+from redimu_gcs.timing.epochs import Epochs
+
+
+@dataclass(frozen=True)
+class EstimateRun:
+    """The estimates of one run and what went into them.
+
+    time_s: (E,) epoch times, GPS time of week when `clock.bound`, else the source clock.
+    """
+
+    recording: Recording
+    epochs: Epochs
+    clock: ClockModel
+    time_s: np.ndarray
+    specs: list[EstimatorSpec]
+    result: BankResult
+    init: InitialReport
+    gps_used: int
+    use_gps: bool
+    health: HealthHistory | None = None

@@ -1,0 +1,246 @@
+"""One live run assembled: sources -> Pipeline (LiveEstimator) -> view and raw recorder.
+
+The demo, `live` and the paced `replay` of an .rrd all run this: the Rerun stream is
+opened with Rerun's usual flags (`--connect/--serve/--save`) plus, for a live run, the
+.rrd the raw inputs always go to; the view (estimates, pipeline health) runs behind a
+decimating ThreadedSink, the raw recorder behind one that never drops; a LinkMonitor
+keeps what the status line shows (link states, samples, driver drops). `stop(timeout)`
+stops the pipeline against one deadline and finalizes every recording.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.records.batch import InputError
+from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
+from redimu_gcs.sinks.gate import GatedStream, SinkGate
+from redimu_gcs.sinks.pipeline_sinks import HealthEventSink, RawRecordSink, RerunViewSink
+from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+from redimu_gcs.sinks.rrd_recorder import RawRecorder
+from redimu_gcs.sinks.sink import Sink, ThreadedSink
+
+RECENT_BACK_S = 5.0
+"""For this long after a link comes back, the status line says "back" (then "up")."""
+
+
+@dataclass
+class LinkState:
+    """What the status line shows of one link: its latest state and rate, how often it
+    was lost, when it last came back (host monotonic s)."""
+
+    state: str = "waiting"
+    rate_hz: float = 0.0
+    losses: int = 0
+    back_s: float | None = None
+
+
+class LinkMonitor(Sink):
+    """A raw sink (called in the reader threads: it only counts) for the status line."""
+
+    def __init__(self):
+        self.links: dict[str, LinkState] = {}
+        self.imu_samples: Counter = Counter()
+        self.dropped: Counter = Counter()  # (link, reason) -> count
+
+    def on_records(self, batch) -> None:
+        for r in batch:
+            if isinstance(r, ImuSample):
+                self.imu_samples[r.imu] += 1
+            elif isinstance(r, LinkStatus):
+                st = self.links.setdefault(r.link, LinkState())
+                if r.state == "lost" and st.state != "lost":
+                    st.losses += st.state != "waiting"
+                elif r.state == "back":
+                    st.back_s = r.arrival_s
+                st.state, st.rate_hz = r.state, r.rate_hz
+            elif isinstance(r, Dropped):
+                self.dropped[(r.link, r.reason)] += r.count
+
+    def link_text(self, now_s: float) -> str:
+        parts = []
+        for name, st in sorted(self.links.items()):
+            state = st.state
+            if state == "up" and st.back_s is not None and now_s - st.back_s < RECENT_BACK_S:
+                state = "back"
+            lost = f", lost {st.losses}x" if st.losses else ""
+            parts.append(f"{name} {state} {st.rate_hz:.0f}/s{lost}")
+        return ", ".join(parts) or "no link status yet"
+
+
+class Nowhere:
+    """A stream to nowhere, for a run nothing is shown or saved from: every call is a
+    no-op. (A disabled rr.RecordingStream would do, but it warns on stderr when it is
+    garbage collected.)"""
+
+    def is_enabled(self) -> bool:
+        return False
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: None
+
+
+def open_view_stream(save: str | Path | None, viewer_args=None):
+    """The Rerun stream for a run: the .rrd `save` (or none) plus the viewer sinks that
+    Rerun's usual flags ask for (`--connect [URL]`, `--serve`, `--serve-web`); a Nowhere
+    when none is asked for. Never spawns a viewer (runs have no display)."""
+
+    args = viewer_args
+    serve_web = bool(getattr(args, "serve_web", False))
+    if not (save or getattr(args, "connect", None) or getattr(args, "serve", False)
+            or serve_web):
+        return Nowhere()
+    return open_recording_stream(
+        "redimu-gcs", save=None if save is None else str(save),
+        connect=getattr(args, "connect", None),
+        serve=bool(getattr(args, "serve", False) or serve_web), serve_web=serve_web)
+
+
+@dataclass
+class LiveRun:
+    """The assembled pipeline and its recordings (see the module doc); build with
+    `assemble`."""
+
+    pipe: Pipeline
+    monitor: LinkMonitor
+    view_sink: ThreadedSink | None
+    streams: list = field(default_factory=list)
+    started_s: float = 0.0
+
+    def add_source(self, spec: str, options: dict | None = None):
+
+        source = open_source(spec, self.pipe.ingest, options)
+        self.pipe.add_source(source)
+        return source
+
+    def start(self) -> LiveRun:
+        """Start the pipeline and every source; a source that cannot be opened stops the
+        run (and finalizes the recordings) before its InputError goes on."""
+        self.started_s = time.monotonic()
+        try:
+            self.pipe.start()
+        except BaseException:
+            self.stop(2.0)
+            raise
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop against one deadline; the recordings are finalized whatever it is.
+        Idempotent."""
+        self.pipe.stop(timeout_s)
+        streams, self.streams = self.streams, []
+        for stream in streams:
+            if stream.is_enabled():
+                stream.flush()
+                stream.disconnect()
+
+    @property
+    def viewer_skipped(self) -> int:
+        return self.view_sink.skipped_epochs if self.view_sink is not None else 0
+
+    def status_line(self) -> str:
+        h = self.pipe.health
+        p50, p99 = h.latency_percentiles()
+        now = time.monotonic()
+        link_drops = sum(self.monitor.dropped.values())
+        return (f"{now - self.started_s:6.1f} s  {self.monitor.link_text(now)}; "
+                f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
+                f"{h.queue_depth}; dropped {h.dropped_records} records, viewer skipped "
+                f"{self.viewer_skipped} epochs, links dropped {link_drops}")
+
+    def summary_lines(self) -> list[str]:
+        """Clock domains (bound or not) and every drop, after the run."""
+        est = self.pipe.estimator
+        lines = []
+        for name, st in est.aligner.status().domains.items():
+            if st.bound:
+                lines.append(f"  clock {name}: bound by {st.basis} ({st.bindings} bindings, "
+                             f"drift {st.drift * 1e6:+.1f} ppm)")
+            else:
+                lines.append(f"  clock {name}: NOT bound to GPS time")
+        for domain, waiting in sorted(est.waiting_for_binding().items()):
+            lines.append(f"  {waiting} records of clock {domain} waited for a binding that "
+                         "never came: not estimated")
+        h = self.pipe.health
+        if self.pipe.estimator_error:
+            lines.append(f"  {self.pipe.estimator_error}: the estimates stop there (the "
+                         "inputs are all recorded)")
+        if self.pipe.estimating:
+            lines.append(f"  the estimators were behind at the stop deadline: "
+                         f"{self.pipe.backlog_batches} batches are recorded but not "
+                         "estimated here (replay the recording for every epoch)")
+        lines.append(f"  dropped from estimation {h.dropped_records} records "
+                     f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
+                     f"epochs; queue depth max {h.queue_depth_max}")
+        for (link, reason), n in sorted(self.monitor.dropped.items()):
+            lines.append(f"  {link}: dropped {n} {reason}")
+        return lines
+
+
+def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = None,
+             viewer_args=None, record_raw: bool = True, names: list[str] | None = None,
+             use_gps: bool = True, decimate_view: bool = True, view_batch_epochs: int = 10,
+             lossless: bool = False, raw_sinks=(), say=print,
+             events_path: str | None = None, show_events: bool = False,
+             estimator_process: bool = False) -> LiveRun:
+    """The pipeline of a run, sources not added yet.
+
+    rrd_path: the .rrd of the view and (record_raw) the raw inputs; viewer_args: Rerun's
+    flags, whose --save FILE.rrd (when present) gets a second copy of the raw inputs.
+    decimate_view=False: the view sees every epoch (a file, not a screen). lossless: the
+    sources wait for the estimator instead of dropping (a replay). raw_sinks: more sinks
+    that see every raw record. events_path: the fault-detection events CSV; show_events:
+    print each state change as it happens. estimator_process: the estimators in a process
+    of their own (a live run; the estimates are the same bit for bit).
+    """
+
+    estimator = LiveEstimator(config, imu_count, names, use_gps=use_gps)
+    primary = config.primary
+    if primary not in {s.name for s in estimator.specs}:
+        primary = estimator.specs[0].name
+    stream = open_view_stream(rrd_path, viewer_args)
+    streams = [stream]
+    # Live, the sinks send while the estimation waits for samples. A replay (lossless)
+    # waits for the estimation instead of being dropped, so it is not gated; with the
+    # estimator in a process the GIL is not shared.
+    gate = None if lossless or estimator_process else SinkGate()
+
+    def gated(s):
+        return s if gate is None or not s.is_enabled() else GatedStream(s, gate)
+
+    monitor = LinkMonitor()
+    raw = [monitor, *raw_sinks]
+    view_sink = None
+    try:
+        if stream.is_enabled():  # else nothing would see the view: do not compute it
+            view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
+                gated(stream), primary, imu_count, batch_epochs=view_batch_epochs)),
+                decimate=decimate_view)
+        if record_raw:
+            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(stream),
+                                                              close_stream=False)),
+                                    decimate=False))
+        save = getattr(viewer_args, "save", None) if record_raw else None
+        if save:
+            say(f"  also saving the raw inputs to {save}")
+            extra = open_recording_stream("redimu-gcs", save=save)
+            streams.append(extra)
+            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(extra))), decimate=False))
+    except (InputError, OSError):
+        for s in streams:
+            if s.is_enabled():
+                s.disconnect()
+        raise
+    sinks = [view_sink] if view_sink else []
+    if events_path or show_events:
+        sinks.append(HealthEventSink(say if show_events else None, events_path))
+    pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
+                    estimator_process=estimator_process, sink_gate=gate)
+    return LiveRun(pipe, monitor, view_sink, streams)

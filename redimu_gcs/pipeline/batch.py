@@ -1,0 +1,129 @@
+"""Run a recording through the estimator bank: epochs, GPS on epochs, initialization, bank.
+
+This is the batch path used by `replay`, `report` and `demo`. It is pure (arrays in,
+arrays out), so the same recording always gives the same estimates, bit for bit.
+"""
+
+
+import numpy as np
+
+from redimu_gcs.estimation.bank import run_bank
+from redimu_gcs.estimation.fdi.monitor import HealthMonitor, monitor_epochs
+from redimu_gcs.estimation.gps_measurements import gps_on_epochs
+from redimu_gcs.estimation.initialization import initial_state
+from redimu_gcs.estimation.model import rotation_body_to_ned
+from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
+from redimu_gcs.estimation.run import EstimateRun
+from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.records.batch import ImuSamples, InputError, Recording
+from redimu_gcs.timing.clock import fit_clock
+from redimu_gcs.timing.epochs import build_epochs
+
+
+def mounting_rotations(config: Config, imu_count: int) -> dict[int, np.ndarray]:
+    """{IMU index: (3, 3) rotation from its axes to the body's} for the IMUs not mounted
+    straight. mounting_rpy_deg is the 3-2-1 rotation (roll, pitch, yaw, deg):
+    v_body = Rz(yaw) Ry(pitch) Rx(roll) v_imu."""
+    out = {}
+    for k in range(imu_count):
+        rpy = config.imu(k).mounting_rpy_deg
+        if any(rpy):
+            out[k] = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float)))
+    return out
+
+
+def rotate_rows(rot: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """rot @ v for each row of v (..., 3), written out so that one sample and a whole
+    array round the same way (the live path and the replay agree bit for bit)."""
+    return v[..., 0:1] * rot[:, 0] + v[..., 1:2] * rot[:, 1] + v[..., 2:3] * rot[:, 2]
+
+
+def to_body_frame(samples: ImuSamples, config: Config, imu_count: int) -> ImuSamples:
+    """Rotate each IMU's samples from its own axes to the body frame (mounting_rotations).
+    IMUs mounted straight are left untouched (bit for bit)."""
+    accel, gyro = samples.accel, samples.gyro
+    for k, rot in mounting_rotations(config, imu_count).items():
+        if accel is samples.accel:
+            accel, gyro = accel.copy(), gyro.copy()
+        rows = samples.imu == k
+        accel[rows] = rotate_rows(rot, accel[rows])
+        gyro[rows] = rotate_rows(rot, gyro[rows])
+    if accel is samples.accel:
+        return samples
+    return ImuSamples(samples.imu, samples.time_s, accel, gyro, samples.domain)
+
+
+def health_monitor(config: Config, imu_count: int) -> HealthMonitor:
+    """The fault detection for `imu_count` IMUs with the configured noise, ranges and
+    thresholds."""
+    return HealthMonitor(imu_count, 1.0 / config.epoch_rate_hz,
+                         config.input_variance(imu_count), config.input_ranges(imu_count),
+                         config.fdi)
+
+
+def available_imus(recording: Recording) -> list[int]:
+    """IMU indices (from 0) that have at least one sample."""
+    counts = np.bincount(recording.imu.imu.astype(np.int64), minlength=recording.imu_count)
+    return [k for k in range(recording.imu_count) if counts[k] > 0]
+
+
+def default_names(imus: list[int], imu_count: int) -> list[str]:
+    """Every single IMU that has samples, plus m1, m2, m3 over them."""
+    names = [f"imu{k + 1}" for k in imus]
+    if len(imus) > 1:
+        names += [subset_name(m, tuple(imus), imu_count) for m in ("m1", "m2", "m3")]
+    return names
+
+
+def resolve_estimators(names: list[str] | None, imu_count: int,
+                       available: list[int] | None = None,
+                       origin: str = "--estimators") -> list[EstimatorSpec]:
+    """Parse estimator names; an estimator over an IMU without samples is an InputError."""
+    available = list(range(imu_count)) if available is None else available
+    names = names or default_names(available, imu_count)
+    specs, seen = [], set()
+    for n in names:
+        try:
+            s = parse_estimator(n, imu_count)
+        except ValueError as exc:
+            raise InputError(f"{origin}: {exc}") from None
+        missing = [k + 1 for k in s.imus if k not in available]
+        if missing:
+            raise InputError(f"{origin}: estimator '{n}' uses IMU {missing[0]}, "
+                             f"but IMU {missing[0]} has no samples in this recording")
+        if s.name not in seen:
+            seen.add(s.name)
+            specs.append(s)
+    return specs
+
+
+def estimate(recording: Recording, config: Config, names: list[str] | None = None,
+             use_gps: bool = True, specs: list[EstimatorSpec] | None = None,
+             fdi: bool = False) -> EstimateRun:
+    """Run the named estimators (default: every single IMU plus m1, m2, m3) on a recording.
+
+    The fault detection runs when a fault-tolerant estimator asks for it, or with fdi=True
+    (its history is then in `EstimateRun.health`)."""
+    n_imu = recording.imu_count
+    if n_imu == 0 or len(recording.imu) == 0:
+        raise InputError(f"{recording.path}: no IMU samples")
+    available = available_imus(recording)
+    origin = "--estimators" if names else f"{config.path}: estimators.run"
+    specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
+    epochs = build_epochs(to_body_frame(recording.imu, config, n_imu), n_imu,
+                          config.epoch_rate_hz)
+    if len(epochs) < 2:
+        raise InputError(f"{recording.path}: too short to estimate (one epoch)")
+    gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
+    init, report = initial_state(epochs, recording.gps, used, recording.reference,
+                                 config.initialization, config.gps, use_gps)
+    health = None
+    if fdi or any(s.tolerant for s in specs):
+        health = monitor_epochs(health_monitor(config, n_imu), epochs.u, epochs.count)
+    result = run_bank(specs, epochs, gps_meas if use_gps else None,
+                      config.input_variance(n_imu), init,
+                      None if health is None else health.admitted)
+    delay = float(config.gps.get("delay_s", 0.0))
+    clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
+    return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
+                       report, len(used) if use_gps else 0, use_gps, health)

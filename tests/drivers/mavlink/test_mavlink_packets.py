@@ -1,0 +1,194 @@
+"""The live reader's per-packet path gives what the numpy path gives, bit for bit.
+
+Both sides run the real StreamFramer and MessageMapper on the same datagrams, one with
+the per-packet path on (its default) and one with it off; records are compared by repr,
+so a float's every bit, its type (int or float) and NaN all count.
+"""
+
+import functools
+import math
+import os
+from collections import Counter
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+
+from redimu_gcs.drivers.logs.tlog import iter_frames
+from redimu_gcs.drivers.mavlink import packet_framing, packet_mapping
+from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.mapping import PER_PACKET_MAX, MessageMapper
+from redimu_gcs.drivers.mavlink.stream_framing import PER_PACKET_MAX_BYTES, StreamFramer
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.records.stream import GpsFix, ImuSample
+from tests.drivers.mavlink.test_mavlink_stream import _mutate
+
+NAN = float("nan")
+IGNORE_VERT = common.GPS_INPUT_IGNORE_FLAG_VEL_VERT
+IGNORE_HORIZ = common.GPS_INPUT_IGNORE_FLAG_VEL_HORIZ
+IGNORE_ACC = common.GPS_INPUT_IGNORE_FLAG_SPEED_ACCURACY
+
+
+def _mav(system, component=1, signed=False):
+    mav = common.MAVLink(None, srcSystem=system, srcComponent=component)
+    if signed:
+        mav.signing.secret_key = bytes(range(32))
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = 1
+    return mav
+
+
+def _gps_input(t, fix, flags, week, week_ms, gps_id, vel=(1.5, -2.25, 0.5), acc=0.3):
+    return common.MAVLink_gps_input_message(t, gps_id, flags, week_ms, week, fix,
+                                            473977418, 85455939, 500.0, 0.8, 1.2, *vel,
+                                            acc, 0.5, 0.7, 12)
+
+
+def _messages(rng):
+    """Messages of every kind the mapper reads, with the values that take each branch:
+    zero time stamps, non-finite values, fix types, ignore flags, receivers, sources."""
+    v = rng.normal(0, 3, 13).astype(np.float32).tolist()
+    i16 = rng.integers(-3000, 3000, 9).tolist()
+    t = int(rng.integers(0, 3)) * int(rng.integers(1, 2**40))  # often 0: arrival time
+    ms = t // 1000 % 2**32
+    bad = float(rng.choice([NAN, math.inf, -math.inf]))
+    return [
+        common.MAVLink_highres_imu_message(t, *v, 0x1FFF, int(rng.integers(0, 4))),
+        common.MAVLink_highres_imu_message(t, bad, *v[1:], 0x1FFF, 1),
+        common.MAVLink_raw_imu_message(t, *i16, int(rng.integers(0, 3)), 25),
+        common.MAVLink_scaled_imu_message(ms, *i16, 0),
+        common.MAVLink_scaled_imu2_message(ms, *i16, 0),
+        common.MAVLink_scaled_imu3_message(ms, *i16, 0),
+        _gps_input(t, int(rng.integers(0, 5)), 0, int(rng.integers(0, 2300)),
+                   int(rng.integers(0, 604_900_000)), int(rng.integers(0, 2))),
+        _gps_input(t, 3, int(rng.choice([IGNORE_VERT, IGNORE_HORIZ, IGNORE_ACC, 0])), 2300,
+                   ms, 0, acc=float(rng.choice([0.0, 0.3]))),
+        _gps_input(t, 3, 0, 2300, ms, 0, vel=(1.0, bad, 0.0)),
+        common.MAVLink_hil_gps_message(t, int(rng.integers(0, 4)), 473977418, 85455939,
+                                       500000, 80, 120, 1500, *i16[:3], 9000, 12,
+                                       int(rng.integers(0, 2))),
+        common.MAVLink_attitude_message(ms, float(rng.choice([0.1, NAN])), -0.2, 1.5,
+                                        0.01, 0.02, 0.03),
+        common.MAVLink_pps_edge_message(t, 2300, int(rng.choice([12, 604_800])),
+                                        int(rng.choice([0, 0, 2]))),
+        common.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3),
+        common.MAVLink_statustext_message(6, b"step", 0, 0),
+    ]
+
+
+@functools.cache
+def _stream(seed: int, raw_gps: bool = False) -> tuple[bytes, ...]:
+    """Packets of three senders (one signs, one sends MAVLink 1) in a random order."""
+    rng = np.random.default_rng(seed)
+    senders = [_mav(1), _mav(2, 7, signed=True), _mav(3, 1)]
+    out = []
+    for _ in range(12):
+        msgs = _messages(rng)
+        if raw_gps:
+            msgs.append(common.MAVLink_gps_raw_int_message(1000, 3, 473977418, 85455939,
+                                                           500000, 80, 120, 1500, 9000, 12))
+        for k in rng.permutation(len(msgs)).tolist():
+            s = int(rng.integers(0, 3))
+            v1 = s == 2 and msgs[k].id < 256  # MAVLink 1 ids are one byte
+            out.append(bytes(msgs[k].pack(senders[s], force_mavlink1=v1)))
+    return tuple(out)
+
+
+OPTIONS = [{}, {"imu_map": {1: 0, "RAW_IMU:2": 3, 3: 1}}, {"gps_id": 1},
+           {"clock_domain": "component", "imu_messages": ["HIGHRES_IMU", "SCALED_IMU2"]}]
+
+
+LIMITS = {"per_packet": (PER_PACKET_MAX_BYTES, PER_PACKET_MAX), "numpy": (0, 0),
+          "mixed": (1024, 8)}  # mixed: larger reads go through numpy, smaller ones not
+
+
+def _run(groups, options, path: str = "per_packet"):
+    max_bytes, max_packets = LIMITS[path]
+    framer = StreamFramer(datagrams=True, per_packet_max_bytes=max_bytes)
+    mapper = MessageMapper(options, per_packet_max=max_packets)
+    records, dropped, packets = [], Counter(), []
+    for group in groups:
+        batch = framer.feed([d for d, _ in group], [t for _, t in group])
+        packets += [(batch.packet(i), float(batch.arrival_s[i]), int(batch.found.msgid[i]))
+                    for i in range(len(batch))]
+        records += mapper.records(batch, dropped)
+    return (repr(records), dropped, mapper.notes, packets, framer.skipped,
+            framer.pending_bytes), records
+
+
+def _groups(datagrams, sizes):
+    stamped = [(d, 10.0 + 0.001 * i) for i, d in enumerate(datagrams)]
+    groups, at, k = [], 0, 0
+    while at < len(stamped):
+        n = sizes[k % len(sizes)]
+        groups.append(stamped[at:at + n])
+        at, k = at + n, k + 1
+    return groups
+
+
+_MUTATION = st.tuples(st.sampled_from(["flip", "insert", "delete"]), st.floats(0, 1),
+                      st.binary(min_size=1, max_size=16))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 6), options=st.sampled_from(OPTIONS), raw_gps=st.booleans(),
+       sizes=st.lists(st.integers(1, 6), min_size=1, max_size=8),
+       pack=st.integers(1, 3), mutations=st.lists(_MUTATION, max_size=3))
+@example(seed=0, options={}, raw_gps=False, sizes=[1], pack=1, mutations=[])
+@example(seed=1, options={}, raw_gps=False, sizes=[4, 1], pack=2, mutations=[])
+def test_per_packet_path_gives_the_numpy_records_bit_for_bit(seed, options, raw_gps, sizes,
+                                                             pack, mutations):
+    sent = _stream(seed, raw_gps)
+    # `pack` packets per datagram, as a bridge may send them; some datagrams damaged
+    grams = [b"".join(sent[i:i + pack]) for i in range(0, len(sent), pack)]
+    for kind, where, blob in mutations:
+        k = min(int(where * len(grams)), len(grams) - 1)
+        grams[k] = _mutate(grams[k], [(kind, where, blob)])
+    groups = _groups(grams, sizes)
+    fast, records = _run(groups, options)
+    assert fast == _run(groups, options, "numpy")[0] == _run(groups, options, "mixed")[0]
+    if not mutations and not options:  # every branch of the mapper was taken
+        kinds = {type(r).__name__ for r in records}
+        assert {"ImuSample", "GpsFix", "ClockBinding", "AttitudeSample"} <= kinds
+        assert {"non_finite", "no_3d_fix", "secondary_gps"} <= set(fast[1])
+
+
+def test_the_per_packet_path_is_taken_for_small_reads(monkeypatch):
+    calls = Counter()
+    frame, decode = packet_framing.frame_whole, packet_mapping.packet_records
+    monkeypatch.setattr("redimu_gcs.drivers.mavlink.stream_framing.frame_whole",
+                        lambda *a: calls.update(["frame"]) or frame(*a))
+    monkeypatch.setattr("redimu_gcs.drivers.mavlink.mapping.packet_records",
+                        lambda *a: calls.update(["decode"]) or decode(*a))
+    sent = _stream(0)
+    _, records = _run(_groups(sent, [1]), {})
+    assert calls == {"frame": len(sent), "decode": len(sent)} and records
+    calls.clear()
+    _run(_groups(sent, [1]), {}, "numpy")
+    assert not calls
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    path = tmp_path_factory.mktemp("flight") / "flight.tlog"
+    write_flight_tlog(simulate_flight(seed=3, duration_s=48.0, imu_rate_hz=200.0), path)
+    return [bytes(p) for _, p in iter_frames(path)]
+
+
+@pytest.mark.parametrize("per_read", [1, 3])
+def test_a_whole_flight_read_datagram_by_datagram_gives_the_same_records(flight, per_read):
+    groups = _groups(flight, [per_read])
+    fast, records = _run(groups, {})
+    assert fast == _run(groups, {}, "numpy")[0]
+    imu = [r for r in records if isinstance(r, ImuSample)]
+    assert len(imu) > 4 * 200 * 40 and sum(isinstance(r, GpsFix) for r in records) > 100
+    assert {r.imu for r in imu} == {0, 1, 2, 3}
+
+
+def test_x25_is_mavlinks_crc():
+    from pymavlink.mavutil import x25crc
+    for n in (0, 1, 2, 17, 63, 255, 300):
+        data = os.urandom(n)
+        assert packet_framing.x25(data) == x25crc(data).crc

@@ -1,0 +1,35 @@
+"""Live records to a Recording on GPS time: held-back samples, unbound domains, one GPS."""
+
+import numpy as np
+
+from redimu_gcs.pipeline.aligned_recording import align_records
+from redimu_gcs.records.stream import ClockBinding, GpsFix, ImuSample
+
+
+def imu(k, t, domain, arrival):
+    return ImuSample(k, t, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), domain, arrival)
+
+
+def test_samples_before_the_first_binding_wait_for_it():
+    recs = [imu(0, 100.0 + 0.02 * n, "a", 5.0 + 0.02 * n) for n in range(10)]
+    recs.append(ClockBinding("a", 100.0, 345600.0, 2400, "pps", 5.3))
+    recs.append(ClockBinding("a", 101.0, 345601.0, 2400, "pps", 6.3))
+    out = align_records(recs)
+    assert out.unbound == [] and out.held_back == 10
+    np.testing.assert_allclose(out.recording.imu.time_s, 345600.0 + 0.02 * np.arange(10))
+
+
+def test_a_domain_without_binding_is_flagged_and_uses_arrival_time():
+    recs = [imu(0, 100.0 + 0.02 * n, "never", 5.0 + 0.02 * n) for n in range(10)]
+    out = align_records(recs)
+    assert out.unbound == ["never"]
+    assert out.status.domains["never"].bound is False
+    np.testing.assert_allclose(out.recording.imu.time_s, 5.0 + 0.02 * np.arange(10))
+
+
+def test_gps_from_one_receiver_only():
+    recs = [ClockBinding(d, 0.0, 345600.0, 2400, "pps", 0.0) for d in ("a", "b")]
+    for d in ("a", "b", "a"):
+        recs.append(GpsFix(1.0, (1.0, 0.0, 0.0), 0.1, 345601.0, 2400, 0.0, 0.0, d, 1.0))
+    out = align_records(recs, gps_domain="a")
+    assert len(out.recording.gps) == 2 and out.dropped["b:secondary_gps"] == 1

@@ -1,0 +1,120 @@
+"""Configuration loading and validation: errors name the file and the key."""
+
+import numpy as np
+import pytest
+
+from redimu_gcs.estimation.paper import TABLE1, TABLE2_MODELS, table2_sigma_si
+from redimu_gcs.pipeline.configuration import default_config_text, load_config
+from redimu_gcs.records.batch import InputError
+
+
+def test_default_holds_the_papers_aircraft():
+    c = load_config()
+    assert [i.model for i in c.imus] == list(TABLE2_MODELS)
+    np.testing.assert_allclose([i.sigma for i in c.imus], table2_sigma_si(), rtol=1e-12)
+    for imu in c.imus:
+        assert imu.accel_range_mps2 == pytest.approx(TABLE1[imu.model]["accel_range_g"] * 9.80665)
+        assert imu.gyro_range_rps == pytest.approx(np.deg2rad(TABLE1[imu.model]["gyro_range_dps"]))
+    assert c.epoch_rate_hz == 50.0
+    assert c.input_variance(6).shape == (6, 6)  # extra IMUs reuse the last entry
+
+
+def write(tmp_path, text):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_unknown_key_is_named(tmp_path):
+    path = write(tmp_path, default_config_text().replace("epoch_rate_hz:", "epoch_rate:"))
+    with pytest.raises(InputError) as e:
+        load_config(path)
+    assert str(e.value) == f"{path}: unknown key 'epoch_rate'"
+
+
+def test_nested_unknown_key_is_named(tmp_path):
+    path = write(tmp_path, default_config_text().replace("gyro_dps: [0.2225", "gyro_dsp: [0.2225"))
+    with pytest.raises(InputError, match=r"unknown key 'imus\[1\]\.sigma\.gyro_dsp'"):
+        load_config(path)
+
+
+def test_wrong_type_is_named(tmp_path):
+    path = write(tmp_path, default_config_text().replace("speed_accuracy_mps: 0.3",
+                                                         "speed_accuracy_mps: fast"))
+    with pytest.raises(InputError, match=r"c\.yaml: gps\.speed_accuracy_mps: expected a number"):
+        load_config(path)
+
+
+def test_wrong_vector_length_is_named(tmp_path):
+    path = write(tmp_path, default_config_text().replace(
+        "accel_g: [0.002740, 0.002808, 0.002831]", "accel_g: [0.002740, 0.002808]"))
+    with pytest.raises(InputError, match=r"imus\[2\]\.sigma\.accel_g: expected a list of 3"):
+        load_config(path)
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[1, 2", "not valid YAML"),
+    ("- a\n- b\n", "expected a mapping at the top level"),
+    ("epoch_rate_hz: 50\n", "missing key 'imus'"),
+])
+def test_malformed_files(tmp_path, text, match):
+    with pytest.raises(InputError, match=match):
+        load_config(write(tmp_path, text))
+
+
+def test_missing_file():
+    with pytest.raises(InputError, match="no such configuration file"):
+        load_config("/nonexistent/x.yaml")
+
+
+def test_every_shipped_config_loads():
+    from pathlib import Path
+
+    for path in sorted(Path(__file__).resolve().parents[2].joinpath("config").glob("*.yaml")):
+        load_config(str(path))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    ("gyro_dps: [0.2157, 0.2681, 0.2365]", "gyro_dps: [.nan, 0.2681, 0.2365]", "3 finite"),
+    ("sigma_velocity_mps: 0.5", "sigma_velocity_mps: 0", "initialization.sigma_velocity_mps"),
+    ("delay_s: 0.0", "delay_s: -0.1", "gps.delay_s"),
+    ("  - id: 1\n", "  - id: 0\n", "share an id"),
+])
+def test_values_that_would_break_the_filter(tmp_path, old, new, match):
+    text = default_config_text()
+    assert old in text
+    with pytest.raises(InputError, match=match):
+        load_config(write(tmp_path, text.replace(old, new, 1)))
+
+
+def test_process_noise_scales_with_the_epoch_rate(tmp_path):
+    fast = load_config(write(tmp_path, default_config_text().replace("epoch_rate_hz: 50.0",
+                                                                      "epoch_rate_hz: 200.0")))
+    np.testing.assert_allclose(fast.input_variance(4), 4 * load_config().input_variance(4))
+
+
+def test_process_noise_is_rotated_into_body_axes_with_the_mounting(tmp_path):
+    text = default_config_text()
+    straight = load_config().input_variance(4)
+    first = "mounting_rpy_deg: [0.0, 0.0, 0.0]"
+    yawed = load_config(write(tmp_path, text.replace(first, "mounting_rpy_deg: [0.0, 0.0, 90.0]",
+                                                     1))).input_variance(4)
+    np.testing.assert_allclose(yawed[0], straight[0][[1, 0, 2, 4, 3, 5]], rtol=1e-12)
+    np.testing.assert_array_equal(yawed[1:], straight[1:])  # the others are mounted straight
+    rolled = load_config(write(tmp_path, text.replace(first, "mounting_rpy_deg: [45.0, 0.0, 0.0]",
+                                                      1))).input_variance(4)
+    # 45 deg of roll mixes y and z equally; x stays
+    np.testing.assert_allclose(rolled[0, [0, 3]], straight[0, [0, 3]], rtol=1e-12)
+    np.testing.assert_allclose(rolled[0, 1], rolled[0, 2], rtol=1e-12)
+    np.testing.assert_allclose(rolled[0, 1], straight[0, 1:3].mean(), rtol=1e-12)
+
+
+def test_the_estimator_process_switch(tmp_path):
+    assert load_config().estimator_process is False
+    text = default_config_text()
+    on = write(tmp_path, text.replace("estimator_process: false", "estimator_process: true"))
+    assert load_config(on).estimator_process is True
+    bad = write(tmp_path, text.replace("estimator_process: false", "estimator_process: 1"))
+    with pytest.raises(InputError, match=r"c\.yaml: pipeline\.estimator_process: expected "
+                                         r"true or false, got int"):
+        load_config(bad)

@@ -1,0 +1,109 @@
+"""The estimator in a process of its own: the same estimates bit for bit as in the pipeline
+thread, a failure in one line, and no process left behind however the run ends."""
+
+import os
+import signal
+import threading
+
+import numpy as np
+
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.estimator_process import EstimatorProcess
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.records.stream import ImuSample
+
+CONFIG = load_config()
+
+
+def run_pipeline(records, estimator_process, batch=97, timeout_s=120.0):
+    pipe = Pipeline(LiveEstimator(CONFIG, 4), lossless=True,
+                    estimator_process=estimator_process).start()
+    for i in range(0, len(records), batch):
+        pipe.ingest(records[i:i + batch])
+    pipe.stop(timeout_s)
+    return pipe
+
+
+def ours_alive():
+    return [t.name for t in threading.enumerate() if t.name in ("pipeline", "estimates")]
+
+
+def test_the_process_gives_the_estimates_of_the_thread_bit_for_bit(records):
+    in_thread = run_pipeline(records, False)
+    in_process = run_pipeline(records, True)
+    assert in_process.estimator_error is None
+    assert len(in_process.estimates) == len(in_thread.estimates) > 1000
+    for a, b in zip(in_thread.estimates, in_process.estimates):
+        assert (a.index, a.time_s, a.gps_used, a.initial) == (b.index, b.time_s, b.gps_used,
+                                                              b.initial)
+        assert a.estimates.keys() == b.estimates.keys()
+        for name, (x, s) in a.estimates.items():
+            assert np.array_equal(x, b.estimates[name][0]), name
+            assert np.array_equal(s, b.estimates[name][1]), name
+        assert (a.health is None) == (b.health is None)
+        if a.health is not None:
+            assert a.health.changes == b.health.changes
+    # the estimator came back at the end: what a run reports afterwards is the same
+    assert in_process.estimator is not in_thread.estimator
+    assert in_process.estimator.counts == in_thread.estimator.counts
+    assert in_process.estimator.counts["imu"] > 0
+    assert (in_process.estimator.aligner.status().domains.keys()
+            == in_thread.estimator.aligner.status().domains.keys())
+    assert not in_process.estimating and not in_process.worker_running
+    assert in_process.health.epochs == len(in_process.estimates)
+
+
+def test_a_failing_estimator_is_one_line_and_the_inputs_are_still_taken(records):
+    pipe = Pipeline(LiveEstimator(CONFIG, 4), estimator_process=True).start()
+    good = records[:2000]
+    pipe.ingest(good)
+    # IMU 9 of a four-IMU estimator: the estimator raises on it
+    last = next(r for r in reversed(good) if isinstance(r, ImuSample))
+    pipe.ingest([ImuSample(9, last.local_s + 0.001, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0),
+                           last.domain, last.arrival_s)])
+    pipe.ingest(records[2000:3000])
+    pipe.stop(30.0)
+    assert pipe.estimator_error is not None
+    assert pipe.estimator_error.startswith("the estimator failed: ")
+    assert "\n" not in pipe.estimator_error
+    assert pipe.records_in == 3001  # every record was still handed on (to the recorder)
+    assert not pipe.worker_running
+    assert not ours_alive()
+
+
+def test_stopping_past_the_deadline_ends_the_process(records):
+    pipe = Pipeline(LiveEstimator(CONFIG, 4), lossless=True, estimator_process=True).start()
+    pipe.ingest(records)
+    pipe.stop(0.05)  # far too short for the whole flight
+    assert pipe.estimating  # it had not estimated everything: the summary says so
+    assert len(pipe.estimates) < 2000
+    assert not pipe.worker_running
+    assert not ours_alive()
+
+
+def test_the_worker_ignores_sigint_and_ends_when_its_parent_goes(records):
+    worker = EstimatorProcess(LiveEstimator(CONFIG, 4))
+    # a terminal's Ctrl-C goes to its foreground process group: not the worker's
+    assert os.getpgid(worker.pid) != os.getpgid(0)
+    worker.send(records[:3000])
+    kinds = []
+    while "estimates" not in kinds:  # the worker is up and estimating
+        message = worker.receive(60.0)
+        assert message is not None and message[0] != "error"
+        kinds.append(message[0])
+    os.kill(worker.pid, signal.SIGINT)
+    worker.send(records[3000:5000])
+    worker.finish()
+    while not kinds or kinds[-1] not in ("done", "error"):
+        message = worker.receive(60.0)
+        assert message is not None
+        kinds.append(message[0])
+    assert kinds[-1] == "done" and "estimates" in kinds
+    worker.close()
+    assert not worker.running
+
+    orphan = EstimatorProcess(LiveEstimator(CONFIG, 4))
+    orphan.send(records[:100])
+    orphan._conn.close()  # the parent is gone: the worker sees the end of its input
+    assert orphan._proc.wait(30) == 0

@@ -1,0 +1,55 @@
+"""The live estimator: records in arrival order in, one estimate per epoch out."""
+
+import numpy as np
+import pytest
+
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.pipeline.aligned_recording import align_records
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+
+CONFIG = load_config()
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    path = tmp_path_factory.mktemp("live") / "f.tlog"
+    write_flight_tlog(simulate_flight(seed=3, duration_s=60.0), path)
+    got = []
+    src = open_source(f"replay:{path}", got.extend)
+    src.start()
+    src.wait(60)
+    src.close()
+    return got
+
+
+def run_live(records, batch):
+    live = LiveEstimator(CONFIG, 4)
+    out = []
+    for i in range(0, len(records), batch):
+        out += live.process(records[i:i + batch])
+    return out + live.finish(), live
+
+
+def test_batching_does_not_change_a_single_bit(records):
+    a, _ = run_live(records, 5000)
+    b, _ = run_live(records, 37)
+    assert len(a) == len(b) > 2900
+    for ea, eb in zip(a, b):
+        assert ea.index == eb.index
+        for name, (x, s) in ea.estimates.items():
+            assert np.array_equal(x, eb.estimates[name][0])
+            assert np.array_equal(s, eb.estimates[name][1])
+
+
+def test_live_estimates_equal_the_replay_path(records):
+    out, live = run_live(records, 1000)
+    assert live.counts["imu"] == 12000 and live.counts["gps_used"] >= 599
+    run = estimate(align_records(records, imu_count=4).recording, CONFIG)
+    for name in run.result.names:
+        x = np.array([e.estimates[name][0] for e in out])
+        assert x.shape == run.result.x[name].shape
+        np.testing.assert_array_equal(x, run.result.x[name])

@@ -1,0 +1,176 @@
+"""The web viewer, served by the tool with a live stream, opened in headless Chromium.
+
+A simulated flight goes over real loopback links through the live pipeline into the tool's
+stream, which serves gRPC and the web viewer on 127.0.0.1 (free ports). Debian's chromium,
+driven by playwright and drawing with its software rasterizer, opens the page the tool
+gives before the flight starts. The test waits until the viewer draws every estimator's
+attitude series in the estimator's own colour (the estimators are the vehicle's entities
+/attitude/<name> and /world/vehicle/<name>): while the flight streams (LIVE_S) and, if the
+starved viewer fell behind, after it (up to WAIT_S). It checks the screenshot is neither
+blank nor the loading page, and keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
+"""
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks import rerun_layout as layout
+from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
+from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+from redimu_gcs.sinks.rerun_viewers import free_tcp_port, viewer_lines
+from redimu_gcs.sinks.sink import ThreadedSink
+from tests.sinks.test_rerun_sink import _listening
+
+CHROMIUM = "/usr/bin/chromium"
+# FACTS.md: what makes the web viewer draw in headless Chromium here (no GPU).
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
+VIEWPORT = {"width": 800, "height": 900}  # tall: every legend entry fits
+LIVE_S = 60.0  # the flight streams this long while the test polls
+WAIT_S = 150.0
+SHOT_TIMEOUT_MS = 15_000
+CONFIG = load_config()
+
+
+def _browser_parts():
+    """playwright's sync API and the chromium binary, or a failure saying what is missing
+    (.ci/run installs both)."""
+    missing = []
+    try:
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        sync_playwright = PlaywrightTimeout = None
+        missing.append("the playwright package (.venv/bin/pip install -e '.[test]')")
+    if not os.access(CHROMIUM, os.X_OK):
+        missing.append(f"Debian's chromium at {CHROMIUM} (apt-get install -y chromium)")
+    if missing:
+        pytest.fail("the web viewer test needs " + " and ".join(missing), pytrace=False)
+    return sync_playwright, PlaywrightTimeout
+
+
+def _pixels(path):
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def _colour_counts(img, colours, tol=14):
+    """Pixels within `tol` (per channel) of each colour."""
+    flat = img.reshape(-1, 3).astype(np.int16)
+    return {name: int(np.all(np.abs(flat - np.array(rgb)) <= tol, axis=1).sum())
+            for name, rgb in colours.items()}
+
+
+def _distinct(img):
+    flat = img.reshape(-1, 3).astype(np.int32)
+    codes = (flat[:, 0] << 16) | (flat[:, 1] << 8) | flat[:, 2]
+    _, counts = np.unique(codes, return_counts=True)
+    return len(counts), counts.max() / len(codes)
+
+
+@pytest.fixture
+def rerun_home(tmp_path, monkeypatch):
+    """Rerun (and the viewer's child process) write their settings under tmp_path."""
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "config"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+
+
+def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_home):
+    sync_playwright, PlaywrightTimeout = _browser_parts()
+    grpc_port, web_port = free_tcp_port(), free_tcp_port()
+    stream = open_recording_stream("redimu-gcs", save=tmp_path / "web.rrd", serve=True,
+                                   serve_web=True, grpc_port=grpc_port, web_port=web_port)
+    web = stream.web_viewer
+    assert _listening(web_port) == ["0100007F"] and _listening(grpc_port) == ["0100007F"]
+    assert web.url.startswith(f"http://127.0.0.1:{web_port}/?url=")
+    assert f"  web viewer: open {web.url}" in viewer_lines(stream)  # what the demo prints
+
+    flight = simulate_flight(seed=5, duration_s=150.0)
+    port = free_udp_port()
+    plan = LinkPlan(can_channel="web-viewer-test", mavlink_target=f"udpout:127.0.0.1:{port}")
+    estimator = LiveEstimator(CONFIG, 4, gps_domain="mavlink:1")
+    names = [s.name for s in estimator.specs]
+    view = ThreadedSink(RerunViewSink(RerunLiveSink(stream, CONFIG.primary, 4)), decimate=True)
+    pipe = Pipeline(estimator, sinks=[view])
+    colours = {n: layout.estimator_color(names, n) for n in names}
+    shot, loading = tmp_path / "web-viewer.png", tmp_path / "loading.png"
+    found, seen = None, []
+
+    def poll(page, t0, until_s, phase):
+        """Screenshots every 3 s until every estimator is drawn or `until_s` (from t0)."""
+        while (left := until_s - (time.monotonic() - t0)) > 3.0:
+            page.wait_for_timeout(3000)
+            try:  # a busy software rasterizer can miss a frame: poll again
+                page.screenshot(path=shot, timeout=min(SHOT_TIMEOUT_MS, 1000 * (left - 3.0)))
+            except PlaywrightTimeout:
+                seen.append((round(time.monotonic() - t0, 1), phase, "no frame"))
+                continue
+            counts = _colour_counts(_pixels(shot), colours)
+            seen.append((round(time.monotonic() - t0, 1), phase, pipe.health.epochs,
+                         min(counts.values())))
+            if min(counts.values()) >= 40:
+                return counts
+        return None
+
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+                                         headless=True)
+            try:
+                # The page loads (wasm, ~20 s under a software rasterizer) before the flight
+                # starts, so the viewer is connected and waiting when the stream goes live.
+                page = browser.new_page(viewport=VIEWPORT)
+                page.goto(web.url)
+                page.screenshot(path=loading, timeout=WAIT_S * 1000)
+                t0 = time.monotonic()
+                with LinkEmitter(flight, plan, speed=1.0) as emitter:
+                    pipe.add_source(open_source("can:virtual:web-viewer-test", pipe.ingest,
+                                                {"node_map": plan.node_map(), "gnss_node": 20}))
+                    pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
+                                                {"domain": "serial:imu3"}))
+                    pipe.add_source(open_source(f"mavlink:udpin:127.0.0.1:{port}", pipe.ingest))
+                    pipe.start()
+                    emitter.start()
+                    found = poll(page, t0, LIVE_S, "live")
+                pipe.stop(5.0)
+                stream.flush()
+                # Two loaded cores share the emitter, the pipeline and the rasterizer: a
+                # viewer that fell behind the live stream gets the time to catch up.
+                found = found or poll(page, t0, WAIT_S, "after")
+            finally:
+                browser.close()
+    finally:
+        pipe.stop(5.0)
+        stream.flush()
+        stream.disconnect()
+        web.close()
+    artifacts = os.environ.get("REDIMU_ARTIFACTS")
+    if artifacts and shot.exists():
+        Path(artifacts).mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, Path(artifacts) / shot.name)
+        print(f"web viewer screenshot: {Path(artifacts) / shot.name}")
+    print(f"web viewer screenshot: {shot} (polls: time s, phase, epochs, fewest pixels {seen})")
+    assert found is not None, (f"the viewer did not draw every estimator within {WAIT_S:g} s "
+                               f"(time s, phase, epochs, fewest estimator pixels: {seen}); "
+                               f"last screenshot {shot}")
+    img, before = _pixels(shot), _pixels(loading)
+    distinct, dominant = _distinct(img)
+    # not blank: seen here, the drawn view has ~3000 colours and its commonest covers 84%;
+    # the loading page ~300 and 95%, the viewer with no data yet ~950 and 97%
+    assert distinct > 1500 and dominant < 0.92, (distinct, dominant)
+    changed = np.any(img != before, axis=2).mean()
+    assert changed > 0.2, changed  # not the loading page
+    assert pipe.health.epochs > 0 and pipe.health.dropped_records == 0
