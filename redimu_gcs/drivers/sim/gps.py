@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from redimu_gcs.estimation.noise import ecef_to_ned_rotation
-from redimu_gcs.records import GpsVelocities
+from redimu_gcs.records.batch import GpsVelocities
 
+from .frames import ecef_to_ned
 from .trajectory import Truth
 
 
@@ -44,11 +44,6 @@ class GpsModel:
         sigmas = (self.ecef_sigma_mps if self.ecef_sigma_mps is not None else
                   (self.sigma_horizontal_mps, self.sigma_horizontal_mps, self.sigma_vertical_mps))
         return float(np.sqrt(np.mean(np.square(sigmas))))
-
-
-def ecef_to_ned(lat_deg, lon_deg) -> np.ndarray:
-    """Rotation matrices T (n, 3, 3) taking ECEF vectors to NED at the given positions."""
-    return ecef_to_ned_rotation(np.atleast_1d(lat_deg), np.atleast_1d(lon_deg))
 
 
 def fix_times(model: GpsModel, duration_s: float) -> np.ndarray:

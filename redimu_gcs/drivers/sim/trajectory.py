@@ -23,8 +23,9 @@ from functools import cached_property
 
 import numpy as np
 
-from redimu_gcs.estimation.model import rotation_body_to_ned as model_rotation
 from redimu_gcs.estimation.paper import G0
+
+from .frames import rotation_body_to_ned
 
 GRAVITY_NED = np.array([0.0, 0.0, G0])
 """g_vec of the model, m/s^2 in NED."""
@@ -191,11 +192,6 @@ def cumulative_trapezoid(y: np.ndarray, h: float) -> np.ndarray:
     out = np.zeros_like(y, dtype=float)
     np.cumsum(0.5 * h * (y[1:] + y[:-1]), axis=0, out=out[1:])
     return out
-
-
-def rotation_body_to_ned(euler_rad: np.ndarray) -> np.ndarray:
-    """C_nb = Rz(psi) Ry(theta) Rx(phi) for euler (n, 3) in rad; (n, 3, 3)."""
-    return model_rotation(euler_rad)
 
 
 def build_truth(duration_s: float = 300.0, plan: FlightPlan | None = None,

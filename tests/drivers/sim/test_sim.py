@@ -6,13 +6,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from redimu_gcs.drivers.mavlink_env import mavutil
+from redimu_gcs.drivers.mavlink.dialect import mavutil
 from redimu_gcs.drivers.sim.faults import BiasStep, Dropout, NoiseBurst, Saturation, Stuck
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.gps import GpsModel, ecef_to_ned
+from redimu_gcs.drivers.sim.frames import ecef_to_ned, rotation_body_to_ned
+from redimu_gcs.drivers.sim.gps import GpsModel
 from redimu_gcs.drivers.sim.imu_errors import ImuErrorModel
 from redimu_gcs.drivers.sim.tlog_writer import SENDER_BOOT_S, write_flight_tlog
-from redimu_gcs.drivers.sim.trajectory import build_truth, rotation_body_to_ned
+from redimu_gcs.drivers.sim.trajectory import build_truth
 from redimu_gcs.estimation.paper import G0, table2_sigma_si
 
 SHORT_S = 70.0  # take-off, one lateral and one longitudinal doublet, landing
