@@ -22,7 +22,6 @@ live MAVLink links:
 from __future__ import annotations
 
 import os
-import struct
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -47,6 +46,7 @@ from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
     imu_instance,
     imu_si,
 )
+from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.records.batch import (
     AttitudeReference,
     GpsVelocities,
@@ -125,9 +125,9 @@ def iter_frames(source: str | os.PathLike | bytes) -> Iterator[tuple[int, bytes]
 
 def write_tlog(path: str | os.PathLike, records: Iterable[tuple[int, bytes]]) -> None:
     """Write (receive time µs, raw packet) records as a tlog."""
+    records = list(records)
     with open(path, "wb") as f:
-        for t_us, packet in records:
-            f.write(struct.pack(">Q", t_us) + bytes(packet))
+        f.write(tlog_bytes((t for t, _ in records), (p for _, p in records)))
 
 
 def _read_bytes(path) -> bytes:

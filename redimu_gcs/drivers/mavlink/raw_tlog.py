@@ -1,7 +1,8 @@
-"""The raw tlog a live MAVLink link writes: every packet it received, as it came.
+"""The tlog format's one writer: `tlog_bytes`, and the raw tlog a live MAVLink link writes.
 
 Each record is the receive time (8-byte big-endian µs since the UNIX epoch, host clock)
-then the raw packet, the format drivers/logs/tlog.py reads. Every framed packet is written,
+then the raw packet, the format drivers/logs/tlog.py reads. RawTlog keeps
+every packet a link received, as it came. Every framed packet is written,
 including those with message ids outside the dialect and those the link has no use
 for; bytes in no packet (line noise, damaged packets) are counted by the link, not
 written. The file is appended to, so an existing log is never overwritten. Data is
@@ -18,6 +19,11 @@ import time
 import numpy as np
 
 _STAMP = struct.Struct(">Q").pack
+
+
+def tlog_bytes(t_us, packets) -> bytes:
+    """The tlog records of `packets` (bytes-like) received at `t_us` (ints, UNIX µs)."""
+    return b"".join(_STAMP(t) + bytes(p) for t, p in zip(t_us, packets))
 
 
 class RawTlog:
@@ -43,8 +49,8 @@ class RawTlog:
         """Append the packets buf[start[i]:end[i]] received at arrival_s (monotonic s)."""
         if not len(start):
             return
-        out = b"".join(_STAMP(t) + buf[s:e] for t, s, e in zip(
-            self.unix_us(arrival_s), start.tolist(), end.tolist()))
+        out = tlog_bytes(self.unix_us(arrival_s),
+                         (buf[s:e] for s, e in zip(start.tolist(), end.tolist())))
         with self._lock:
             if self._file.closed:
                 return

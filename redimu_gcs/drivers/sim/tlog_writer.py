@@ -13,12 +13,12 @@ on the flight only (no wall clock), so the same flight always gives the same byt
 
 from __future__ import annotations
 
-import struct
 from pathlib import Path
 
 import numpy as np
 
 from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 
 from .flight import SimulatedFlight
 
@@ -73,8 +73,7 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     boot_us = int(round(sender_boot_s * 1e6))
     all_us = times.tolist()
 
-    out = bytearray()
-    stamp = struct.Struct(">Q").pack
+    stamps, packets = [], []
     for i in order.tolist():
         kind, row = kinds[i], rows[i]
         t_us = all_us[i]
@@ -87,10 +86,10 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
             msg = common.MAVLink_gps_input_message(t_us + boot_us, *gps_rows[row])
         else:
             msg = common.MAVLink_attitude_message(att_ms[row], *att_rows[row])
-        out += stamp(start_us + t_us)
-        out += msg.pack(mav)
+        stamps.append(start_us + t_us)
+        packets.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) % 256
-    Path(path).write_bytes(bytes(out))
+    Path(path).write_bytes(tlog_bytes(stamps, packets))
     return len(order)
 
 
