@@ -2,8 +2,8 @@
 
 Why: in one interpreter the estimator shares the GIL with the readers and the viewer sink.
 Each numpy call that gives the GIL away (a sort, a stacked matmul, a `take`) then waits for
-it to come back, and an epoch of 2-3 ms of CPU takes 10-50 ms (docs/results.md). In a
-process of its own it keeps its interpreter to itself.
+it to come back, and an epoch takes several times its CPU time (docs/results.md, Live). In
+a process of its own it keeps its interpreter to itself.
 
 The worker (`python -m redimu_gcs.pipeline.estimator_process FD`) receives the fresh estimator
 once, then record batches; it processes them record by record, exactly as the pipeline

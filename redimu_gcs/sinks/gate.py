@@ -1,14 +1,14 @@
 """The sinks' threads send to Rerun while the pipeline thread waits for input.
 
 The pipeline thread and the sinks' threads (the view, the raw recorder) share one GIL,
-which Python hands between busy threads by turns. Sending 10 epochs of 7 estimators to
-Rerun is about 6 ms of Python (about half of it inside send_columns, the rest building
-its arrays), so an epoch's 1.5 ms of estimation that meets it takes twice as long or
-more. A `SinkGate` is closed from the moment a batch is queued for estimation until the
-pipeline thread has emptied its queue again; a `GatedStream` waits at it before each
+which Python hands between busy threads by turns. Sending a batch of epochs to Rerun is
+several epochs' worth of Python (inside send_columns and building its arrays), so an
+epoch of estimation that meets it takes twice as long or more (docs/results.md, Live).
+A `SinkGate` is closed from the moment a batch is queued for estimation until the pipeline
+thread has emptied its queue again; a `GatedStream` waits at it before each
 send_columns and log (not flush or send_blueprint, which are rare), and the sinks call
 `wait_turn` before they build the arrays of a send, so that Python work falls in the
-time the pipeline thread waits for samples (over 80% of a live run).
+time the pipeline thread waits for samples (most of a live run).
 
 A send waits at most `max_wait_s`; after one such wait the sends go on without waiting
 until the gate next opens, so an estimation that is always busy (behind) slows its sinks

@@ -120,7 +120,7 @@ def _index(time_s) -> rr.TimeColumn:
 
 def send_scalars(rec: rr.RecordingStream, path: str, time_s, values) -> None:
     """time_s: (n,) s, or a TimeColumn already built (shared by several entities)."""
-    # A ComponentColumn from a prebuilt descriptor costs ~70 µs a call, Scalars.columns ~100.
+    # A ComponentColumn from a prebuilt descriptor is cheaper per call than Scalars.columns.
     wait_turn(rec)
     column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(
         np.asarray(values, dtype=np.float64)))
@@ -327,7 +327,7 @@ HEALTH_BATCH_FACTOR = 3
 
 class RerunLiveSink:
     """Live estimates into Rerun, buffered: `batch_epochs` epochs go out in one send_columns
-    per entity (one call per epoch would cost ~50 µs per entity).
+    per entity (a call per epoch would pay the call's fixed cost per entity each epoch).
 
     Calls without a time stamp (link states, pipeline health) are put at the time of the
     latest epoch; before the first epoch only their latest value is kept. Not thread-safe:

@@ -65,7 +65,7 @@ class RawRecorder:
     know raises TypeError (and none of that batch is kept), a failing stream raises.
 
     Records are buffered and sent together (one send_columns per record type), since a
-    call costs ~0.5 ms whatever its size: when `batch_records` are waiting, or at the first
+    call's cost hardly depends on its size: when `batch_records` are waiting, or at the first
     `record` call `flush_interval_s` (s) after the last send, which also flushes the stream
     to its sinks. So a killed process loses about flush_interval_s of records at most.
     Thread-safe: `record` may be called from any thread; the order of the calls is the

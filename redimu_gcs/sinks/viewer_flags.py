@@ -1,5 +1,5 @@
 """Rerun's usual command-line flags and default addresses, without importing rerun (the
-CLI builds its parser on every start; rerun's import takes about 2 s here)."""
+CLI builds its parser on every start, and rerun's import is slow)."""
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
