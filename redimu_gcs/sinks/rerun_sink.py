@@ -8,6 +8,7 @@ whatever its length, and the live sink buffers a few epochs per call.
 from __future__ import annotations
 
 import os
+import time
 import uuid
 from collections.abc import Mapping
 
@@ -281,7 +282,6 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
     if speed is None or len(t_epoch) == 0:
         span(-np.inf, np.inf)
         return
-    import time
 
     t0, wall0 = float(t_epoch[0]), time.monotonic()
     span(-np.inf, t0)  # what comes before the first epoch

@@ -44,7 +44,7 @@ def free_tcp_port(host: str = LOOPBACK) -> int:
 def rerun_binary() -> str:
     """The `rerun` executable of the installed rerun-sdk: the binary itself, not the venv's
     Python wrapper (which runs it as a child that outlives a plain terminate)."""
-    import rerun_cli
+    import rerun_cli  # lazy: only when a viewer process is started
 
     return os.path.join(os.path.dirname(rerun_cli.__file__), "rerun")
 
@@ -58,7 +58,7 @@ def _end_with_parent() -> None:
     """In the child, before exec: SIGTERM when the parent dies, even by SIGKILL (Linux;
     the parent is the forking thread, hence only from the main thread)."""
     try:
-        import ctypes
+        import ctypes  # lazy: only where a child is started, and Linux's prctl may be missing
 
         ctypes.CDLL(None, use_errno=True).prctl(1, 15)  # PR_SET_PDEATHSIG, SIGTERM
     except (OSError, AttributeError):

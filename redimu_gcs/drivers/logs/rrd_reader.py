@@ -106,7 +106,7 @@ def _copy_prefix(src, dst, length: int, block: int = 1 << 20) -> None:
 
 def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[LiveRecord]]:
     """(record numbers, records) of the file, sorted by record number."""
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # lazy: rerun is heavy, and only an .rrd needs it
 
     columns: dict[type, list] = {cls: [] for cls in RAW_SCHEMA}
     entity_to_cls = {entity: cls for cls, (entity, _) in RAW_SCHEMA.items()}
@@ -134,7 +134,7 @@ def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[L
 
 def _column(batches, name: str) -> list:
     """A one-value-per-row component column of every batch, as Python values."""
-    import pyarrow.compute as pc
+    import pyarrow.compute as pc  # lazy: heavy, and only an .rrd needs it
 
     out = []
     for b in batches:

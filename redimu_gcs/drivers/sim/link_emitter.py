@@ -105,7 +105,7 @@ class LinkEmitter:
     def open(self) -> LinkEmitter:
         p = self.plan
         if p.can_channel is not None and (p.can_imus or p.gnss_node is not None):
-            import can
+            import can  # lazy: python-can only when the plan has a CAN link
 
             self._bus = can.Bus(interface=p.can_interface, channel=p.can_channel,
                                 ignore_config=True)
@@ -239,7 +239,7 @@ class LinkEmitter:
             self._send_attitude(n, t)
 
     def _send_can_imu(self, k, t, accel, gyro) -> None:
-        import can
+        import can  # lazy: python-can only when the plan has a CAN link
 
 
         node = self.plan.can_node_of_imu[k]
@@ -286,7 +286,7 @@ class LinkEmitter:
             self.sent["gps:mavlink"] += 1
         if self._bus is not None and self.plan.gnss_node is not None and not self._silent(
                 "can", t):
-            import can
+            import can  # lazy: python-can only when the plan has a CAN link
 
 
             tid = self.sent["can_tid:gnss"] % 32
