@@ -13,6 +13,11 @@ MAVLink datagram costs the reader.
    small reads) and with its numpy path, against pymavlink's own parse_buffer of the same
    packets (the peer); per read, medians of 5 passes. Where the numpy path overtakes the
    per-packet one sets PER_PACKET_MAX_BYTES and PER_PACKET_MAX.
+3. `--twins`: each twin of the live reader against the one it would fall back to, timed
+   alone, alternating in the same run (medians of --repeats passes), on the reads users
+   run: 1-4 datagrams (a live link), 256-1024 (a burst, SLICE_CHUNKS) and 2000 (the
+   replay source's chunk). Framing: per-packet, numpy over the whole read, numpy
+   datagram by datagram. Mapping (of batches framed once): per-packet, numpy.
 """
 
 import argparse
@@ -113,16 +118,62 @@ def floor_latency(path: Path, seconds: float) -> None:
     print(f"  process / thread: p50 x{ratio[0]:.2f}, p99 x{ratio[1]:.2f}")
 
 
+FRAMERS = {  # how each framer is made to run: the per-packet size cap
+    "per_packet": 1 << 40, "numpy_whole_read": 0, "numpy_one_by_one": 0}
+
+
+def _frame(kind: str, reads) -> list:
+    framer = StreamFramer(datagrams=True, per_packet_max_bytes=FRAMERS[kind])
+    if kind == "numpy_one_by_one":
+        return [[framer.feed([d], [float(k)]) for d in read] for k, read in enumerate(reads)]
+    return [framer.feed(read, [float(k)] * len(read)) for k, read in enumerate(reads)]
+
+
+def twin_costs(path: Path, repeats: int) -> None:
+    """Part 3: per read, each framer and each mapper timed alone; medians and ratios."""
+    packets = [bytes(p) for _, p in iter_frames(path)]
+    print(f"twins, alone, medians of {repeats} passes, us per read ({len(packets)} packets):")
+    for per_read in (1, 4, 256, 1024, 2000):
+        count = max(per_read * 20, min(len(packets), 4000))
+        reads = [packets[i:i + per_read] for i in range(0, count, per_read)]
+        reads = [r for r in reads if len(r) == per_read]
+        costs: dict[str, list[float]] = {}
+        for _ in range(repeats):
+            for kind in FRAMERS:
+                t = time.perf_counter()
+                _frame(kind, reads)
+                costs.setdefault(kind, []).append((time.perf_counter() - t) / len(reads))
+            batches = _frame("per_packet", reads)
+            for kind, limit in (("map_per_packet", 1 << 40), ("map_numpy", 0)):
+                mapper = MessageMapper(per_packet_max=limit)
+                t = time.perf_counter()
+                for b in batches:
+                    mapper.records(b, Counter())
+                costs.setdefault(kind, []).append((time.perf_counter() - t) / len(reads))
+        med = {k: statistics.median(v) * 1e6 for k, v in costs.items()}
+        print(f"  {per_read:4d} datagrams: framing per-packet {med['per_packet']:8.0f}, "
+              f"numpy whole read {med['numpy_whole_read']:8.0f}, numpy one by one "
+              f"{med['numpy_one_by_one']:8.0f} (numpy whole / per-packet "
+              f"x{med['numpy_whole_read'] / med['per_packet']:.2f}); mapping per-packet "
+              f"{med['map_per_packet']:8.0f}, numpy {med['map_numpy']:8.0f} "
+              f"(numpy / per-packet x{med['map_numpy'] / med['map_per_packet']:.2f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=48.0, help="flight length, s (>= 48)")
     ap.add_argument("--datagrams", type=int, default=3000)
     ap.add_argument("--decode-only", action="store_true", help="only the decoding costs")
+    ap.add_argument("--twins", action="store_true", help="only part 3: twin against twin")
+    ap.add_argument("--repeats", type=int, default=7, help="passes of part 3")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "flight.tlog"
         write_flight_tlog(simulate_flight(seed=0, duration_s=max(48.0, args.seconds),
                                           imu_rate_hz=200.0), path)
+        if args.twins:
+            twin_costs(path, args.repeats)
+            return
         if not args.decode_only:
             floor_latency(path, args.seconds)
         print("one read of single-packet datagrams, framed and decoded as the live reader "
