@@ -12,12 +12,12 @@ MAVLink datagram costs the reader.
    reader does (StreamFramer + MessageMapper): with its per-packet path (the default for
    small reads) and with its numpy path, against pymavlink's own parse_buffer of the same
    packets (the peer); per read, medians of 5 passes. Where the numpy path overtakes the
-   per-packet one sets PER_PACKET_MAX_BYTES and PER_PACKET_MAX.
+   per-packet one sets PER_PACKET_MAX.
 3. `--twins`: each twin of the live reader against the one it would fall back to, timed
    alone, alternating in the same run (medians of --repeats passes), on the reads users
    run: 1-4 datagrams (a live link), 256-1024 (a burst, SLICE_CHUNKS) and 2000 (the
-   replay source's chunk). Framing: per-packet, numpy over the whole read, numpy
-   datagram by datagram. Mapping (of batches framed once): per-packet, numpy.
+   replay source's chunk). Framing: per-packet against numpy (datagram by datagram, what
+   a read falls back to). Mapping (of batches framed once): per-packet, numpy.
 """
 
 import argparse
@@ -82,8 +82,7 @@ def decode_costs(path: Path, n: int, per_read: int) -> tuple[float, float, float
     costs: dict[str, list[float]] = {"per_packet": [], "numpy": [], "pymavlink": []}
     for _ in range(5):
         for name, size in (("per_packet", None), ("numpy", 0)):
-            framer = StreamFramer(datagrams=True, **(
-                {} if size is None else {"per_packet_max_bytes": size}))
+            framer = StreamFramer(datagrams=True, per_packet=size is None)
             mapper = MessageMapper(**({} if size is None else {"per_packet_max": size}))
             t = time.perf_counter()
             for k, read in enumerate(reads):
@@ -118,14 +117,11 @@ def floor_latency(path: Path, seconds: float) -> None:
     print(f"  process / thread: p50 x{ratio[0]:.2f}, p99 x{ratio[1]:.2f}")
 
 
-FRAMERS = {  # how each framer is made to run: the per-packet size cap
-    "per_packet": 1 << 40, "numpy_whole_read": 0, "numpy_one_by_one": 0}
+FRAMERS = {"per_packet": True, "numpy": False}
 
 
 def _frame(kind: str, reads) -> list:
-    framer = StreamFramer(datagrams=True, per_packet_max_bytes=FRAMERS[kind])
-    if kind == "numpy_one_by_one":
-        return [[framer.feed([d], [float(k)]) for d in read] for k, read in enumerate(reads)]
+    framer = StreamFramer(datagrams=True, per_packet=FRAMERS[kind])
     return [framer.feed(read, [float(k)] * len(read)) for k, read in enumerate(reads)]
 
 
@@ -152,9 +148,8 @@ def twin_costs(path: Path, repeats: int) -> None:
                 costs.setdefault(kind, []).append((time.perf_counter() - t) / len(reads))
         med = {k: statistics.median(v) * 1e6 for k, v in costs.items()}
         print(f"  {per_read:4d} datagrams: framing per-packet {med['per_packet']:8.0f}, "
-              f"numpy whole read {med['numpy_whole_read']:8.0f}, numpy one by one "
-              f"{med['numpy_one_by_one']:8.0f} (numpy whole / per-packet "
-              f"x{med['numpy_whole_read'] / med['per_packet']:.2f}); mapping per-packet "
+              f"numpy {med['numpy']:8.0f} (numpy / per-packet "
+              f"x{med['numpy'] / med['per_packet']:.2f}); mapping per-packet "
               f"{med['map_per_packet']:8.0f}, numpy {med['map_numpy']:8.0f} "
               f"(numpy / per-packet x{med['map_numpy'] / med['map_per_packet']:.2f})")
 

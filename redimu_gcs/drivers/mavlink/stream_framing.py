@@ -1,15 +1,20 @@
 """Framing of a live MAVLink byte stream that arrives in chunks (datagrams, reads).
 
-`StreamFramer.feed` scans everything that arrived since the last call in one numpy pass
-(drivers/mavlink_frames.scan), keeps a packet that is still arriving for the next call,
-and stamps every packet with the arrival time of the chunk that completed it. A byte
-stream also holds back packets of unknown id at its end until a packet with a good CRC
-confirms where they end (they cannot be checked themselves), so a stream frames the
-same however its reads cut it.
+`StreamFramer.feed` frames everything that arrived since the last call, keeps a packet
+that is still arriving for the next call, and stamps every packet with the arrival time
+of the chunk that completed it. A byte stream also holds back packets of unknown id at
+its end until a packet with a good CRC confirms where they end (they cannot be checked
+themselves), so a stream frames the same however its reads cut it.
 
-A read of a few whole datagrams (the usual live case) is framed packet by packet in
-plain Python first (drivers/mavlink/packet_framing.py), which gives the same batch far faster
-than a numpy pass; anything else goes through `scan`.
+Two framers, one batch:
+- a read of whole, good UDP datagrams (a live link's usual read, and every chunk of the
+  tlog replay source) is framed packet by packet in plain Python (packet_framing.py);
+- anything else (a byte stream, a held partial packet, damage, unknown ids) goes through
+  the numpy scan (framing.py), datagram by datagram.
+The plain-Python framer is kept because it is many times faster than the scan on the few
+datagrams of a live read and no slower on a burst or a replay chunk (bench/latency_floor.py
+--twins); the scan is kept because only it resynchronises after damage.
+tests/drivers/mavlink/test_mavlink_packets.py holds the two to the same batches.
 """
 
 from __future__ import annotations
@@ -22,10 +27,6 @@ import numpy as np
 
 from redimu_gcs.drivers.mavlink.framing import MAGIC_V1, MAGIC_V2, PAD, Scan, scan
 from redimu_gcs.drivers.mavlink.packet_framing import frame_whole
-
-PER_PACKET_MAX_BYTES = 32_768
-"""Reads of whole datagrams up to this size are framed packet by packet: below it that is
-faster than one numpy pass (up to about 1000 packets here, bench/latency_floor.py)."""
 
 
 @dataclass(frozen=True)
@@ -53,20 +54,17 @@ class StreamFramer:
     bridges split the stream anywhere), but bytes held at the end of a datagram that do
     not complete a packet with the next one are dropped as "truncated" before that
     datagram is framed on its own, so a cut datagram costs no packet after it. Several
-    datagrams fed at once frame exactly as if fed one by one: they are scanned together
-    (one numpy pass, the cost of a scan hardly depends on its length) only when each
-    holds whole, good packets, and one at a time otherwise.
+    datagrams fed at once frame exactly as if fed one by one.
 
     Never raises on bad bytes; what it cannot use is counted in `skipped`
     (bad_crc, unknown_msgid, truncated, unparsed_bytes), in total and per feed.
-    per_packet_max_bytes: reads of whole datagrams up to this many bytes are framed
-    packet by packet (the same batch, faster when small); 0: always with numpy.
+    per_packet: whole datagrams are framed packet by packet (the same batch, see the
+    module doc); False: always with numpy (for tests and benches).
     """
 
-    def __init__(self, datagrams: bool = False,
-                 per_packet_max_bytes: int = PER_PACKET_MAX_BYTES) -> None:
+    def __init__(self, datagrams: bool = False, per_packet: bool = True) -> None:
         self.datagrams = datagrams
-        self.per_packet_max_bytes = per_packet_max_bytes
+        self.per_packet = per_packet
         self._tail = b""
         self._tail_t = 0.0
         self.skipped: Counter = Counter()
@@ -79,37 +77,13 @@ class StreamFramer:
 
     def feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
         """Frame `chunks` (received at `times_s`, host monotonic s) after what was held."""
-        if (self.datagrams and not self._tail
-                and sum(map(len, chunks)) <= self.per_packet_max_bytes):
+        if self.datagrams and self.per_packet and not self._tail:
             whole = _per_packet(chunks, times_s)
             if whole is not None:
                 return whole
         if not self.datagrams or len(chunks) < 2:
             return self._feed(chunks, times_s)
-        if not self._tail:
-            whole = self._feed_whole_datagrams(chunks, times_s)
-            if whole is not None:
-                return whole
         return _concat([self._feed([c], [t]) for c, t in zip(chunks, times_s)])
-
-    def _feed_whole_datagrams(self, chunks: Sequence[bytes],
-                              times_s: Sequence[float]) -> FramedBatch | None:
-        """`chunks` scanned as one buffer, or None unless that frames them as one by one
-        would: no damage, every packet inside one datagram, no gap between packets."""
-        buf = b"".join(chunks)
-        found = scan(buf, final=False, trust_end=True)
-        if found.skipped or not len(found):
-            return None
-        bounds = np.cumsum([len(c) for c in chunks])
-        contiguous = found.start[0] == 0 and np.array_equal(found.start[1:], found.end[:-1])
-        if not (contiguous and found.end[-1] == found.consumed >= bounds[-2]
-                and np.isin(bounds[:-1], found.end).all()):
-            return None
-        which = np.searchsorted(bounds, found.end - 1, side="right")
-        self._tail = buf[found.consumed:]
-        if self._tail:
-            self._tail_t = float(times_s[-1])
-        return FramedBatch(found, buf, np.asarray(times_s, np.float64)[which], Counter())
 
     def _feed(self, chunks: Sequence[bytes], times_s: Sequence[float]) -> FramedBatch:
         lost: Counter = Counter()

@@ -19,7 +19,7 @@ from redimu_gcs.drivers.logs.tlog import iter_frames
 from redimu_gcs.drivers.mavlink import packet_framing, packet_mapping
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.mapping import PER_PACKET_MAX, MessageMapper
-from redimu_gcs.drivers.mavlink.stream_framing import PER_PACKET_MAX_BYTES, StreamFramer
+from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.records.stream import GpsFix, ImuSample
@@ -100,13 +100,13 @@ OPTIONS = [{}, {"imu_map": {1: 0, "RAW_IMU:2": 3, 3: 1}}, {"gps_id": 1},
            {"clock_domain": "component", "imu_messages": ["HIGHRES_IMU", "SCALED_IMU2"]}]
 
 
-LIMITS = {"per_packet": (PER_PACKET_MAX_BYTES, PER_PACKET_MAX), "numpy": (0, 0),
-          "mixed": (1024, 8)}  # mixed: larger reads go through numpy, smaller ones not
+LIMITS = {"per_packet": (True, PER_PACKET_MAX), "numpy": (False, 0),
+          "mixed": (True, 8)}  # mixed: larger batches are mapped with numpy, smaller not
 
 
 def _run(groups, options, path: str = "per_packet"):
-    max_bytes, max_packets = LIMITS[path]
-    framer = StreamFramer(datagrams=True, per_packet_max_bytes=max_bytes)
+    per_packet, max_packets = LIMITS[path]
+    framer = StreamFramer(datagrams=True, per_packet=per_packet)
     mapper = MessageMapper(options, per_packet_max=max_packets)
     records, dropped, packets = [], Counter(), []
     for group in groups:

@@ -199,17 +199,18 @@ def test_datagrams_fed_together_frame_exactly_as_one_by_one(mutations, cuts, siz
         assert batched[0] == sent
 
 
-def test_clean_datagrams_fed_together_are_scanned_once(monkeypatch):
+def test_clean_datagrams_are_framed_without_a_scan_and_damaged_ones_one_by_one(monkeypatch):
     from redimu_gcs.drivers.mavlink import stream_framing
     calls = []
     real = stream_framing.scan
     monkeypatch.setattr(stream_framing, "scan", lambda *a, **k: calls.append(1) or real(*a, **k))
     sent = _packets()[:12]
-    framer = StreamFramer(datagrams=True, per_packet_max_bytes=0)  # numpy framing only
+    framer = StreamFramer(datagrams=True)
     batch = framer.feed(sent, [float(i) for i in range(12)])
-    assert [batch.packet(i) for i in range(len(batch))] == sent and len(calls) == 1
+    assert [batch.packet(i) for i in range(len(batch))] == sent and not calls
     assert batch.arrival_s.tolist() == [float(i) for i in range(12)]
-    damaged = [sent[0][:9], *sent[1:4]]  # a cut datagram: framed one at a time
+    damaged = [sent[0][:9], *sent[1:4]]  # a cut datagram: all framed one at a time
     batch = framer.feed(damaged, [20.0, 21.0, 22.0, 23.0])
-    assert [batch.packet(i) for i in range(len(batch))] == sent[1:4] and len(calls) > 2
+    assert [batch.packet(i) for i in range(len(batch))] == sent[1:4] and len(calls) >= 4
+    assert batch.arrival_s.tolist() == [21.0, 22.0, 23.0]
     assert batch.skipped == {"truncated": 1, "unparsed_bytes": 9}
