@@ -7,12 +7,10 @@ header, 13 signature bytes when incompat_flags & 1), payload, X.25 CRC.
 Reading has three steps, none of them a Python loop per byte or a pymavlink
 decode per message; the first two are drivers/mavlink/framing.py, shared with the
 live MAVLink links:
-1. `scan_tlog` follows the record lengths, checks every CRC with numpy over all
-   frames at once, and resynchronises after damage by trying every later 0xFD/0xFE
-   byte as a record start, so spliced garbage or a flipped bit costs only the
-   damaged records. A file's clean part is framed without a Python step per record
-   (drivers/logs/tlog_scan.py: the same records, about 3x faster on a four-hour log); from
-   the first damage on, mavlink_frames.scan walks the rest.
+1. `scan_tlog` follows the record lengths (framing.scan), checks every CRC with numpy
+   over all frames at once, and resynchronises after damage by trying every later
+   0xFD/0xFE byte as a record start, so spliced garbage or a flipped bit costs only the
+   damaged records.
 2. `TlogFrames.decode` turns the payloads of one message type into a numpy
    structured array whose layout is built from pymavlink's own message class.
 3. `read_tlog` converts IMU, GPS and ATTITUDE messages into a `Recording`
@@ -29,13 +27,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from redimu_gcs.drivers.logs.tlog_scan import decode_records, scan_file
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.framing import (  # noqa: F401  (message_dtype, MAGIC_*: API)
     MAGIC_V1,
     MAGIC_V2,
     MSGID,
+    Headers,
+    decode_payloads,
     message_dtype,
+    scan,
 )
 from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
     G0,
@@ -99,7 +99,8 @@ class TlogFrames:
         MAVLink 2 drops trailing zero bytes of the payload: they are restored here.
         """
         rows = self.rows(name) if rows is None else rows
-        return decode_records(self.data, self.start[rows], STAMP_LEN, name)
+        return decode_payloads(self.data, Headers.parse(self.data, self.start[rows], STAMP_LEN),
+                               name)
 
     def packets(self) -> Iterator[tuple[int, bytes]]:
         """(receive time µs, raw packet) per record."""
@@ -111,7 +112,7 @@ class TlogFrames:
 
 def scan_tlog(buf: bytes) -> TlogFrames:
     """Find every valid record of a tlog held in `buf`; never raises on bad bytes."""
-    found = scan_file(buf, STAMP_LEN)
+    found = scan(buf, STAMP_LEN, final=True)
     stamps = sliding_window_view(found.data, STAMP_LEN)[found.start]
     t_us = np.ascontiguousarray(stamps).view(">u8").reshape(-1).astype(np.uint64)
     return TlogFrames(found.data, found.start, found.end, found.msgid, t_us, found.skipped)

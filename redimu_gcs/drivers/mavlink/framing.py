@@ -33,7 +33,7 @@ MAX_PACKET = 10 + 255 + 2 + 13
 HOLD_UNKNOWN_BYTES = 4096  # unknown-id packets a byte stream holds back, waiting for a good one
 
 PAD = 300  # zero bytes after the data: > MAX_PACKET + the tlog stamp
-_CRC_BATCH = 1 << 16  # frames per CRC pass, bounds memory to ~35 MB
+_CRC_BATCH = 1 << 16  # most candidate starts _Resync checks at once
 _NOFIT, _BAD, _UNKNOWN, _GOOD = 0, 1, 2, 3  # frame status codes
 
 
@@ -90,36 +90,6 @@ def _x25_tables():
 _T_LO, _T_HI = _x25_tables()
 
 
-def _x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray) -> np.ndarray:
-    """X.25 CRC of a[first:first+nbytes] + extra for every frame, as uint16.
-
-    Frames are sorted longest first, so byte position j only touches the prefix
-    of frames that are longer than j: one numpy step per byte position for all
-    frames at once.
-    """
-    out = np.empty(len(first), np.uint16)
-    for b in range(0, len(first), _CRC_BATCH):
-        sl = slice(b, b + _CRC_BATCH)
-        order = np.argsort(-nbytes[sl], kind="stable")
-        f, k, e = first[sl][order], nbytes[sl][order], extra[sl][order]
-        width = int(k[0]) + 1
-        rows = sliding_window_view(a, width)[f]
-        rows[np.arange(len(f)), k] = e
-        cols = np.ascontiguousarray(rows.T)
-        active = np.searchsorted(-k, -np.arange(width), side="right")
-        lo = np.full(len(f), 0xFF, np.uint8)
-        hi = lo.copy()
-        for j in range(width):
-            c = active[j]
-            idx = lo[:c] ^ cols[j, :c]
-            lo[:c] = hi[:c] ^ _T_LO[idx]
-            hi[:c] = _T_HI[idx]
-        crc = np.empty(len(f), np.uint16)
-        crc[order] = lo.astype(np.uint16) | (hi.astype(np.uint16) << 8)
-        out[sl] = crc
-    return out
-
-
 _CRC_ROWS = 4096  # records per CRC batch of `x25`: its temporaries stay in cache
 
 
@@ -145,10 +115,10 @@ def _crc_tables() -> tuple[np.ndarray, np.ndarray]:
 
 def x25(a: np.ndarray, first: np.ndarray, nbytes: np.ndarray, extra: np.ndarray) -> np.ndarray:
     """X.25 CRC of a[first:first+nbytes] followed by the byte `extra`, per record (uint16),
-    the same as `_x25` with a few numpy steps per distinct length instead of per byte
-    position: the CRC is linear over GF(2), crc' = S(crc) ^ T[b], so a byte b at distance d
-    from the end adds S^d(T[b]) and the seed 0xFFFF adds S^L(0xFFFF) for L bytes. A live
-    link's few frames per read cost ~0.1-0.4 ms here against ~0.7-0.9 ms bytewise."""
+    with a few numpy steps per distinct length: the CRC is linear over GF(2),
+    crc' = S(crc) ^ T[b], so a byte b at distance d from the end adds S^d(T[b]) and the
+    seed 0xFFFF adds S^L(0xFFFF) for L bytes. One table lookup per byte and an XOR
+    reduction per row, for all records of one length at once."""
     p, seed = _crc_tables()
     flat = p.reshape(-1)
     out = np.empty(len(first), np.uint16)
@@ -366,12 +336,16 @@ class Scan:
 
 
 def decode_payloads(data: np.ndarray, h: Headers, name: str) -> np.ndarray:
-    """Payloads of the packets `h` (all of message `name`) as a structured array."""
+    """Payloads of the packets `h` (all of message `name`) as a structured array; only the
+    rows MAVLink 2 truncated are zeroed past their length."""
     dtype = message_dtype(common.mavlink_map[MSGID[name]])
     width = dtype.itemsize
-    payload = sliding_window_view(data, width)[h.payload]
-    payload[np.arange(width) >= np.minimum(h.length, width)[:, None]] = 0
-    return np.ascontiguousarray(payload).view(dtype).reshape(-1)
+    length = np.minimum(h.length, width)
+    payload = np.ascontiguousarray(sliding_window_view(data, width)[h.payload])
+    short = np.flatnonzero(length < width)
+    for size in np.unique(length[short]).tolist():
+        payload[short[length[short] == size], size:] = 0
+    return payload.view(dtype).reshape(-1)
 
 
 def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True) -> Scan:

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from redimu_gcs.drivers.logs.tlog import iter_frames
-from redimu_gcs.drivers.mavlink import packet_framing, packet_mapping
+from redimu_gcs.drivers.mavlink import framing, packet_framing, packet_mapping
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.mapping import PER_PACKET_MAX, MessageMapper
 from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
@@ -192,3 +192,18 @@ def test_x25_is_mavlinks_crc():
     for n in (0, 1, 2, 17, 63, 255, 300):
         data = os.urandom(n)
         assert packet_framing.x25(data) == x25crc(data).crc
+
+
+def test_numpy_x25_is_mavlinks_crc_for_every_length():
+    """framing.x25 (per record, with the crc_extra byte) against pymavlink's x25crc."""
+    from pymavlink.mavutil import x25crc
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, 20_000, dtype=np.uint8)
+    nbytes = np.concatenate([np.arange(1, framing.MAX_PACKET + 1), rng.integers(1, 60, 300)])
+    first = rng.integers(0, len(a) - framing.MAX_PACKET - 2, len(nbytes))
+    extra = rng.integers(0, 256, len(nbytes)).astype(np.uint8)
+    got = framing.x25(np.concatenate([a, np.zeros(framing.PAD, np.uint8)]), first, nbytes,
+                      extra)
+    want = [x25crc(a[f:f + k].tobytes() + bytes([e])).crc
+            for f, k, e in zip(first.tolist(), nbytes.tolist(), extra.tolist())]
+    assert got.tolist() == want
