@@ -8,8 +8,8 @@ Connection strings (after "mavlink:"):
     PATH:BAUD          serial port through pyserial, e.g. /dev/ttyUSB0:921600
 
 The reader thread drains everything the link has (a short select timeout, no pymavlink
-call per datagram), frames it (drivers/mavlink/stream_framing.py: packet by packet for a few whole
-datagrams, in one numpy pass for more or for damaged input), writes every packet it framed
+call per datagram), frames it (drivers/mavlink/stream_framing.py: packet by packet for whole
+datagrams, with the numpy scan for a byte stream or damaged input), writes every packet it framed
 to the raw tlog, decodes the messages this tool uses and emits their records at once
 (drivers/mavlink/mapping.py), with Dropped records for damage and unusable messages, and
 LinkStatus records on every change of state and about once a second.

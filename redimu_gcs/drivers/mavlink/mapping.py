@@ -8,8 +8,16 @@ record per message. Which messages become what:
     ATTITUDE                                                       -> AttitudeSample "ATTITUDE"
     PPS_EDGE (drivers/mavlink/redimu.xml)                                  -> ClockBinding "pps"
 Other valid messages are not records (the raw tlog keeps them). Units and frames as in
-drivers/mavlink/messages.py. A batch of a few packets, the usual live case, is decoded
-packet by packet instead, with the same results (drivers/mavlink/packet_mapping.py).
+drivers/mavlink/messages.py.
+
+Two mappers, the same records bit for bit (tests/drivers/mavlink/test_mavlink_packets.py):
+- a batch of up to PER_PACKET_MAX packets (a live link's usual read) is mapped packet by
+  packet in plain Python (packet_mapping.py): there it is many times faster than numpy's
+  fixed cost per message type;
+- a larger batch (a burst of up to SLICE_CHUNKS datagrams, the tlog replay source's
+  chunks), and any batch holding a GPS_RAW_INT, is mapped here with numpy: on a burst
+  numpy is about twice as fast, and GPS_RAW_INT's cosine and sine must be numpy's.
+Both figures: bench/latency_floor.py --twins.
 
 Clock domains: "mavlink:SYSID" per sender (options clock_domain="component":
 "mavlink:SYSID.COMPID"); a message whose own time stamp is 0 is put on
@@ -49,9 +57,8 @@ from redimu_gcs.records.stream import (
 )
 
 PER_PACKET_MAX = 512
-"""Batches of up to this many packets are decoded packet by packet: below it that is
-faster than numpy's pass per message type (up to about 1000 packets here,
-bench/latency_floor.py)."""
+"""Batches of up to this many packets are mapped packet by packet: below it that is
+faster than numpy's pass per message type (bench/latency_floor.py --twins)."""
 
 
 def _imu_map(raw: Mapping | None) -> dict | None:

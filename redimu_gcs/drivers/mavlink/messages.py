@@ -2,7 +2,7 @@
 
 Shared by the tlog reader (drivers/logs/tlog.py) and the live links (drivers/mavlink/mapping.py)
 so that a live run and the replay of its raw tlog see the same numbers. Every function
-takes a numpy structured array of decoded payloads (drivers/mavlink_frames.decode).
+takes a numpy structured array of decoded payloads (framing.decode_payloads).
 Frames: body FRD for IMU axes, NED for velocities.
 """
 

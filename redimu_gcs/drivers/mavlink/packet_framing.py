@@ -1,13 +1,14 @@
 """Per-packet framing of a few whole UDP datagrams, in plain Python.
 
 A live link usually reads one or a few datagrams at a time, each holding whole, good
-packets. `mavlink_frames.scan` frames them exactly, but its numpy passes cost about a
-millisecond whatever the input's size; this walks such datagrams packet by packet in
-a few microseconds each. It accepts a read only when every datagram is a run of whole
-packets with ids in the dialect, valid flags and good CRCs, ending at the datagram's
-end: then `scan` would find exactly these packets and nothing else. Anything else
+packets. `framing.scan` frames them exactly, but its numpy passes have a fixed cost
+whatever the input's size; this walks such datagrams packet by packet (which runs when,
+and the bench: stream_framing.py's docstring). It accepts a read only when every datagram
+is a run of whole packets with ids in the dialect, valid flags and good CRCs, ending at
+the datagram's end: then `scan` would find exactly these packets and nothing else. Anything else
 (damage, unknown ids, a packet split over datagrams) returns None, and the caller
-frames the read with `scan`. tests/test_mavlink_packets.py checks the two agree.
+frames the read with `scan`. tests/drivers/mavlink/test_mavlink_packets.py checks
+the two agree.
 """
 
 from __future__ import annotations

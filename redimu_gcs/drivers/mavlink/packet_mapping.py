@@ -1,14 +1,15 @@
 """Records of a few packets, one packet at a time: MessageMapper's per-packet twin.
 
 MessageMapper (drivers/mavlink/mapping.py) decodes a batch with numpy, one pass per
-message type, which costs about a millisecond whatever the batch's size. A live link
-mostly hands it a packet or two, so a small batch is decoded here instead, with the
-message's own struct and plain float arithmetic. The two give the same records, bit
-for bit: the same operations in the same order on the same IEEE doubles (float32
-fields widen exactly; a scale is one multiply or divide, as in numpy), the same drop
-reasons and the same record order (tests/test_mavlink_packets.py runs both over whole
-flights and damaged input). GPS_RAW_INT needs a cosine and sine, which numpy and the C
-library may round differently, so a batch holding one goes through numpy.
+message type, at a fixed cost whatever the batch's size. A live link mostly hands it a
+packet or two, so a small batch is decoded here instead, with the message's own struct
+and plain float arithmetic (which runs when, and the bench: mapping.py's docstring). The
+two give the same records, bit for bit: the same operations in the same order on the
+same IEEE doubles (float32 fields widen exactly; a scale is one multiply or divide, as in
+numpy), the same drop reasons and the same record order
+(tests/drivers/mavlink/test_mavlink_packets.py runs both over whole flights and damaged
+input). GPS_RAW_INT needs a cosine and sine, which numpy and the C library may round
+differently, so a batch holding one goes through numpy.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def _fields(name: str):
 
 
 def _own_time(f: dict) -> float:
-    """drivers/mavlink_messages.own_time for one message."""
+    """messages.own_time for one message."""
     if "time_usec" in f:
         return f["time_usec"] / 1e6
     return f["time_boot_ms"] / 1e3
@@ -85,7 +86,7 @@ def _imu(mapper, p: _Packet, dropped: Counter, out: list) -> None:
 
 
 def _gps_fields(p: _Packet):
-    """drivers/mavlink_messages.GPS_FIELDS for one GPS_INPUT or HIL_GPS:
+    """messages.GPS_FIELDS for one GPS_INPUT or HIL_GPS:
     (vel, has_down, usable, speed_acc, tow_s, week, gps_id)."""
     f = p.f
     if p.name == "GPS_INPUT":
