@@ -6,14 +6,21 @@ against pymavlink's own `recv_match` loop merely parsing the same file, in the s
 Prints the median time of each and the ratio pymavlink / replay (above 1: the whole replay
 is faster than pymavlink's bare parse). The machine is noisy: runs alternate between the
 two, and medians are quoted.
+
+    .venv/bin/python bench/replay_vs_pymavlink.py --parts [--repeats 7]
+
+Instead: the tlog reader's own steps on the same file, framing (framing.scan) and decoding
+the message types a replay uses (framing.decode_payloads), medians.
 """
 
 import argparse
 import statistics
 import tempfile
 import time
+from collections import defaultdict
 from pathlib import Path
 
+from redimu_gcs.drivers.mavlink import framing
 from redimu_gcs.drivers.mavlink.dialect import mavutil
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
@@ -38,16 +45,39 @@ def replay(path: str, csv: str) -> int:
     return write_export(csv, run.time_s, run.result.names, run.result.x, run.result.sigma)
 
 
+def parts(path: str, repeats: int) -> None:
+    """The tlog reader's framing and decoding alone: medians."""
+    buf = Path(path).read_bytes()
+    costs: dict[str, list[float]] = defaultdict(list)
+    names = ("HIGHRES_IMU", "GPS_INPUT", "ATTITUDE")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        found = framing.scan(buf, 8, final=True)
+        costs["scan"].append(time.perf_counter() - t0)
+        rows = {n: found.msgid == framing.MSGID[n] for n in names}
+        t0 = time.perf_counter()
+        for n in names:
+            framing.decode_payloads(found.data, found.headers(rows[n]), n)
+        costs["decode"].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in costs.items()}
+    print(f"tlog {len(buf) / 1e6:.1f} MB, {len(found)} records, medians of {repeats}: "
+          f"framing {med['scan']:.3f} s, decoding {', '.join(names)} {med['decode']:.3f} s")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--duration", type=float, default=300.0)
+    ap.add_argument("--parts", action="store_true", help="the reader's steps instead")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tlog = str(Path(tmp) / "flight.tlog")
         csv = str(Path(tmp) / "out.csv")
         count = write_flight_tlog(simulate_flight(seed=0, duration_s=args.duration), tlog)
         size = Path(tlog).stat().st_size
+        if args.parts:
+            parts(tlog, args.repeats)
+            return
         peer, ours = [], []
         parsed = rows = 0
         for _ in range(args.repeats):

@@ -16,10 +16,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from redimu_gcs.drivers.logs.tlog import iter_frames
-from redimu_gcs.drivers.mavlink import packet_framing, packet_mapping
+from redimu_gcs.drivers.mavlink import framing, packet_framing, packet_mapping
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.mapping import PER_PACKET_MAX, MessageMapper
-from redimu_gcs.drivers.mavlink.stream_framing import PER_PACKET_MAX_BYTES, StreamFramer
+from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.records.stream import GpsFix, ImuSample
@@ -100,13 +100,13 @@ OPTIONS = [{}, {"imu_map": {1: 0, "RAW_IMU:2": 3, 3: 1}}, {"gps_id": 1},
            {"clock_domain": "component", "imu_messages": ["HIGHRES_IMU", "SCALED_IMU2"]}]
 
 
-LIMITS = {"per_packet": (PER_PACKET_MAX_BYTES, PER_PACKET_MAX), "numpy": (0, 0),
-          "mixed": (1024, 8)}  # mixed: larger reads go through numpy, smaller ones not
+LIMITS = {"per_packet": (True, PER_PACKET_MAX), "numpy": (False, 0),
+          "mixed": (True, 8)}  # mixed: larger batches are mapped with numpy, smaller not
 
 
 def _run(groups, options, path: str = "per_packet"):
-    max_bytes, max_packets = LIMITS[path]
-    framer = StreamFramer(datagrams=True, per_packet_max_bytes=max_bytes)
+    per_packet, max_packets = LIMITS[path]
+    framer = StreamFramer(datagrams=True, per_packet=per_packet)
     mapper = MessageMapper(options, per_packet_max=max_packets)
     records, dropped, packets = [], Counter(), []
     for group in groups:
@@ -192,3 +192,18 @@ def test_x25_is_mavlinks_crc():
     for n in (0, 1, 2, 17, 63, 255, 300):
         data = os.urandom(n)
         assert packet_framing.x25(data) == x25crc(data).crc
+
+
+def test_numpy_x25_is_mavlinks_crc_for_every_length():
+    """framing.x25 (per record, with the crc_extra byte) against pymavlink's x25crc."""
+    from pymavlink.mavutil import x25crc
+    rng = np.random.default_rng(0)
+    a = rng.integers(0, 256, 20_000, dtype=np.uint8)
+    nbytes = np.concatenate([np.arange(1, framing.MAX_PACKET + 1), rng.integers(1, 60, 300)])
+    first = rng.integers(0, len(a) - framing.MAX_PACKET - 2, len(nbytes))
+    extra = rng.integers(0, 256, len(nbytes)).astype(np.uint8)
+    got = framing.x25(np.concatenate([a, np.zeros(framing.PAD, np.uint8)]), first, nbytes,
+                      extra)
+    want = [x25crc(a[f:f + k].tobytes() + bytes([e])).crc
+            for f, k, e in zip(first.tolist(), nbytes.tolist(), extra.tolist())]
+    assert got.tolist() == want
