@@ -48,10 +48,10 @@ SLICE_CHUNKS = 1024  # datagrams (or stream reads) decoded between two drains of
 DECODE_BATCH_S = 0.0
 """How long datagrams wait (from the oldest's arrival) to be framed and decoded together;
 option decode_batch_s. Batched datagrams frame exactly as one by one
-(drivers/mavlink/stream_framing.py). A batch was worth waiting for while every call cost about a
-millisecond of the GIL (numpy's fixed cost); a few datagrams now take tens of
-microseconds packet by packet, and decoding each read at once gave both the lower p50 and
-the lower p99 (bench/pipeline_latency.py --decode-batch, docs/results.md)."""
+(drivers/mavlink/stream_framing.py). A batch was worth waiting for while every call paid
+numpy's fixed cost; a few datagrams framed and decoded packet by packet cost little, and
+decoding each read at once gave both the lower p50 and the lower p99
+(bench/pipeline_latency.py --decode-batch, docs/results.md)."""
 MAX_BACKLOG = 500_000  # chunks read but not decoded yet; beyond it the kernel drops
 
 
