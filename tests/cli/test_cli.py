@@ -119,8 +119,11 @@ def test_log171_replays_and_reports():
 
 
 def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path):
+    """The 60 s flight is sent at 2x real time: what is checked is the run and its
+    recording (nothing dropped, every clock bound, the replay equals the live estimates),
+    not the pace; the live pipeline keeps up with its four IMUs at 2x here."""
     out = tmp_path / "rec"
-    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "1")
+    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "2")
     assert r.returncode == 0, r.stderr
     assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
     assert "records dropped from estimation 0" in r.stdout
