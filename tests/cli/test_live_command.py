@@ -140,9 +140,13 @@ def test_live_recording_verifies_and_replays_to_the_live_estimates(interrupted_r
     assert "samples per IMU: IMU1" in r.stdout
 
 
+@pytest.mark.realtime
 def test_live_shows_a_link_lost_and_back_and_keeps_estimating(tmp_path):
     """The serial pty silent for 10 s of wall time: the status line says lost, then back
-    within a couple of seconds of its return, and the epochs go on meanwhile."""
+    within a couple of seconds of its return, and the epochs go on meanwhile.
+
+    Real time matters: the link's timeout and the status lines are on the wall clock
+    (the flight itself is sent at 2x)."""
     port = free_udp_port()
     flight = simulate_flight(seed=3, duration_s=60.0)
     speed, silent_from, silent_for = 2.0, 16.0, 20.0  # flight s: 8 s .. 18 s of wall time

@@ -44,9 +44,11 @@ def timed(*args):
     return time.monotonic() - t
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("kind", ["tlog", "rrd"])
 def test_paced_replay_takes_the_flight_time_and_gives_the_same_estimates(recordings, kind,
                                                                          tmp_path):
+    """Real time matters: the paced replay's wall time is what is checked."""
     path = recordings[0] if kind == "tlog" else recordings[1]
     fast, paced = tmp_path / "fast.csv", tmp_path / "paced.csv"
     timed("replay", path, "--export", fast)

@@ -4,6 +4,7 @@ link's state, and recovers within a second of its return."""
 import time
 
 import numpy as np
+import pytest
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
@@ -23,7 +24,12 @@ class Links(Sink):
         self.states += [(time.monotonic(), r) for r in batch if isinstance(r, LinkStatus)]
 
 
+@pytest.mark.realtime
 def test_serial_link_silent_for_ten_seconds():
+    """Real time matters: the link's 1 s timeout and its status, read once a second, are
+    checked on the wall clock, and IMU 3's filter in the same seconds of flight. (Sent at
+    2x with the silence doubled to keep 10 s of wall time, IMU 3's filter did not lose
+    the confidence checked below.)"""
     port = free_udp_port()
     flight = simulate_flight(seed=4, duration_s=50.0)
     plan = LinkPlan(can_channel="outage", mavlink_target=f"udpout:127.0.0.1:{port}",

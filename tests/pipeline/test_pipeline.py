@@ -16,6 +16,9 @@ from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 CONFIG = load_config()
+# Real time matters: the latency (p50 < 50 ms, p99 < 500 ms) and the slow viewer's
+# decimation are those of links sending at their real rate.
+pytestmark = pytest.mark.realtime
 
 
 class Memory(Sink):

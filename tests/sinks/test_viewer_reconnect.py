@@ -101,8 +101,11 @@ def raw_imu_rows(path) -> int:
                if c.entity_path == "/raw/imu" and not c.is_static)
 
 
+@pytest.mark.realtime
 @pytest.mark.filterwarnings("ignore:RRD file has no footer")  # the killed viewers' files
 def test_viewer_killed_and_restarted_mid_run(tmp_path, rerun_home):
+    """Real time matters: the viewer is killed and restarted at wall times, and the
+    epochs are checked to keep the links' real pace through the outage."""
     flight = simulate_flight(seed=8, duration_s=DURATION_S)
     port = free_tcp_port()
     first = start_viewer(port, tmp_path / "viewer-1.rrd")

@@ -88,7 +88,10 @@ def rerun_home(tmp_path, monkeypatch):
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
 
 
+@pytest.mark.realtime
 def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_home):
+    """Real time matters: the viewer draws a live stream at the links' real rate, and
+    the test waits (wall clock) for it to draw; a faster flight would starve it more."""
     sync_playwright, PlaywrightTimeout = _browser_parts()
     grpc_port, web_port = free_tcp_port(), free_tcp_port()
     stream = open_recording_stream("redimu-gcs", save=tmp_path / "web.rrd", serve=True,
