@@ -12,8 +12,9 @@ for var in ("XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME"):
     os.environ[var] = os.path.join(_HOME, var.lower())
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def records(tmp_path_factory):
+    """Shared by every module that does not define its own: no test changes the list."""
     from redimu_gcs.drivers.sim.flight import simulate_flight
     from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
     from redimu_gcs.drivers.source import open_source
