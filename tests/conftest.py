@@ -1,6 +1,13 @@
 """Tests write only to temporary folders: the generated MAVLink dialect and Rerun's
 files go under a session temp dir instead of the user's home. `records`: the live records
-of a simulated 48 s flight, as a replayed tlog gives them (a module may define its own)."""
+of a simulated 48 s flight, as a replayed tlog gives them (a module may define its own).
+
+The suite runs in worker processes (pytest-xdist, `--dist loadgroup` in
+[tool.pytest.ini_options] addopts). Tests marked `realtime` check timing on the wall
+clock: they all go to one worker, one at a time (xdist group "realtime"), so that two of
+them never share the machine, and they come first, being the longest unit. Every other
+module is one unit, so that its module-scoped fixtures (a flight, a tlog, 20 seeded
+flights) are built once, not once per worker."""
 
 import os
 import tempfile
@@ -10,6 +17,15 @@ import pytest
 _HOME = tempfile.mkdtemp(prefix="redimu-tests-")
 for var in ("XDG_CACHE_HOME", "XDG_CONFIG_HOME", "XDG_DATA_HOME"):
     os.environ[var] = os.path.join(_HOME, var.lower())
+
+
+def pytest_collection_modifyitems(items):
+    realtime = [item for item in items if item.get_closest_marker("realtime") is not None]
+    is_realtime = set(realtime)
+    for item in items:
+        group = "realtime" if item in is_realtime else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(group))
+    items[:] = realtime + [item for item in items if item not in is_realtime]
 
 
 @pytest.fixture(scope="session")
