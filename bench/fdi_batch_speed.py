@@ -1,13 +1,14 @@
-"""The fault detection over a recording at once (monitor_epochs) against stepping it epoch
-by epoch as the live pipeline does, on the same epochs, in the same run; and the live step
-(its usual epoch in plain floats, estimation/fdi_usual.py) against the numpy step.
+"""The fault detection over a recording at once (monitor_epochs, estimation/fdi/batch.py)
+against stepping it epoch by epoch as the live pipeline does, on the same epochs, in the
+same run: the fault detection alone, and the whole replay (pipeline.batch.estimate with
+the fault detection, as `replay X.tlog/.bin --events/--save/--connect` runs it).
 
     .venv/bin/python bench/fdi_batch_speed.py [--seconds 60] [--repeats 3] [--log PATH.bin]
         [--config PATH.yaml]
 
 For a nominal simulated 4-IMU flight and one per kind of fault (from 20 s), and for the
-real flight log when it is there, it prints the median time of each way, the ratios, and
-whether the three gave the same values bit for bit (they must). --config: the vehicle's
+real flight log when it is there, it prints the median time of each way, the ratio, and
+whether the two gave the same values bit for bit (they must). --config: the vehicle's
 configuration for the flight log (its noise model decides how many epochs are usual).
 """
 
@@ -15,12 +16,14 @@ import argparse
 import statistics
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
 from redimu_gcs.drivers.sim import faults as F
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.estimation.fdi.monitor import monitor_epochs
+from redimu_gcs.estimation.fdi.monitor import HealthHistory, monitor_epochs
+from redimu_gcs.pipeline import batch as replay
 from redimu_gcs.pipeline.batch import health_monitor, to_body_frame
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.timing.epochs import build_epochs
@@ -35,42 +38,51 @@ FAULTS = {
 }
 
 
-def stepped(monitor, u, count):
+def stepped(monitor, u, count) -> HealthHistory:
+    """monitor_epochs by stepping the monitor, as the live pipeline does."""
     steps = [monitor.step(u[k], count[k]) for k in range(len(count))]
-    return ([h.admitted for h in steps], [h.residual for h in steps],
-            [h.statistic for h in steps], [h.noise for h in steps],
-            [(k, *c) for k, h in enumerate(steps) for c in h.changes])
+    return HealthHistory(np.array([h.admitted for h in steps]),
+                         np.array([h.residual for h in steps]),
+                         np.array([h.statistic for h in steps]),
+                         np.array([h.noise for h in steps]),
+                         [(k, *c) for k, h in enumerate(steps) for c in h.changes])
 
 
-def numpy_monitor(config, n):
-    monitor = health_monitor(config, n)
-    monitor.scalar_usual = False
-    return monitor
+def identical(a: HealthHistory, b: HealthHistory) -> bool:
+    return a.events == b.events and all(
+        getattr(a, f).tobytes() == getattr(b, f).tobytes()
+        for f in ("admitted", "residual", "statistic", "noise"))
 
 
-def compare(name, config, epochs, n, repeats):
-    times = {"batch": [], "step": [], "numpy step": []}
+def timed(f, *args):
+    t = time.perf_counter()
+    out = f(*args)
+    return time.perf_counter() - t, out
+
+
+def compare(name, config, recording, n, repeats) -> bool:
+    epochs = build_epochs(to_body_frame(recording.imu, config, n), n, config.epoch_rate_hz)
+    times = {k: [] for k in ("batch", "step", "replay batch", "replay step")}
+    same = True
     for _ in range(repeats):
-        t = time.perf_counter()
-        batch = monitor_epochs(health_monitor(config, n), epochs.u, epochs.count)
-        times["batch"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        monitor = health_monitor(config, n)
-        steps = stepped(monitor, epochs.u, epochs.count)
-        times["step"].append(time.perf_counter() - t)
-        t = time.perf_counter()
-        numpy_steps = stepped(numpy_monitor(config, n), epochs.u, epochs.count)
-        times["numpy step"].append(time.perf_counter() - t)
-    same = batch.events == steps[4] == numpy_steps[4] and all(
-        np.array_equal(np.array(b), a, equal_nan=True)
-        and np.array(b).tobytes() == np.array(c).tobytes() for a, b, c in
-        zip((batch.admitted, batch.residual, batch.statistic, batch.noise), steps[:4],
-            numpy_steps[:4]))
-    a, b, c = (statistics.median(times[k]) for k in ("batch", "step", "numpy step"))
-    print(f"  {name:20s} {len(epochs.u):6d} epochs: at once {a:6.2f} s, stepped {b:6.2f} s "
-          f"(x{b / a:4.1f} the batch), numpy step {c:6.2f} s (x{c / b:4.2f} the step; "
-          f"{monitor._usual.decided / len(epochs.u):4.0%} of epochs in floats), "
-          f"identical: {same}")
+        t, batch = timed(monitor_epochs, health_monitor(config, n), epochs.u, epochs.count)
+        times["batch"].append(t)
+        t, steps = timed(stepped, health_monitor(config, n), epochs.u, epochs.count)
+        times["step"].append(t)
+        same &= identical(batch, steps)
+        t, run = timed(replay.estimate, recording, config, None, True, None, True)
+        times["replay batch"].append(t)
+        with mock.patch.object(replay, "monitor_epochs", stepped):
+            t, run_stepped = timed(replay.estimate, recording, config, None, True, None, True)
+        times["replay step"].append(t)
+        same &= identical(run.health, run_stepped.health) and all(
+            run.result.x[k].tobytes() == run_stepped.result.x[k].tobytes()
+            for k in run.result.x)
+    m = {k: statistics.median(v) for k, v in times.items()}
+    print(f"  {name:18s} {len(epochs.u):6d} epochs: FDI at once {m['batch']:6.2f} s, stepped "
+          f"{m['step']:6.2f} s (x{m['step'] / m['batch']:4.1f}); whole replay at once "
+          f"{m['replay batch']:6.2f} s, stepped {m['replay step']:6.2f} s "
+          f"(x{m['replay step'] / m['replay batch']:4.2f}); identical: {same}")
     return same
 
 
@@ -89,16 +101,14 @@ def main() -> None:
     for name, faults in FAULTS.items():
         rec = simulate_flight(seed=7, imu_count=4, duration_s=args.seconds, imu_sigma=sigma,
                               faults=faults).recording
-        ok &= compare(name, config, build_epochs(to_body_frame(rec.imu, config, 4), 4,
-                                                 config.epoch_rate_hz), 4, args.repeats)
+        ok &= compare(name, config, rec, 4, args.repeats)
     if args.log.is_file():
         from redimu_gcs.pipeline.recordings import read_recording
 
         rec = read_recording(args.log)
         n = rec.imu_count
         config = load_config(args.config) if args.config else config
-        ok &= compare(args.log.name, config, build_epochs(to_body_frame(rec.imu, config, n), n,
-                                                          config.epoch_rate_hz), n, args.repeats)
+        ok &= compare(args.log.name, config, rec, n, args.repeats)
     if not ok:
         raise SystemExit("the batch and the stepped fault detection differ")
 

@@ -1,5 +1,4 @@
-"""The fault detection's share of a live epoch, and the whole epoch, with the monitor as
-configured against the numpy step alone (HealthMonitor.scalar_usual off), in the same run.
+"""The fault detection's share of a live epoch, and the whole epoch.
 
     .venv/bin/python bench/fdi_live_epoch.py [--seconds 60] [--repeats 5]
 
@@ -9,8 +8,9 @@ then handed to LiveEstimator.process() in arrival order, as the pipeline thread 
 (`demo`, `live`, MAVProxy, `replay X.rrd`), with no threads, links or sinks. Per epoch:
 the time in HealthMonitor.step (the fault detection's share) and the time of the
 process() calls (the whole epoch: alignment, epoch building, FDI, the estimator bank).
-The two ways alternate within each repeat; it prints the medians over repeats of the
-per-epoch means, and the ratios. Both ways must give the same health bit for bit.
+It prints the medians over repeats of the per-epoch means, and the FDI's share.
+(At d01a804 it also timed the float path of the usual epoch against the numpy step, in
+the same run: under 2x on either figure, so the float path went.)
 """
 
 import argparse
@@ -50,11 +50,9 @@ def records_of(faults, seconds: float, tmp: Path) -> list:
     return list(batches.values())
 
 
-def run_once(batches, floats: bool):
-    """(FDI s per epoch, whole epoch s per epoch, the health of every epoch, the share of
-    epochs the float path decided)."""
+def run_once(batches):
+    """(FDI s per epoch, whole epoch s per epoch, the health of every epoch)."""
     est = LiveEstimator(load_config(), 4)
-    est.monitor.scalar_usual = floats
     step, fdi = est.monitor.step, [0.0]
 
     def timed_step(*args):
@@ -71,15 +69,7 @@ def run_once(batches, floats: bool):
         whole += time.perf_counter() - t
         health += [e.health for e in out]
     n = len(health)
-    return fdi[0] / n, whole / n, health, est.monitor._usual.decided / n
-
-
-def same(a, b) -> bool:
-    return len(a) == len(b) and all(
-        (x.states, x.reasons, x.changes) == (y.states, y.reasons, y.changes)
-        and all(getattr(x, f).tobytes() == getattr(y, f).tobytes()
-                for f in ("admitted", "residual", "statistic", "noise"))
-        for x, y in zip(a, b))
+    return fdi[0] / n, whole / n, health
 
 
 def main() -> None:
@@ -87,31 +77,18 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=60.0, help="flight length, s")
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
-    print(f"per live epoch, medians of {args.repeats} runs (us); floats: as configured, "
-          "numpy: scalar_usual off")
-    ok = True
+    print(f"per live epoch, medians of {args.repeats} runs (us)")
     with tempfile.TemporaryDirectory() as tmp:
         for name, faults in FLIGHTS.items():
             batches = records_of(faults, args.seconds, Path(tmp))
-            t = {(w, k): [] for w in ("floats", "numpy") for k in ("fdi", "epoch")}
+            fdi, whole = [], []
             for _ in range(args.repeats):
-                for way in ("floats", "numpy"):
-                    fdi, whole, health, decided = run_once(batches, way == "floats")
-                    t[way, "fdi"].append(fdi)
-                    t[way, "epoch"].append(whole)
-                    if way == "floats":
-                        ref, share = health, decided
-                    else:
-                        ok &= same(ref, health)
-            m = {k: 1e6 * statistics.median(v) for k, v in t.items()}
-            print(f"  {name:18s} {len(ref)} epochs, {share:4.0%} in floats: FDI floats "
-                  f"{m['floats', 'fdi']:6.0f}, numpy {m['numpy', 'fdi']:6.0f} "
-                  f"(x{m['numpy', 'fdi'] / m['floats', 'fdi']:.2f}); whole epoch floats "
-                  f"{m['floats', 'epoch']:6.0f}, numpy {m['numpy', 'epoch']:6.0f} "
-                  f"(x{m['numpy', 'epoch'] / m['floats', 'epoch']:.2f}); "
-                  f"identical: {ok}")
-    if not ok:
-        raise SystemExit("the float path and the numpy step differ")
+                f, w, health = run_once(batches)
+                fdi.append(f)
+                whole.append(w)
+            f, w = 1e6 * statistics.median(fdi), 1e6 * statistics.median(whole)
+            print(f"  {name:18s} {len(health)} epochs: FDI {f:6.0f}, whole epoch {w:6.0f} "
+                  f"(the FDI {f / w:4.0%} of it)")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,6 @@ import numpy as np
 
 from redimu_gcs.estimation.fdi.batch import run_epochs
 from redimu_gcs.estimation.fdi.consensus import leave_one_out
-from redimu_gcs.estimation.fdi.healthy_epoch import UsualEpoch
 from redimu_gcs.estimation.fdi.sliding_median import SlidingDiffMedians
 from redimu_gcs.estimation.fdi.statistics import (
     RING_COLUMNS,
@@ -123,9 +122,7 @@ class HealthMonitor:
     """Streaming FDI over epochs of N IMUs at `dt` s.
 
     input_var (N, 6): each IMU's input variance for one epoch (Config.input_variance);
-    ranges (N, 6): each input's full-scale range (m/s^2, rad/s). The usual epoch (every
-    IMU healthy and calm, clean samples) is stepped in plain floats (estimation/
-    fdi_usual.py), with the same values as the numpy path bit for bit.
+    ranges (N, 6): each input's full-scale range (m/s^2, rad/s).
     """
 
     def __init__(self, imu_count: int, dt: float, input_var: np.ndarray, ranges: np.ndarray,
@@ -164,9 +161,6 @@ class HealthMonitor:
         self._healthy = np.zeros(imu_count, dtype=bool)
         self._all_healthy = False
         self.epoch = 0
-        self.scalar_usual = True
-        """Step the usual epoch in plain floats (estimation/fdi_usual.py); the same values."""
-        self._usual = UsualEpoch(self, HealthStep)
 
     res = property(lambda self: self.ring[..., RING_COLUMNS["res"]],
                    doc="(window, N, 6) residuals per slot")
@@ -186,10 +180,6 @@ class HealthMonitor:
         """One epoch: u (N, 6) mean inputs (NaN where absent), count (N,) samples in it;
         bad_samples (N,): non-finite samples dropped before the epoch; time_anomalies (N,):
         samples whose time stamp went backwards or jumped."""
-        if self.scalar_usual:
-            health = self._usual.step(u, count, bad_samples, time_anomalies)
-            if health is not None:
-                return health
         present = np.asarray(count) > 0
         self._seen |= present
         self._gap = np.where(present, 0, self._gap + 1)

@@ -33,17 +33,14 @@ class SlidingDiffMedians:
     def push(self, diffs: np.ndarray, ok: np.ndarray) -> None:
         """diffs (groups, axes) this step's differences, ok (groups,) bool: which count;
         the differences pushed `size` steps ago leave."""
-        self.push_rows(diffs.tolist(), ok.tolist())
-
-    def push_rows(self, rows: list[list[float]], ok: list[bool]) -> None:
-        """push() with the differences and flags as lists."""
+        rows = diffs.tolist()
         old = self._ring[self._pos]
         if old is not None:
             for g, values in enumerate(old):
                 if values is not None:
                     self._remove(g, values)
         entry: list[list[float] | None] = []
-        for g, use in enumerate(ok):
+        for g, use in enumerate(ok.tolist()):
             if use:
                 self._add(g, rows[g])
                 entry.append(rows[g])
@@ -91,14 +88,6 @@ class SlidingDiffMedians:
     def medians(self) -> np.ndarray:
         """(groups, axes) median per column (the mean of the two middle values when the
         count is even); inf where a group has none."""
-        return np.array(self.median_rows())
-
-    def count_list(self) -> list[int]:
-        """counts() as a list."""
-        return list(self._count)
-
-    def median_rows(self) -> list[list[float]]:
-        """medians() as lists."""
         out = []
         for g in range(self.groups):
             m = self._count[g]
@@ -112,7 +101,7 @@ class SlidingDiffMedians:
                 b = column[hi] if hi < len(column) else np.nan
                 row.append(0.5 * (a + b))
             out.append(row)
-        return out
+        return np.array(out)
 
     def _add(self, g: int, values: list[float]) -> None:
         self._count[g] += 1

@@ -1,7 +1,8 @@
-"""The fault detection over a recording at once (monitor_epochs, estimation/fdi_batch.py)
+"""The fault detection over a recording at once (monitor_epochs, estimation/fdi/batch.py)
 against stepping it epoch by epoch as the live pipeline does: the same values, bit for bit,
 the same events, and the same monitor state afterwards."""
 
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.timing.epochs import build_epochs
 
 CONFIG = load_config()
+PIXHAWK = load_config(Path(__file__).resolve().parents[3] / "config" / "pixhawk-multirotor.yaml")
 SIGMA = np.array([CONFIG.imu(k).sigma for k in range(4)])
 LOG171 = Path(__file__).resolve().parents[3].parent / "shared" / "data" / "log171.bin"
 
@@ -84,9 +86,13 @@ def test_the_real_flight_decides_as_the_step_bit_for_bit():
     assert LOG171.is_file(), f"the flight log is missing: {LOG171}"
     rec = read_recording(LOG171)
     n = rec.imu_count
-    epochs = build_epochs(to_body_frame(rec.imu, CONFIG, n), n, CONFIG.epoch_rate_hz)
-    h = assert_same(lambda: health_monitor(CONFIG, n), epochs.u[:6000], epochs.count[:6000])
-    assert len(h.events) > 5
+    # with the default noise model the IMUs disagree often; with the vehicle's, most epochs
+    # are usual ones, decided as arrays
+    for config, events in ((CONFIG, 5), (PIXHAWK, 0)):
+        epochs = build_epochs(to_body_frame(rec.imu, config, n), n, config.epoch_rate_hz)
+        h = assert_same(partial(health_monitor, config, n), epochs.u[:6000],
+                        epochs.count[:6000])
+        assert len(h.events) > events
 
 
 def apply_fault(kind, imu, start, length, u, count, rng, scale=1.0) -> bool:
