@@ -23,12 +23,12 @@ import numpy as np
 
 from redimu_gcs.estimation.fdi.consensus import leave_one_out, middle
 from redimu_gcs.estimation.fdi.statistics import (
+    RING_COLUMNS,
     WindowStats,
-    combined_score,
-    excess_statistics,
-    per_triad,
+    calm_and_judged,
+    learned_after,
+    ring_rows,
     robust_spread,
-    window_stats,
 )
 
 CHUNK_EPOCHS = (16, 512)
@@ -72,9 +72,8 @@ class _Chunk:
         usable = self.present & self.admitted & raw_ok
         self.length = self._residuals(u, usable)
         if self.length:
-            self.stats = window_stats(*self._window_sums(), self._robust_spread(),
-                                      usable[:self.length], monitor.tolerance,
-                                      monitor.settings.tolerance_fraction, monitor.min_valid)
+            self.stats = monitor.window_stats(*self._window_sums(), self._robust_spread(),
+                                              usable[:self.length])
 
     def _sample_checks(self, u) -> np.ndarray:
         """HealthMonitor._sample_checks over the chunk, as running counts: sets seen, gap,
@@ -96,8 +95,7 @@ class _Chunk:
         self.stuck = np.where(restart >= 0, sames - sames[np.maximum(restart, 0), imus],
                               m._stuck + sames)
         over = present[..., None] & (np.abs(u) >= m.limit)
-        self.clean = present.all(axis=1) & ~over.any(axis=(1, 2)) \
-            & (self.stuck < m._epochs["stuck_s"]).all(axis=1)
+        self.clean = m.clean(present, over, self.stuck)
         self.reasons = [None if self.clean[i] else
                         m.sample_reasons(present[i], over[i], self.seen[i], self.gap[i],
                                          self.stuck[i]) for i in range(length)]
@@ -110,17 +108,13 @@ class _Chunk:
         here: up to the first non-finite difference (the step orders those)."""
         m = self.m
         length, w = len(u), m.window
-        res, res_var, cons = leave_one_out(u, m.var, usable, self.present)
-        ok = ~np.isnan(res[..., 0])
-        r = np.where(ok[..., None], res, 0.0)
-        rows = {"res": r, "res_sq": r**2, "res_var": np.where(ok[..., None], res_var, 0.0),
-                "valid": ok,
-                "cons_norm": np.sqrt(per_triad(np.where(ok[..., None], cons, 0.0) ** 2))}
+        rows, ok = ring_rows(*leave_one_out(u, m.var, usable, self.present))
         order = (m._slot + np.arange(w)) % w  # the ring's slots, oldest first
-        self.ext = {name: np.concatenate([getattr(m, name)[order], new])
-                    for name, new in rows.items()}
-        diffs = np.abs(r - self.ext["res"][w - 1:w - 1 + length])
-        pushed = ok & self.ext["valid"][w - 1:w - 1 + length]
+        self.ring = np.concatenate([m.ring[order], rows])
+        self.valid = np.concatenate([m.valid[order], ok])
+        res = RING_COLUMNS["res"]
+        diffs = np.abs(rows[..., res] - self.ring[w - 1:w - 1 + length, :, res])
+        pushed = ok & self.valid[w - 1:w - 1 + length]
         old, had = m._diff_medians.window()
         if (had[..., None] & ~np.isfinite(old)).any():
             # a NaN difference orders apart from an absent one: let the step do it until
@@ -129,7 +123,7 @@ class _Chunk:
             return 0
         bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
         length = int(np.argmax(bad)) if bad.any() else length
-        self.rows = {name: v[:length] for name, v in rows.items()}
+        self.rows, self.ok = rows[:length], ok[:length]
         self.diffs = np.concatenate([np.where(had[..., None], old, np.nan),
                                      np.where(pushed[..., None], diffs, np.nan)[:length]])
         self.had = np.concatenate([had, pushed[:length]])
@@ -141,10 +135,9 @@ class _Chunk:
         m, length = self.m, self.length
         w, t = m.window, np.arange(length)[:, None]
         # slot j at epoch t holds the newest epoch written to it
-        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ext
-        sums = {name: self.ext[name][at].sum(axis=1) for name in self.rows}
-        self.n_valid = sums["valid"]
-        return sums["valid"], sums["res"], sums["res_var"], sums["res_sq"], sums["cons_norm"]
+        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ring, valid
+        self.n_valid = self.valid[at].sum(axis=1)
+        return self.n_valid, self.ring[at].sum(axis=1)
 
     def _robust_spread(self) -> np.ndarray:
         """Per epoch the medians of the window's last w - 1 differences (SlidingDiffMedians)
@@ -182,15 +175,12 @@ class _Chunk:
         stop = min(i + AHEAD_EPOCHS, self.length)
         w = WindowStats(*(f[i:stop] for f in self.stats))
         alpha = m.dt / s.learn_s
-        step = alpha * w.spread
-        learning = m._healthy[:, None]
         learned = np.empty((stop - i + 1,) + m.learned.shape)
         learned[0] = m.learned
         for t in range(stop - i):  # as HealthMonitor._learn
-            learned[t + 1] = np.where(learning, (1.0 - alpha) * learned[t] + step[t], learned[t])
-        stat, noise, excess = excess_statistics(w, learned[:-1])
-        t_max, dominant = combined_score(stat, noise, s)
-        usual = self.clean[i:stop] & ((t_max < s.clear_level) & np.isfinite(t_max)).all(axis=1) \
+            learned[t + 1] = learned_after(learned[t], w.spread[t], m._healthy, alpha)
+        stat, noise, excess, t_max, dominant = m.scores(w, learned[:-1])
+        usual = self.clean[i:stop] & calm_and_judged(t_max, s.clear_level).all(axis=1) \
             & bool(m._healthy.all())
         t = 0
         while t < stop - i:
@@ -225,9 +215,7 @@ class _Chunk:
         m, w = self.m, self.m.window
         s0 = m._slot
         for t in range(max(0, done - w), done):
-            slot = (s0 + t) % w
-            for name, rows in self.rows.items():
-                getattr(m, name)[slot] = rows[t]
+            m.ring[(s0 + t) % w], m.valid[(s0 + t) % w] = self.rows[t], self.ok[t]
         m._slot = (s0 + done) % w
         size = w - 1
         m._diff_medians.load(self.diffs[done:done + size], self.had[done:done + size])

@@ -40,9 +40,11 @@ from redimu_gcs.estimation.fdi.statistics import (
     RING_COLUMNS,
     RING_WIDTH,
     WindowStats,
+    calm_and_judged,
     combined_score,
     excess_statistics,
-    per_triad,
+    learned_after,
+    ring_rows,
     robust_spread,
     window_stats,
 )
@@ -162,15 +164,6 @@ class HealthMonitor:
         self._all_healthy = False
         self.epoch = 0
 
-    res = property(lambda self: self.ring[..., RING_COLUMNS["res"]],
-                   doc="(window, N, 6) residuals per slot")
-    res_var = property(lambda self: self.ring[..., RING_COLUMNS["res_var"]],
-                       doc="(window, N, 6) their model variances")
-    res_sq = property(lambda self: self.ring[..., RING_COLUMNS["res_sq"]],
-                      doc="(window, N, 6) their squares")
-    cons_norm = property(lambda self: self.ring[..., RING_COLUMNS["cons_norm"]],
-                         doc="(window, N, 2) the consensus' norm per triad")
-
     @property
     def admitted(self) -> np.ndarray:
         return self._admitted.copy()
@@ -192,39 +185,46 @@ class HealthMonitor:
               time_anomalies=None) -> HealthStep:
         """The rest of a step once the epoch is in the window: its statistics, decisions
         and window restarts."""
-        sums = self.ring.sum(axis=0)
-        window = window_stats(self.valid.sum(axis=0), sums[:, RING_COLUMNS["res"]],
-                              sums[:, RING_COLUMNS["res_var"]], sums[:, RING_COLUMNS["res_sq"]],
-                              sums[:, RING_COLUMNS["cons_norm"]], self._robust_spread(), usable,
-                              self.tolerance, self.settings.tolerance_fraction, self.min_valid,
-                              others=False)
+        window = self.window_stats(self.valid.sum(axis=0), self.ring.sum(axis=0),
+                                   self._robust_spread(), usable, others=False)
         health, resets = self.conclude(present, raw_reason, window, bad_samples,
                                        time_anomalies)
         self.reset_windows(resets)
         return health
 
+    def window_stats(self, n_valid, sums, spread, usable, others: bool = True) -> WindowStats:
+        """window_stats of one epoch or a stack from the window's valid counts (..., N) and
+        its sums over the slots (..., N, RING_WIDTH), with this monitor's tolerances."""
+        res = RING_COLUMNS
+        return window_stats(n_valid, sums[..., res["res"]], sums[..., res["res_var"]],
+                            sums[..., res["res_sq"]], sums[..., res["cons_norm"]], spread,
+                            usable, self.tolerance, self.settings.tolerance_fraction,
+                            self.min_valid, others)
+
     def _push(self, u, present, usable) -> None:
         """This epoch's residuals against the consensus into the window."""
-        res, res_var, cons = leave_one_out(u, self.var, usable, present)
+        rows, ok = ring_rows(*leave_one_out(u, self.var, usable, present))
         slot = self._slot
-        ok = ~np.isnan(res[:, 0])
-        self.valid[slot] = ok
-        self.res[slot] = np.where(ok[:, None], res, 0.0)
-        self.res_sq[slot] = self.res[slot] ** 2
-        self.res_var[slot] = np.where(ok[:, None], res_var, 0.0)
         prev = slot - 1  # the window's newest before this epoch (-1: the last slot)
-        self._diff_medians.push(np.abs(self.res[slot] - self.res[prev]),
+        res = RING_COLUMNS["res"]
+        self._diff_medians.push(np.abs(rows[:, res] - self.ring[prev, :, res]),
                                 ok & self.valid[prev])
-        sq = np.where(ok[:, None], cons, 0.0) ** 2
-        self.cons_norm[slot] = np.sqrt(per_triad(sq))
+        self.ring[slot], self.valid[slot] = rows, ok
         self._slot = (slot + 1) % self.window
 
-    def scores(self, w: WindowStats):
-        """The statistics of an epoch from its window statistics and the learned variance:
-        T (N, 2), the noise score (N, 2), the per-axis excess (N, 6), the combined score
-        (N,) and whether its noise part dominates (N,)."""
-        stat, noise, excess = excess_statistics(w, self.learned)
+    def scores(self, w: WindowStats, learned: np.ndarray | None = None):
+        """The statistics of an epoch (or a stack) from its window statistics and the
+        learned variance (default: the monitor's): T (N, 2), the noise score (N, 2), the
+        per-axis excess (N, 6), the combined score (N,) and whether its noise part
+        dominates (N,)."""
+        stat, noise, excess = excess_statistics(w, self.learned if learned is None else learned)
         return (stat, noise, excess) + combined_score(stat, noise, self.settings)
+
+    def clean(self, present, over, stuck) -> np.ndarray:
+        """Whether an epoch's samples (or each of a stack's) leave nothing to report: every
+        IMU present (N,), no input at its range (N, 6), none stuck (N,)."""
+        return (present.all(axis=-1) & ~over.any(axis=(-2, -1))
+                & (stuck < self._epochs["stuck_s"]).all(axis=-1))
 
     def conclude(self, present, raw_reason, w: WindowStats, bad_samples=None,
                  time_anomalies=None, scores=None) -> tuple[HealthStep, list[int]]:
@@ -243,7 +243,7 @@ class HealthMonitor:
             # the usual epoch: every IMU healthy and calm, nothing to decide
             self._calm = np.where(t_max >= s.clear_level, 0, self._calm + 1)
             self._fail[:] = 0
-            self._learn(~(t_max >= s.clear_level) & np.isfinite(t_max))
+            self._learn(calm_and_judged(t_max, s.clear_level))
             self.epoch += 1
             return HealthStep(tuple(self.states), tuple(self.reasons), self._fused.copy(),
                               mean, stat, noise, ()), []
@@ -283,8 +283,8 @@ class HealthMonitor:
             # the others were judged against a consensus that held the isolated IMU
             resets += [k for k in range(self.n) if k != blamed and k not in resets]
             self._fail[:] = 0
-        self._learn(np.array([st == HEALTHY for st in new_states]) & ~(t_max >= s.clear_level)
-                    & np.isfinite(t_max))
+        self._learn(np.array([st == HEALTHY for st in new_states])
+                    & calm_and_judged(t_max, s.clear_level))
         changes = tuple((k, new_states[k], new_reasons[k]) for k in range(self.n)
                         if new_states[k] != self.states[k])
         self.states, self.reasons = new_states, new_reasons
@@ -310,12 +310,11 @@ class HealthMonitor:
 
     def _sample_checks(self, u, present) -> list[str | None]:
         """Per IMU the reason its samples themselves are unusable now, or None."""
-        ep = self._epochs
         same = present & (u == self._last_u).all(axis=1)
         self._stuck = np.where(same, self._stuck + 1, np.where(present, 0, self._stuck))
         self._last_u = np.where(present[:, None], u, self._last_u)
         over = present[:, None] & (np.abs(u) >= self.limit)  # NaN: not over
-        if present.all() and not over.any() and (self._stuck < ep["stuck_s"]).all():
+        if self.clean(present, over, self._stuck):
             return [None] * self.n
         return self.sample_reasons(present, over, self._seen, self._gap, self._stuck)
 
@@ -348,10 +347,8 @@ class HealthMonitor:
 
     def _learn(self, calm_healthy: np.ndarray) -> None:
         """Follow the residual variance of the IMUs that are healthy and calm."""
-        alpha = self.dt / self.settings.learn_s
-        self.learned = np.where(calm_healthy[:, None],
-                                (1.0 - alpha) * self.learned + alpha * self._spread,
-                                self.learned)
+        self.learned = learned_after(self.learned, self._spread, calm_healthy,
+                                     self.dt / self.settings.learn_s)
 
     def _decide(self, k, present, raw_reason, t, worst_axis, mean, blamed, disagree,
                 admitted_now, resets):

@@ -1,9 +1,9 @@
-"""The fault detection's window statistics (estimation/fdi.py), for one epoch or a stack.
+"""The fault detection's window statistics (monitor.py), for one epoch or a stack.
 
 Every function takes arrays of one epoch (N IMUs: (N, 6) per axis, (N, 2) per triad,
 accel then gyro) or a stack of epochs with leading axes, and gives the same values, bit for
-bit, either way: the batch replay (estimation/fdi_batch.py) computes many usual epochs at
-once and must decide exactly as the live pipeline, which steps one epoch at a time.
+bit, either way: the batch replay (batch.py) computes many epochs at once and must decide
+exactly as the live pipeline, which steps one epoch at a time (HealthMonitor.step).
 Units: residuals in m/s^2 and rad/s, variances in their squares. Pure: arrays in, arrays out.
 """
 
@@ -48,6 +48,34 @@ class WindowStats(NamedTuple):
     against_model: np.ndarray
     usable_enough: np.ndarray
     others_noise: np.ndarray | None
+
+
+def ring_rows(res: np.ndarray, res_var: np.ndarray, cons: np.ndarray):
+    """What an epoch writes into the window, from leave_one_out's residuals, their variances
+    and the consensus (..., N, 6): the slot rows (..., N, RING_WIDTH), 0 where an IMU has
+    no residual, and which residuals are valid (..., N)."""
+    ok = ~np.isnan(res[..., 0])
+    rows = np.empty(res.shape[:-1] + (RING_WIDTH,))
+    r = np.where(ok[..., None], res, 0.0)
+    rows[..., RING_COLUMNS["res"]] = r
+    rows[..., RING_COLUMNS["res_sq"]] = r**2
+    rows[..., RING_COLUMNS["res_var"]] = np.where(ok[..., None], res_var, 0.0)
+    rows[..., RING_COLUMNS["cons_norm"]] = np.sqrt(
+        per_triad(np.where(ok[..., None], cons, 0.0) ** 2))
+    return rows, ok
+
+
+def learned_after(learned: np.ndarray, spread: np.ndarray, learning: np.ndarray,
+                  alpha: float) -> np.ndarray:
+    """The residual variance learned while healthy (..., N, 6), one epoch on: the IMUs
+    `learning` (N,) follow the window's robust `spread` at rate `alpha` (dt / learn_s)."""
+    return np.where(learning[..., None], (1.0 - alpha) * learned + alpha * spread, learned)
+
+
+def calm_and_judged(t_max: np.ndarray, clear_level: float) -> np.ndarray:
+    """The IMUs (..., N) whose combined score is below clear_level, with enough residuals
+    to be judged at all: the ones that keep learning their usual variance."""
+    return (t_max < clear_level) & np.isfinite(t_max)
 
 
 def per_triad(v: np.ndarray) -> np.ndarray:

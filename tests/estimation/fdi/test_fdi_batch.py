@@ -43,8 +43,8 @@ def assert_same(make_monitor, u, count):
     for name in ("admitted", "residual", "statistic", "noise"):
         np.testing.assert_array_equal(getattr(batch, name), getattr(steps, name), err_msg=name)
     # and the monitor is left as if it had stepped: it could go on live
-    for name in ("learned", "res", "res_sq", "res_var", "valid", "cons_norm", "_seen", "_gap",
-                 "_stuck", "_last_u", "_calm", "_fail", "_admitted", "_fused", "_recovering"):
+    for name in ("learned", "ring", "valid", "_seen", "_gap", "_stuck", "_last_u", "_calm",
+                 "_fail", "_admitted", "_fused", "_recovering"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert (a.states, a.reasons, a.epoch, a._slot) == (b.states, b.reasons, b.epoch, b._slot)
     np.testing.assert_array_equal(a._diff_medians.medians(), b._diff_medians.medians())
