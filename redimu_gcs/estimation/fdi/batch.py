@@ -1,20 +1,27 @@
 """The fault detection over a whole recording, many epochs at once, deciding exactly as
-HealthMonitor.step does one epoch at a time (the live pipeline).
+HealthMonitor.step does one epoch at a time.
 
-Stepping costs about 1 ms per epoch of small numpy calls; a replay with --save runs the
-fault detection over every epoch. Most of an epoch's work depends only on the inputs and
-the window, not on the decisions, as long as the set of admitted IMUs stays the same and
-no window restarts. So for a chunk of epochs this module computes, as arrays over the
-chunk: the sample checks, the residuals against the consensus, the window sums and the
-medians of successive differences. The decisions then run epoch by epoch with the step's
-own code (HealthMonitor.conclude), except through stretches of the usual epoch (every IMU
-healthy and calm), which are also decided as arrays. A chunk ends at the first epoch
-that changes the admitted set or restarts a window; the monitor's state is then set as if
-it had stepped, and the next chunk starts from it.
+Which runs when: a replay of a .tlog or .bin (`replay`, `report`: pipeline.batch.estimate)
+runs the fault detection here, over the whole recording, before the estimators. The live
+pipeline (`demo`, `live`, the MAVProxy module, `replay X.rrd`) gets its epochs one at a
+time, so it steps the monitor (HealthMonitor.step); so does this module for the epochs it
+cannot share (below). Why both: a step is mostly the fixed cost of many small numpy calls,
+which over a chunk become a few calls on arrays. bench/fdi_batch_speed.py times the two
+on simulated flights and log171, the fault detection alone and the whole replay, in the
+same run, and checks that they agree bit for bit.
 
-Every value is computed with the same floating-point operations in the same order as the
-step (estimation/fdi_statistics.py), so the results are the same bit for bit; tests
-compare them on flights with every kind of fault. Pure: no clocks, threads or I/O.
+How: most of an epoch's work depends only on the inputs and the window, not on the
+decisions, as long as the set of admitted IMUs stays the same and no window restarts. So
+for a chunk of epochs this module computes, as arrays over the chunk: the sample checks,
+the residuals against the consensus, the window sums and the medians of successive
+differences. The decisions then run epoch by epoch with the step's own code
+(HealthMonitor.conclude), except through stretches of the usual epoch (every IMU healthy
+and calm), which are also decided as arrays. A chunk ends at the first epoch that changes
+the admitted set or restarts a window; the monitor's state is then set as if it had
+stepped, and the next chunk starts from it. The rules (the window's rows, the window
+statistics, the scores, clean samples, learning) are the step's own functions, applied
+to stacks (statistics.py), so the values are the same bit for bit; tests compare them on
+flights with every kind of fault. Pure: no clocks, threads or I/O.
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Every epoch, for every IMU (inputs u in m/s^2 and rad/s, body FRD, as the filter
    input at `saturation_fraction` of the configured range), non-finite samples (dropped by
    the readers, reported here), time stamps that jump or go backwards.
 2. The residual of the IMU against a leave-one-out consensus of the admitted others
-   (estimation/consensus.py), averaged over `window_s`. Per triad (accel, gyro) the excess
+   (consensus.py), averaged over `window_s`. Per triad (accel, gyro) the excess
    statistic is T = sum over axes of (max(0, |m_a| - tol_a) / s_a)^2, where m_a is the
    windowed mean residual, s_a its standard deviation from the noise model, and
    tol_a = tolerance + tolerance_fraction * |consensus triad|: the disagreement healthy IMUs
@@ -24,7 +24,12 @@ Decision rule, with hysteresis (docs/fdi.md gives the false-alarm reasoning):
 
 Under H0 (a healthy IMU whose mean disagreement is within tol) each axis' excess is at most
 a half-normal variable, so T is stochastically below chi-square(3): P(T >= 40) < 1.3e-8
-per window. Pure: no clocks, threads or I/O; the same epochs give the same decisions.
+per window.
+
+HealthMonitor.step is the one implementation of an epoch, run by the live pipeline.
+monitor_epochs runs it over a whole recording with batch.py, which shares the step's
+rules and decides the same, bit for bit (see batch.py for which runs when, and why).
+Pure: no clocks, threads or I/O; the same epochs give the same decisions.
 """
 
 from __future__ import annotations
@@ -342,7 +347,7 @@ class HealthMonitor:
     def _robust_spread(self) -> np.ndarray:
         """(N, 6) variance of the window's residuals from the median of their successive
         differences (robust_spread). The medians are kept as the window slides
-        (estimation/sliding_median.py): a sort would release the GIL."""
+        (sliding_median.py): a sort would release the GIL."""
         return robust_spread(self._diff_medians.medians(), self._diff_medians.counts())
 
     def _learn(self, calm_healthy: np.ndarray) -> None:
@@ -433,8 +438,7 @@ def state_series(events, n_epochs: int, imu_count: int) -> list[np.ndarray]:
 
 def monitor_epochs(monitor: HealthMonitor, u: np.ndarray, count: np.ndarray) -> HealthHistory:
     """Run `monitor` over epochs: u (E, N, 6) mean inputs, count (E, N) samples. The same
-    decisions and values as stepping it epoch by epoch, many epochs at once
-    (estimation/fdi_batch.py)."""
+    decisions and values as stepping it epoch by epoch, many epochs at once (batch.py)."""
     e, n = count.shape
     admitted = np.zeros((e, n), dtype=bool)
     residual = np.full((e, n, 6), np.nan)

@@ -1,6 +1,6 @@
 """Medians of a sliding window of successive differences, kept sorted as the window moves.
 
-The fault detection's robust spread (estimation/fdi.py) needs, every epoch and for every
+The fault detection's robust spread (monitor.py) needs, every epoch and for every
 IMU and axis, the median of |r[t] - r[t-1]| over the window's pairs of valid residuals.
 Sorting the window each epoch costs little CPU, but numpy's sort releases the GIL, and in
 the live pipeline getting it back can cost a thread switch interval (5 ms) per epoch.
