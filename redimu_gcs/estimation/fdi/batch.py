@@ -1,20 +1,27 @@
 """The fault detection over a whole recording, many epochs at once, deciding exactly as
-HealthMonitor.step does one epoch at a time (the live pipeline).
+HealthMonitor.step does one epoch at a time.
 
-Stepping costs about 1 ms per epoch of small numpy calls; a replay with --save runs the
-fault detection over every epoch. Most of an epoch's work depends only on the inputs and
-the window, not on the decisions, as long as the set of admitted IMUs stays the same and
-no window restarts. So for a chunk of epochs this module computes, as arrays over the
-chunk: the sample checks, the residuals against the consensus, the window sums and the
-medians of successive differences. The decisions then run epoch by epoch with the step's
-own code (HealthMonitor.conclude), except through stretches of the usual epoch (every IMU
-healthy and calm), which are also decided as arrays. A chunk ends at the first epoch
-that changes the admitted set or restarts a window; the monitor's state is then set as if
-it had stepped, and the next chunk starts from it.
+Which runs when: a replay of a .tlog or .bin (`replay`, `report`: pipeline.batch.estimate)
+runs the fault detection here, over the whole recording, before the estimators. The live
+pipeline (`demo`, `live`, the MAVProxy module, `replay X.rrd`) gets its epochs one at a
+time, so it steps the monitor (HealthMonitor.step); so does this module for the epochs it
+cannot share (below). Why both: a step is mostly the fixed cost of many small numpy calls,
+which over a chunk become a few calls on arrays. bench/fdi_batch_speed.py times the two
+on simulated flights and log171, the fault detection alone and the whole replay, in the
+same run, and checks that they agree bit for bit.
 
-Every value is computed with the same floating-point operations in the same order as the
-step (estimation/fdi_statistics.py), so the results are the same bit for bit; tests
-compare them on flights with every kind of fault. Pure: no clocks, threads or I/O.
+How: most of an epoch's work depends only on the inputs and the window, not on the
+decisions, as long as the set of admitted IMUs stays the same and no window restarts. So
+for a chunk of epochs this module computes, as arrays over the chunk: the sample checks,
+the residuals against the consensus, the window sums and the medians of successive
+differences. The decisions then run epoch by epoch with the step's own code
+(HealthMonitor.conclude), except through stretches of the usual epoch (every IMU healthy
+and calm), which are also decided as arrays. A chunk ends at the first epoch that changes
+the admitted set or restarts a window; the monitor's state is then set as if it had
+stepped, and the next chunk starts from it. The rules (the window's rows, the window
+statistics, the scores, clean samples, learning) are the step's own functions, applied
+to stacks (statistics.py), so the values are the same bit for bit; tests compare them on
+flights with every kind of fault. Pure: no clocks, threads or I/O.
 """
 
 from __future__ import annotations
@@ -23,12 +30,12 @@ import numpy as np
 
 from redimu_gcs.estimation.fdi.consensus import leave_one_out, middle
 from redimu_gcs.estimation.fdi.statistics import (
+    RING_COLUMNS,
     WindowStats,
-    combined_score,
-    excess_statistics,
-    per_triad,
+    calm_and_judged,
+    learned_after,
+    ring_rows,
     robust_spread,
-    window_stats,
 )
 
 CHUNK_EPOCHS = (16, 512)
@@ -72,9 +79,8 @@ class _Chunk:
         usable = self.present & self.admitted & raw_ok
         self.length = self._residuals(u, usable)
         if self.length:
-            self.stats = window_stats(*self._window_sums(), self._robust_spread(),
-                                      usable[:self.length], monitor.tolerance,
-                                      monitor.settings.tolerance_fraction, monitor.min_valid)
+            self.stats = monitor.window_stats(*self._window_sums(), self._robust_spread(),
+                                              usable[:self.length])
 
     def _sample_checks(self, u) -> np.ndarray:
         """HealthMonitor._sample_checks over the chunk, as running counts: sets seen, gap,
@@ -96,8 +102,7 @@ class _Chunk:
         self.stuck = np.where(restart >= 0, sames - sames[np.maximum(restart, 0), imus],
                               m._stuck + sames)
         over = present[..., None] & (np.abs(u) >= m.limit)
-        self.clean = present.all(axis=1) & ~over.any(axis=(1, 2)) \
-            & (self.stuck < m._epochs["stuck_s"]).all(axis=1)
+        self.clean = m.clean(present, over, self.stuck)
         self.reasons = [None if self.clean[i] else
                         m.sample_reasons(present[i], over[i], self.seen[i], self.gap[i],
                                          self.stuck[i]) for i in range(length)]
@@ -110,17 +115,13 @@ class _Chunk:
         here: up to the first non-finite difference (the step orders those)."""
         m = self.m
         length, w = len(u), m.window
-        res, res_var, cons = leave_one_out(u, m.var, usable, self.present)
-        ok = ~np.isnan(res[..., 0])
-        r = np.where(ok[..., None], res, 0.0)
-        rows = {"res": r, "res_sq": r**2, "res_var": np.where(ok[..., None], res_var, 0.0),
-                "valid": ok,
-                "cons_norm": np.sqrt(per_triad(np.where(ok[..., None], cons, 0.0) ** 2))}
+        rows, ok = ring_rows(*leave_one_out(u, m.var, usable, self.present))
         order = (m._slot + np.arange(w)) % w  # the ring's slots, oldest first
-        self.ext = {name: np.concatenate([getattr(m, name)[order], new])
-                    for name, new in rows.items()}
-        diffs = np.abs(r - self.ext["res"][w - 1:w - 1 + length])
-        pushed = ok & self.ext["valid"][w - 1:w - 1 + length]
+        self.ring = np.concatenate([m.ring[order], rows])
+        self.valid = np.concatenate([m.valid[order], ok])
+        res = RING_COLUMNS["res"]
+        diffs = np.abs(rows[..., res] - self.ring[w - 1:w - 1 + length, :, res])
+        pushed = ok & self.valid[w - 1:w - 1 + length]
         old, had = m._diff_medians.window()
         if (had[..., None] & ~np.isfinite(old)).any():
             # a NaN difference orders apart from an absent one: let the step do it until
@@ -129,7 +130,7 @@ class _Chunk:
             return 0
         bad = (pushed[..., None] & ~np.isfinite(diffs)).any(axis=(1, 2))
         length = int(np.argmax(bad)) if bad.any() else length
-        self.rows = {name: v[:length] for name, v in rows.items()}
+        self.rows, self.ok = rows[:length], ok[:length]
         self.diffs = np.concatenate([np.where(had[..., None], old, np.nan),
                                      np.where(pushed[..., None], diffs, np.nan)[:length]])
         self.had = np.concatenate([had, pushed[:length]])
@@ -141,10 +142,9 @@ class _Chunk:
         m, length = self.m, self.length
         w, t = m.window, np.arange(length)[:, None]
         # slot j at epoch t holds the newest epoch written to it
-        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ext
-        sums = {name: self.ext[name][at].sum(axis=1) for name in self.rows}
-        self.n_valid = sums["valid"]
-        return sums["valid"], sums["res"], sums["res_var"], sums["res_sq"], sums["cons_norm"]
+        at = w + t - ((m._slot + t - np.arange(w)[None]) % w)  # (L, w) into ring, valid
+        self.n_valid = self.valid[at].sum(axis=1)
+        return self.n_valid, self.ring[at].sum(axis=1)
 
     def _robust_spread(self) -> np.ndarray:
         """Per epoch the medians of the window's last w - 1 differences (SlidingDiffMedians)
@@ -182,15 +182,12 @@ class _Chunk:
         stop = min(i + AHEAD_EPOCHS, self.length)
         w = WindowStats(*(f[i:stop] for f in self.stats))
         alpha = m.dt / s.learn_s
-        step = alpha * w.spread
-        learning = m._healthy[:, None]
         learned = np.empty((stop - i + 1,) + m.learned.shape)
         learned[0] = m.learned
         for t in range(stop - i):  # as HealthMonitor._learn
-            learned[t + 1] = np.where(learning, (1.0 - alpha) * learned[t] + step[t], learned[t])
-        stat, noise, excess = excess_statistics(w, learned[:-1])
-        t_max, dominant = combined_score(stat, noise, s)
-        usual = self.clean[i:stop] & ((t_max < s.clear_level) & np.isfinite(t_max)).all(axis=1) \
+            learned[t + 1] = learned_after(learned[t], w.spread[t], m._healthy, alpha)
+        stat, noise, excess, t_max, dominant = m.scores(w, learned[:-1])
+        usual = self.clean[i:stop] & calm_and_judged(t_max, s.clear_level).all(axis=1) \
             & bool(m._healthy.all())
         t = 0
         while t < stop - i:
@@ -225,9 +222,7 @@ class _Chunk:
         m, w = self.m, self.m.window
         s0 = m._slot
         for t in range(max(0, done - w), done):
-            slot = (s0 + t) % w
-            for name, rows in self.rows.items():
-                getattr(m, name)[slot] = rows[t]
+            m.ring[(s0 + t) % w], m.valid[(s0 + t) % w] = self.rows[t], self.ok[t]
         m._slot = (s0 + done) % w
         size = w - 1
         m._diff_medians.load(self.diffs[done:done + size], self.had[done:done + size])
