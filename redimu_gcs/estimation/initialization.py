@@ -13,7 +13,7 @@ import numpy as np
 
 from redimu_gcs.estimation.bank import InitialState
 from redimu_gcs.estimation.model import GRAVITY
-from redimu_gcs.records.batch import AttitudeReference, GpsVelocities
+from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
 from redimu_gcs.timing.epochs import Epochs
 
 
@@ -61,7 +61,7 @@ def _mean_accel(epochs: Epochs, n: int) -> np.ndarray:
     return mean
 
 
-def _reference_at(ref: AttitudeReference | None, t: float, max_gap_s: float = 1.0):
+def _reference_at(ref: AttitudeSamples | None, t: float, max_gap_s: float = 1.0):
     if ref is None or len(ref) == 0:
         return None
     i = int(np.argmin(np.abs(ref.time_s - t)))
@@ -77,7 +77,7 @@ def _level_accel(roll: float, pitch: float) -> np.ndarray:
 
 
 def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
-                  reference: AttitudeReference | None, init_cfg: dict, gps_cfg: dict,
+                  reference: AttitudeSamples | None, init_cfg: dict, gps_cfg: dict,
                   use_gps: bool) -> tuple[InitialState, InitialReport]:
     """Initial conditions for every filter at epoch 0.
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from redimu_gcs.estimation.model import wrap_angle
-from redimu_gcs.records.batch import AttitudeReference
+from redimu_gcs.records.batch import AttitudeSamples
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class AttitudeScore:
         return 0.5 * self.sigma_roll_deg + 0.5 * self.sigma_pitch_deg
 
 
-def attitude_errors(time_s: np.ndarray, euler_rad: np.ndarray, reference: AttitudeReference,
+def attitude_errors(time_s: np.ndarray, euler_rad: np.ndarray, reference: AttitudeSamples,
                     window: tuple[float, float] | None = None):
     """Errors (rad) of an estimate against the reference, at the reference's own times.
 

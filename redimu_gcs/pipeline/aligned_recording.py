@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redimu_gcs.records.batch import (
-    AttitudeReference,
+    AttitudeSamples,
     GpsVelocities,
     ImuSamples,
     ReadStats,
@@ -26,7 +26,7 @@ from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
     Dropped,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
     LinkStatus,
 )
@@ -56,7 +56,7 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
     """
     records = sorted(records, key=lambda r: r.arrival_s)  # stable: ties keep their order
     if gps_domain is None:
-        per_domain = Counter(r.domain for r in records if isinstance(r, GpsFix))
+        per_domain = Counter(r.domain for r in records if isinstance(r, GpsVelocity))
         gps_domain = per_domain.most_common(1)[0][0] if per_domain else None
     aligner = Aligner()
     imu_rows, gps_rows, att_rows = [], [], []
@@ -68,7 +68,7 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
     def place(rec, t):
         if isinstance(rec, ImuSample):
             imu_rows.append((rec.imu, t, *rec.accel, *rec.gyro))
-        elif isinstance(rec, GpsFix):
+        elif isinstance(rec, GpsVelocity):
             sig = rec.ecef_sigma or (np.nan, np.nan, np.nan)
             gps_rows.append((t, *rec.vel_ned, rec.speed_acc, *sig, rec.lat_deg, rec.lon_deg,
                              rec.tow_s, rec.week))
@@ -84,8 +84,8 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
                     place(r, aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 pending[rec.domain] = waiting
-        elif isinstance(rec, (ImuSample, GpsFix, AttitudeSample)):
-            if isinstance(rec, GpsFix):
+        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
+            if isinstance(rec, GpsVelocity):
                 if rec.domain != gps_domain:
                     dropped[f"{rec.domain}:secondary_gps"] += 1
                     continue
@@ -119,7 +119,7 @@ def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:
                         g[:, 11].astype(np.int32), DOMAIN)
     a = np.array(att_rows, dtype=float).reshape(-1, 4)
     a = a[np.argsort(a[:, 0], kind="stable")]
-    reference = AttitudeReference(a[:, 0], a[:, 1:4], "ATTITUDE", DOMAIN) if len(a) else None
+    reference = AttitudeSamples(a[:, 0], a[:, 1:4], "ATTITUDE", DOMAIN) if len(a) else None
     n = imu_count if imu_count is not None else (int(imu[:, 0].max()) + 1 if len(imu) else 0)
     stats = ReadStats(read=Counter(imu_sample=len(imu), gps_fix=len(g), attitude=len(a)))
     return Recording(path, samples, gps, reference, stats, n)

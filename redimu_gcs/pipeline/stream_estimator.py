@@ -30,8 +30,8 @@ from redimu_gcs.pipeline.batch import (
     rotate_rows,
 )
 from redimu_gcs.pipeline.configuration import Config
-from redimu_gcs.records.batch import AttitudeReference, GpsVelocities
-from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsFix, ImuSample
+from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
+from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
 from redimu_gcs.timing.stream_epochs import EpochBuilder
@@ -86,7 +86,7 @@ class LiveEstimator:
                                     complete_early=complete_early)
         self.counts: Counter = Counter()
         self._pending: dict[str, list] = {}
-        self._fixes: list[tuple[float, GpsFix]] = []  # (GPS time of validity, fix)
+        self._fixes: list[tuple[float, GpsVelocity]] = []  # (GPS time of validity, fix)
         self._reference: list[tuple[float, tuple]] = []
         self._held: list = []  # epochs before initialization
         self._state: BankState | None = None
@@ -112,8 +112,8 @@ class LiveEstimator:
                         out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
                 elif waiting:
                     self._pending[rec.domain] = waiting
-            elif isinstance(rec, (ImuSample, GpsFix, AttitudeSample)):
-                if isinstance(rec, GpsFix):
+            elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
+                if isinstance(rec, GpsVelocity):
                     self.gps_domain = self.gps_domain or rec.domain
                     if rec.domain != self.gps_domain:
                         self.counts["secondary_gps"] += 1
@@ -162,7 +162,7 @@ class LiveEstimator:
             for epoch in self.builder.add(rec.imu, t, accel, gyro):
                 out += self._epoch(epoch)
             return out
-        if isinstance(rec, GpsFix):
+        if isinstance(rec, GpsVelocity):
             self.counts["gps"] += 1
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
@@ -207,7 +207,7 @@ class LiveEstimator:
         reference = None
         if self._reference:
             t = np.array([r[0] for r in self._reference])
-            reference = AttitudeReference(t, np.array([r[1] for r in self._reference]),
+            reference = AttitudeSamples(t, np.array([r[1] for r in self._reference]),
                                           "ATTITUDE", "gps")
         init, self.init_report = initial_state(epochs, gps, used, reference,
                                                self.config.initialization, self.config.gps,
@@ -294,7 +294,7 @@ class LiveEstimator:
                              found is not None, health=health)
 
 
-def _gps_covariance(fix: GpsFix, gps_cfg: dict) -> np.ndarray:
+def _gps_covariance(fix: GpsVelocity, gps_cfg: dict) -> np.ndarray:
     """R for one fix, by the same rule as the replay path (estimate.gps_on_epochs)."""
     one = GpsVelocities(np.zeros(1), np.array([fix.vel_ned], dtype=float),
                         np.array([fix.speed_acc], dtype=float),

@@ -68,7 +68,7 @@ class GpsVelocities:
 
 
 @dataclass(frozen=True)
-class AttitudeReference:
+class AttitudeSamples:
     """An attitude reference (the autopilot's own estimate, or truth in simulation).
 
     time_s: (n,) s on `domain`; euler_rad: (n, 3) roll, pitch, yaw (3-2-1) in rad.
@@ -110,7 +110,7 @@ class Recording:
     path: str
     imu: ImuSamples
     gps: GpsVelocities
-    reference: AttitudeReference | None
+    reference: AttitudeSamples | None
     stats: ReadStats
     imu_count: int
 

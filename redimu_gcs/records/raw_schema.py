@@ -14,7 +14,7 @@ from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
     Dropped,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
     LinkStatus,
 )
@@ -40,7 +40,7 @@ _RPY = ("roll", "pitch", "yaw")
 RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
     ImuSample: ("/raw/imu", (("imu", "i"), ("local_s", "f"), ("accel", _XYZ), ("gyro", _XYZ),
                              ("domain", "s"), ("arrival_s", "f"))),
-    GpsFix: ("/raw/gps", (("local_s", "f"), ("vel_ned", _NED), ("speed_acc", "f"),
+    GpsVelocity: ("/raw/gps", (("local_s", "f"), ("vel_ned", _NED), ("speed_acc", "f"),
                           ("tow_s", "f"), ("week", "i"), ("lat_deg", "f"), ("lon_deg", "f"),
                           ("domain", "s"), ("arrival_s", "f"), ("ecef_sigma", (*_XYZ, "?")))),
     ClockBinding: ("/raw/binding", (("domain", "s"), ("local_s", "f"), ("gps_s", "f"),

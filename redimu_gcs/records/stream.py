@@ -1,11 +1,11 @@
-"""Records that live links deliver one at a time (the streaming twin of records.py).
+"""Records that live links deliver one at a time: the streaming twins of records/batch.py.
 
 Every record names its clock `domain` (one per sender clock: "can:imu1", "mavlink:1",
 "serial:ttyUSB1", ...) and carries `local_s`, the sender's own time stamp in s on that
 clock, and `arrival_s`, the receiving host's monotonic time in s when the driver read it
 (the fallback time base when a domain has no binding to GPS time).
 
-Frames and units as in records.py: body FRD, NED, m/s^2, rad/s, m/s, rad, s.
+Frames and units as in records/batch.py: body FRD, NED, m/s^2, rad/s, m/s, rad, s.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class ImuSample:
 
 
 @dataclass(frozen=True, slots=True)
-class GpsFix:
+class GpsVelocity:
     """A GPS velocity fix valid at local_s.
 
     vel_ned: m/s, vel_ned[2] NaN when horizontal only; speed_acc: 1-sigma m/s, NaN if
@@ -107,7 +107,7 @@ class Dropped:
     arrival_s: float
 
 
-LiveRecord = ImuSample | GpsFix | ClockBinding | AttitudeSample | LinkStatus | Dropped
+LiveRecord = ImuSample | GpsVelocity | ClockBinding | AttitudeSample | LinkStatus | Dropped
 
 
 @dataclass

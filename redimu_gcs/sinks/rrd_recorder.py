@@ -9,7 +9,7 @@ two indexes: RECORD_INDEX, a sequence numbering the records in the order they we
 looking at the raw inputs in the viewer only; arrival_s itself is a column).
 
     /raw/imu       ImuSample        /raw/attitude  AttitudeSample
-    /raw/gps       GpsFix           /raw/link      LinkStatus
+    /raw/gps       GpsVelocity           /raw/link      LinkStatus
     /raw/binding   ClockBinding     /raw/dropped   Dropped
 """
 

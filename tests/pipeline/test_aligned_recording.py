@@ -3,7 +3,7 @@
 import numpy as np
 
 from redimu_gcs.pipeline.aligned_recording import align_records
-from redimu_gcs.records.stream import ClockBinding, GpsFix, ImuSample
+from redimu_gcs.records.stream import ClockBinding, GpsVelocity, ImuSample
 
 
 def imu(k, t, domain, arrival):
@@ -30,6 +30,6 @@ def test_a_domain_without_binding_is_flagged_and_uses_arrival_time():
 def test_gps_from_one_receiver_only():
     recs = [ClockBinding(d, 0.0, 345600.0, 2400, "pps", 0.0) for d in ("a", "b")]
     for d in ("a", "b", "a"):
-        recs.append(GpsFix(1.0, (1.0, 0.0, 0.0), 0.1, 345601.0, 2400, 0.0, 0.0, d, 1.0))
+        recs.append(GpsVelocity(1.0, (1.0, 0.0, 0.0), 0.1, 345601.0, 2400, 0.0, 0.0, d, 1.0))
     out = align_records(recs, gps_domain="a")
     assert len(out.recording.gps) == 2 and out.dropped["b:secondary_gps"] == 1

@@ -11,7 +11,7 @@ from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
-from redimu_gcs.records.stream import GpsFix, ImuSample
+from redimu_gcs.records.stream import GpsVelocity, ImuSample
 from redimu_gcs.sinks.sink import Sink
 
 CONFIG = load_config()
@@ -72,7 +72,7 @@ def test_a_fix_right_after_the_last_sample_of_its_epoch_still_updates_it(records
     out, by, live = one_by_one(records_50)
     steady = [(e, r) for e, r in zip(out, by) if not e.initial]
     with_fix = [r for e, r in steady if e.gps_used]
-    assert len(with_fix) > 200 and all(isinstance(r, GpsFix) for r in with_fix)
+    assert len(with_fix) > 200 and all(isinstance(r, GpsVelocity) for r in with_fix)
     assert live.counts["gps_applied_late"] == 0 and live.counts["gps_late"] == 0
     # the epochs without a fix left with their own samples
     without = [(e, r) for e, r in steady if not e.gps_used]

@@ -31,7 +31,7 @@ from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
     Dropped,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
     LinkStatus,
 )
@@ -72,7 +72,7 @@ def mixed_records(n: int, seed: int = 0) -> list:
             out.append(ImuSample(int(rng.integers(4)), f[0], (f[1], f[2], f[3]),
                                  (f[4], f[5], f[6]), d, t))
         elif kind == 5:
-            out.append(GpsFix(f[0], (f[1], f[2], math.nan if i % 2 else f[3]), f[4],
+            out.append(GpsVelocity(f[0], (f[1], f[2], math.nan if i % 2 else f[3]), f[4],
                               f[5] + 3e5, 2300 if i % 3 else -1, 47.0 + f[6], 8.0 + f[7], d, t,
                               None if i % 2 else (f[8], abs(f[1]), math.nan)))
         elif kind == 6:

@@ -18,7 +18,7 @@ Options (all optional):
 
 Records: an ImuSample per RawIMU from a mapped node (local_s = timestamp, s); per Fix2 a
 ClockBinding kind "fix2" (local_s = timestamp, gps_s = GPS time of week of
-gnss_timestamp) when its GNSS time is known, and a GpsFix when it has a 2D or 3D fix
+gnss_timestamp) when its GNSS time is known, and a GpsVelocity when it has a 2D or 3D fix
 (vel_ned[2] NaN for 2D; speed_acc from the velocity variances of its covariance);
 Dropped records carry how many were dropped by reason since the previous batch; a
 LinkStatus on every change (lost until the first frame, up, lost, back; see link_health)
@@ -36,7 +36,7 @@ from redimu_gcs.drivers.can import dronecan_codec as codec
 from redimu_gcs.drivers.link_health import LinkHealth
 from redimu_gcs.drivers.source import Emit, Source, monotonic_s
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import ClockBinding, Dropped, GpsFix, ImuSample
+from redimu_gcs.records.stream import ClockBinding, Dropped, GpsVelocity, ImuSample
 
 RECV_TIMEOUT_S = 0.05
 MAX_BURST = 2000  # frames per batch, so a flooded bus still emits regularly
@@ -240,7 +240,7 @@ class CanSource(Source):
         vn, ve, vd = fix.vel_ned
         if fix.status == codec.STATUS_2D_FIX:
             vd = math.nan
-        records.append(GpsFix(local_s, (vn, ve, vd), speed_accuracy(fix.covariance), tow_s,
+        records.append(GpsVelocity(local_s, (vn, ve, vd), speed_accuracy(fix.covariance), tow_s,
                               week, fix.lat_deg, fix.lon_deg, domain, arrival_s,
                               ecef_velocity_sigma(fix)))
 

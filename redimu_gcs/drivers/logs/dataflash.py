@@ -7,7 +7,7 @@ Extracts, on the autopilot's boot clock (domain "dataflash"):
   positive down: it follows EKF1.VD and opposes the rate of GPS altitude in
   log171.bin) gives down; GPS time of week and week; Lat/Lng;
 - speed accuracy (m/s) from GPA.SAcc, else UBX3.sAcc, nearest in time within 0.3 s;
-- ATT Roll, Pitch, Yaw (deg) → AttitudeReference "ATT" in rad, yaw in (-pi, pi].
+- ATT Roll, Pitch, Yaw (deg) → AttitudeSamples "ATT" in rad, yaw in (-pi, pi].
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import (
-    AttitudeReference,
+    AttitudeSamples,
     GpsVelocities,
     ImuSamples,
     InputError,
@@ -249,11 +249,11 @@ def _nearest(acc: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def _attitude(got: _Collect, stats: ReadStats) -> AttitudeReference | None:
+def _attitude(got: _Collect, stats: ReadStats) -> AttitudeSamples | None:
     if not got.att:
         return None
     rows = _finite(np.array(got.att, dtype=np.float64), stats, slice(1, 4))
     rows = rows[np.argsort(rows[:, 0], kind="stable")]
     euler = np.deg2rad(rows[:, 1:4])
     euler[:, 2] = np.pi - np.mod(np.pi - euler[:, 2], 2.0 * np.pi)  # ATT yaw 0..360 -> (-pi, pi]
-    return AttitudeReference(rows[:, 0], euler, "ATT", DOMAIN)
+    return AttitudeSamples(rows[:, 0], euler, "ATT", DOMAIN)

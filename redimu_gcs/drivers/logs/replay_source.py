@@ -27,7 +27,7 @@ from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
     Dropped,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
 )
 
@@ -94,7 +94,7 @@ class ReplaySource(Source):
         for k in range(len(g)):
             t = float(g.time_s[k])
             acc = float(g.speed_acc[k])
-            out.append((t, 2, GpsFix(t, tuple(g.vel_ned[k].tolist()), acc, float(g.tow_s[k]),
+            out.append((t, 2, GpsVelocity(t, tuple(g.vel_ned[k].tolist()), acc, float(g.tow_s[k]),
                                      int(g.week[k]), float(g.lat_deg[k]), float(g.lon_deg[k]),
                                      domain, t)))
             if np.isfinite(g.tow_s[k]):

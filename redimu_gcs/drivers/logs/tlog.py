@@ -48,7 +48,7 @@ from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
 )
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.records.batch import (
-    AttitudeReference,
+    AttitudeSamples,
     GpsVelocities,
     ImuSamples,
     ReadStats,
@@ -241,7 +241,7 @@ class _Converter:
         return GpsVelocities(t[order], cols[0], cols[1], np.full((len(t), 3), np.nan),
                              *cols[2:], DOMAIN)
 
-    def attitude(self) -> AttitudeReference | None:
+    def attitude(self) -> AttitudeSamples | None:
         if not self.stats.read["ATTITUDE"]:
             return None
         rows, m = self.decode("ATTITUDE")
@@ -249,7 +249,7 @@ class _Converter:
         keep = self.keep(np.ones(len(m), bool), np.isfinite(euler).all(1), "non_finite")
         t = self.time_s("ATTITUDE", rows[keep], m["time_boot_ms"][keep], 1e3)
         order = np.lexsort((rows[keep], t))
-        return AttitudeReference(t[order], euler[keep][order], "ATTITUDE", DOMAIN)
+        return AttitudeSamples(t[order], euler[keep][order], "ATTITUDE", DOMAIN)
 
 
 def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Recording:

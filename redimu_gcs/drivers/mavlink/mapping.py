@@ -3,7 +3,7 @@
 Works on a whole framed batch at once: one numpy decode per message type, then one
 record per message. Which messages become what:
     HIGHRES_IMU, RAW_IMU (id), SCALED_IMU/2/3 (sender IMU 0/1/2) -> ImuSample
-    GPS_INPUT, HIL_GPS, GPS_RAW_INT (horizontal only)             -> GpsFix
+    GPS_INPUT, HIL_GPS, GPS_RAW_INT (horizontal only)             -> GpsVelocity
     GPS_INPUT with GPS week and ms of week                         -> ClockBinding "gps_time"
     ATTITUDE                                                       -> AttitudeSample "ATTITUDE"
     PPS_EDGE (drivers/mavlink/redimu.xml)                                  -> ClockBinding "pps"
@@ -51,7 +51,7 @@ from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
     LiveRecord,
 )
@@ -202,7 +202,7 @@ class MessageMapper:
     def _primaries(self, gps: list) -> list[np.ndarray]:
         """Per GPS message type of a batch, whether each row is from the receiver used:
         options gps_id, else the first receiver whose fix was usable from each sender (a
-        GpsFix has no receiver id), taken in packet order across the message types."""
+        GpsVelocity has no receiver id), taken in packet order across the message types."""
         if self.gps_id is not None:
             return [fields[0].gps_id == self.gps_id for _, fields in gps]
         rows = [(row, t, i) for t, (ctx, _) in enumerate(gps)
@@ -222,7 +222,8 @@ class MessageMapper:
         keep = r.keep(keep, primary, "secondary_gps")
         idx = np.flatnonzero(keep)
         local, domains = r.times(idx)
-        fixes = [GpsFix(t, v, sa, tow, wk, la, lo, d, arr) for t, v, sa, tow, wk, la, lo, d, arr
+        fixes = [GpsVelocity(t, v, sa, tow, wk, la, lo, d, arr)
+                 for t, v, sa, tow, wk, la, lo, d, arr
                  in zip(local, zip(*vel[idx].T.tolist()), speed_acc[idx].tolist(),
                         fix.tow_s[idx].tolist(), fix.week[idx].tolist(),
                         (m["lat"][idx] / 1e7).tolist(), (m["lon"][idx] / 1e7).tolist(),

@@ -30,7 +30,7 @@ from redimu_gcs.drivers.mavlink.messages import (
     IMU_MESSAGES,
     WEEK_S,
 )
-from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsFix, ImuSample
+from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 
 _MILLI_G = G0 / 1000.0  # the constant numpy multiplies by (mavlink.messages.imu_si)
 _NAN = float("nan")
@@ -126,7 +126,7 @@ def _gps(mapper, p: _Packet, dropped: Counter, out: list) -> None:
         if not (math.isfinite(speed_acc) and speed_acc > 0):  # 0 = not reported
             speed_acc = _NAN
         t, domain = p.time(mapper)
-        out.append(GpsFix(t, vel, speed_acc, tow, week, f["lat"] / 1e7, f["lon"] / 1e7,
+        out.append(GpsVelocity(t, vel, speed_acc, tow, week, f["lat"] / 1e7, f["lon"] / 1e7,
                           domain, p.arrival))
     if (p.name == "GPS_INPUT" and f["fix_type"] >= GPS_2D_FIX and week >= 0
             and math.isfinite(tow) and tow < WEEK_S):

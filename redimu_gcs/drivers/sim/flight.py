@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from redimu_gcs.estimation.paper import G0, TABLE1, TABLE2_MODELS, table2_sigma_si
-from redimu_gcs.records.batch import AttitudeReference, ImuSamples, ReadStats, Recording
+from redimu_gcs.records.batch import AttitudeSamples, ImuSamples, ReadStats, Recording
 
 from .faults import BiasStep, Dropout, Fault, NoiseBurst, Saturation, Stuck, apply_faults
 from .gps import GpsModel, simulate_gps
@@ -133,7 +133,7 @@ def simulate_flight(
     gps_fixes = simulate_gps(truth, gps_model, _stream(seed, 1), DOMAIN)
     ref_t = np.arange(int(np.floor(duration_s * REFERENCE_RATE_HZ + 1e-9)) + 1) / REFERENCE_RATE_HZ
     # A static test has nothing to score, and its tlog is read faster without ATTITUDE.
-    reference = None if static else AttitudeReference(ref_t, truth.sample(ref_t).euler_rad,
+    reference = None if static else AttitudeSamples(ref_t, truth.sample(ref_t).euler_rad,
                                                       "truth", DOMAIN)
     stats = ReadStats(read=Counter(imu_sample=len(imu), gps_velocity=len(gps_fixes),
                                    attitude_reference=len(reference) if reference else 0))

@@ -12,7 +12,7 @@ from redimu_gcs.drivers.can import dronecan_codec as codec
 from redimu_gcs.drivers.can.link import CanSource, parse_can_spec, speed_accuracy
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import ClockBinding, Dropped, GpsFix, ImuSample, LinkStatus
+from redimu_gcs.records.stream import ClockBinding, Dropped, GpsVelocity, ImuSample, LinkStatus
 
 GYRO, ACCEL = (0.01, -0.02, 0.03), (0.5, -0.25, -9.81)
 _channels = itertools.count()
@@ -81,7 +81,7 @@ def test_imu_samples_fix2_binding_and_unknown_nodes(channel, sender):
                                        (12.0, -3.5, 0.25), gnss_time_standard=codec.
                                        TIME_STANDARD_UTC, lat_deg=47.25, lon_deg=8.5,
                                        covariance=(4, 4, 9, 0.04, 0.09, 0.16)))
-        assert got.wait_for(lambda c: len(c.of(ImuSample)) == 100 and c.of(GpsFix)
+        assert got.wait_for(lambda c: len(c.of(ImuSample)) == 100 and c.of(GpsVelocity)
                             and c.dropped("unknown_node") == 50)
     assert source.counts["frames"] == 150 * 7 + 10
     samples = got.of(ImuSample)
@@ -95,7 +95,7 @@ def test_imu_samples_fix2_binding_and_unknown_nodes(channel, sender):
     assert (binding.kind, binding.domain, binding.week) == ("fix2", f"can:{channel}", 2300)
     assert binding.local_s == 1.5
     assert binding.gps_s == pytest.approx(345_600.25, abs=1e-9)
-    [fix] = got.of(GpsFix)
+    [fix] = got.of(GpsVelocity)
     assert fix.vel_ned == (12.0, -3.5, 0.25)
     assert (fix.tow_s, fix.week, fix.local_s) == (binding.gps_s, 2300, 1.5)
     assert fix.speed_acc == pytest.approx(math.sqrt((0.04 + 0.09 + 0.16) / 3), rel=1e-3)
@@ -112,10 +112,10 @@ def test_fix2_from_another_node_and_without_a_fix(channel, sender):
         send(sender, codec.encode_fix2(20, 2, 3_000_000, 0, (1, 2, 3),
                                        status=codec.STATUS_2D_FIX,
                                        gnss_time_standard=codec.TIME_STANDARD_NONE))
-        assert got.wait_for(lambda c: c.of(GpsFix) and c.dropped("no_fix") == 1)
+        assert got.wait_for(lambda c: c.of(GpsVelocity) and c.dropped("no_fix") == 1)
     [binding] = got.of(ClockBinding)
     assert (binding.domain, binding.local_s, binding.gps_s) == ("can:gnss-bus", 2.0, 10.0)
-    [fix] = got.of(GpsFix)
+    [fix] = got.of(GpsVelocity)
     assert math.isnan(fix.vel_ned[2]) and fix.vel_ned[:2] == (1, 2)  # 2D: no vertical
     assert math.isnan(fix.tow_s) and fix.week == -1
     assert got.dropped("unknown_node") == 1
@@ -240,9 +240,9 @@ def test_ecef_velocity_sigma_reaches_the_gps_fix(channel, sender):
     with start(channel, got):
         send(sender, codec.encode_fix2(30, 0, 1, 0, (1, 2, 3), ecef=ecef,
                                        gnss_time_standard=codec.TIME_STANDARD_NONE))
-        assert got.wait_for(lambda c: c.of(GpsFix))
-    assert got.of(GpsFix)[0].ecef_sigma == (0.5, 0.5, 1.0)
-    assert math.isnan(got.of(GpsFix)[0].speed_acc) and not got.of(ClockBinding)
+        assert got.wait_for(lambda c: c.of(GpsVelocity))
+    assert got.of(GpsVelocity)[0].ecef_sigma == (0.5, 0.5, 1.0)
+    assert math.isnan(got.of(GpsVelocity)[0].speed_acc) and not got.of(ClockBinding)
 
 
 def test_a_failing_bus_is_reported_lost_and_the_reader_keeps_going(channel, sender):

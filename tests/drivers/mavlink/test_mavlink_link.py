@@ -22,7 +22,7 @@ from redimu_gcs.records.stream import (
     AttitudeSample,
     ClockBinding,
     Dropped,
-    GpsFix,
+    GpsVelocity,
     ImuSample,
     LinkStatus,
 )
@@ -123,7 +123,7 @@ def test_imus_gps_attitude_and_pps_become_records_with_their_values(tmp_path):
     assert s.gyro == (F32(0.07).item(), F32(0.02).item(), F32(-0.03).item())
     assert all(0 < s.arrival_s <= time.monotonic() for s in imu)
 
-    fix = got.of(GpsFix)[1]
+    fix = got.of(GpsVelocity)[1]
     assert fix.local_s == pytest.approx(1.2) and fix.vel_ned == (12.5, -3.25, 0.5)
     assert (fix.tow_s, fix.week) == (345_600.0, 2300) and fix.speed_acc == pytest.approx(0.3)
     assert fix.lat_deg == pytest.approx(47.397742) and fix.lon_deg == pytest.approx(8.545594)
@@ -181,8 +181,8 @@ def test_secondary_gps_no_fix_horizontal_only_and_time_fallback(tmp_path):
                 common.MAVLink_gps_raw_int_message(4_000_000, 3, 0, 0, 0, 0, 0, 500, 9000, 9),
                 common.MAVLink_hil_gps_message(5_000_000, 3, 1, 2, 3, 0, 0, 0, 150, -250, 35, 0, 9),
                 common.MAVLink_attitude_message(0, 0.1, 0.2, 0.3, 0, 0, 0))
-        assert got.wait(lambda c: len(c.of(GpsFix)) == 3 and c.of(AttitudeSample))
-    fixes = got.of(GpsFix)
+        assert got.wait(lambda c: len(c.of(GpsVelocity)) == 3 and c.of(AttitudeSample))
+    fixes = got.of(GpsVelocity)
     assert fixes[1].vel_ned[:2] == pytest.approx((0.0, 5.0)) and math.isnan(fixes[1].vel_ned[2])
     assert fixes[2].vel_ned == pytest.approx((1.5, -2.5, 0.35))  # HIL_GPS: cm/s
     assert got.dropped() == {"secondary_gps": 1, "no_3d_fix": 1}
@@ -201,7 +201,7 @@ def test_non_finite_values_are_dropped_and_counted(tmp_path):
         bad_att = common.MAVLink_attitude_message(5, inf, 0, 0, 0, 0, 0)
         tx.send(bad_imu, _imu(2, 0, 0), _gps_input(3, vel=(1.0, nan, 0.0)), bad_att)
         assert got.wait(lambda c: c.dropped().get("non_finite") == 3)
-    assert len(got.of(ImuSample)) == 1 and not got.of(GpsFix) and not got.of(AttitudeSample)
+    assert len(got.of(ImuSample)) == 1 and not got.of(GpsVelocity) and not got.of(AttitudeSample)
     assert src.counts["non_finite"] == 3
 
 

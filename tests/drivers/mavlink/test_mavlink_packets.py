@@ -22,7 +22,7 @@ from redimu_gcs.drivers.mavlink.mapping import PER_PACKET_MAX, MessageMapper
 from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.records.stream import GpsFix, ImuSample
+from redimu_gcs.records.stream import GpsVelocity, ImuSample
 from tests.drivers.mavlink.test_mavlink_stream import _mutate
 
 NAN = float("nan")
@@ -151,7 +151,7 @@ def test_per_packet_path_gives_the_numpy_records_bit_for_bit(seed, options, raw_
     assert fast == _run(groups, options, "numpy")[0] == _run(groups, options, "mixed")[0]
     if not mutations and not options:  # every branch of the mapper was taken
         kinds = {type(r).__name__ for r in records}
-        assert {"ImuSample", "GpsFix", "ClockBinding", "AttitudeSample"} <= kinds
+        assert {"ImuSample", "GpsVelocity", "ClockBinding", "AttitudeSample"} <= kinds
         assert {"non_finite", "no_3d_fix", "secondary_gps"} <= set(fast[1])
 
 
@@ -183,7 +183,7 @@ def test_a_whole_flight_read_datagram_by_datagram_gives_the_same_records(flight,
     fast, records = _run(groups, {})
     assert fast == _run(groups, {}, "numpy")[0]
     imu = [r for r in records if isinstance(r, ImuSample)]
-    assert len(imu) > 4 * 200 * 40 and sum(isinstance(r, GpsFix) for r in records) > 100
+    assert len(imu) > 4 * 200 * 40 and sum(isinstance(r, GpsVelocity) for r in records) > 100
     assert {r.imu for r in imu} == {0, 1, 2, 3}
 
 
