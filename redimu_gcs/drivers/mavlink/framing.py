@@ -311,7 +311,8 @@ class Scan:
     data, follows them); skipped: damage by reason, "bad_crc", "unknown_msgid",
     "truncated" (where a packet was due) and "unparsed_bytes" (bytes in no packet);
     consumed: bytes of the buffer decided on (less than its length when a live stream
-    ends inside a packet).
+    ends inside a packet); resyncing: the scan ended looking for a good packet after
+    damage, so what follows must be scanned with `resync_first=True`.
     """
 
     data: np.ndarray
@@ -321,6 +322,7 @@ class Scan:
     stamp: int
     skipped: Counter
     consumed: int
+    resyncing: bool = False
 
     def __len__(self) -> int:
         return len(self.start)
@@ -348,7 +350,8 @@ def decode_payloads(data: np.ndarray, h: Headers, name: str) -> np.ndarray:
     return payload.view(dtype).reshape(-1)
 
 
-def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True) -> Scan:
+def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True,
+         resync_first: bool = False) -> Scan:
     """Find every valid packet in `buf`, each preceded by `stamp` bytes; never raises.
 
     final: no more bytes follow (a file, or a stream at its end). A live stream passes
@@ -358,6 +361,8 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True)
     packets of unknown id that reach it stand without a good packet after them. A byte
     stream read at arbitrary points passes False: such a run (up to HOLD_UNKNOWN_BYTES)
     is then left unconsumed too, and so a stream frames the same however it is cut.
+    resync_first: `buf` continues a stream whose last scan ended `resyncing`: its first
+    packet is the first one with a good CRC, as in a scan of the stream uncut.
     """
     if not final and stamp:
         raise ValueError("a live stream has no stamps")
@@ -367,7 +372,16 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True)
     accepted: list[np.ndarray] = []
     resync: _Resync | None = None
     consumed = n
-    pos, block = 0, 64
+    pos, block, resyncing = 0, 64, False
+    if resync_first:
+        resync = _Resync(a, n, stamp)
+        first = resync.next_good(-1)
+        if first is None:
+            pos = n
+            if not final:
+                consumed, resyncing = _first_unfinished(buf, 0), True
+        else:
+            pos = first
     while pos < n:
         starts, stop = _walk(buf, pos, block, stamp)
         st = np.array(starts, dtype=np.int64)
@@ -399,6 +413,9 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True)
         nxt = resync.next_good(fail)
         if nxt is None and not final:
             consumed = _first_unfinished(buf, fail)
+            # past damage at `fail` the stream is resynchronising; a packet still arriving
+            # at `fail` is walked again with what follows
+            resyncing = consumed > fail and (j < len(st) or not _runs_past_end(buf, fail))
             if consumed > fail and j < len(st):
                 skipped["unknown_msgid" if status[j] == _UNKNOWN else "bad_crc"] += 1
             break
@@ -415,4 +432,4 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True)
     unparsed = consumed - int((h.end - h.start).sum())
     if unparsed:
         skipped["unparsed_bytes"] += unparsed
-    return Scan(a, start, h.end, h.msgid, stamp, +skipped, consumed)
+    return Scan(a, start, h.end, h.msgid, stamp, +skipped, consumed, resyncing)

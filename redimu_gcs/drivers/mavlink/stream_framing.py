@@ -67,6 +67,7 @@ class StreamFramer:
         self.per_packet = per_packet
         self._tail = b""
         self._tail_t = 0.0
+        self._resyncing = False  # a byte stream's last scan ended looking for a good packet
         self.skipped: Counter = Counter()
 
     @property
@@ -90,7 +91,8 @@ class StreamFramer:
         parts = [self._tail, *chunks] if self._tail else list(chunks)
         stamps = [self._tail_t, *times_s] if self._tail else list(times_s)
         buf = b"".join(parts)
-        found = scan(buf, final=False, trust_end=self.datagrams)
+        found = scan(buf, final=False, trust_end=self.datagrams,
+                     resync_first=self._resyncing and not self.datagrams)
         if self._tail and self.datagrams and self._truncated_datagram(found, chunks):
             lost.update({"truncated": 1, "unparsed_bytes": len(self._tail)})
             parts, stamps = parts[1:], stamps[1:]
@@ -100,6 +102,7 @@ class StreamFramer:
         which = np.searchsorted(chunk_end, found.end - 1, side="right")
         arrival = np.asarray(stamps, np.float64)[which] if len(found) else np.zeros(0)
         self._tail = buf[found.consumed:]
+        self._resyncing = found.resyncing
         if self._tail:
             self._tail_t = float(stamps[int(np.searchsorted(chunk_end, len(buf) - 1,
                                                             side="right"))])
@@ -120,7 +123,8 @@ class StreamFramer:
         packets it holds, and a truncated packet counted as such), and start afresh."""
         tail, t = self._tail, self._tail_t
         self._tail = b""
-        found = scan(tail, final=True)
+        found = scan(tail, final=True, resync_first=self._resyncing and not self.datagrams)
+        self._resyncing = False
         self.skipped.update(found.skipped)
         return FramedBatch(found, tail, np.full(len(found), t), Counter(found.skipped))
 

@@ -118,6 +118,12 @@ def _mutate(data: bytes, mutations) -> bytes:
 # a read ending right after garbage that looks like a packet of unknown id: held, not taken
 @example(mutations=[("insert", 0.03125, b"\x00" * 4)], cuts=[0.5625, 0.25], keep=0.248046875,
          datagrams=False)
+# damage, then a packet of unknown id still arriving at a read's end, a good one after it:
+# uncut, the resynchronisation after the damage skips to the good packet; cut, it must too
+@example(mutations=[("delete", 0.0, b"\x00" * 3), ("insert", 0.0, b"\x00\xfeB\x00\x00\x00X")],
+         cuts=[0.0625], keep=1.0, datagrams=False)
+@example(mutations=[("flip", 0.0, b"\x00")] * 5 + [("length", 0.0, b"8")], cuts=[0.25],
+         keep=0.25, datagrams=False)
 def test_damaged_streams_never_raise_and_every_byte_is_accounted_for(mutations, cuts, keep,
                                                                      datagrams):
     data = _mutate(b"".join(_packets()[:30]), mutations)
