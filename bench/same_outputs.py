@@ -4,9 +4,15 @@
 
 Builds the other commit into a temporary folder (git worktree, then a plain install of its
 package with no dependencies, run with this venv's libraries), then runs in both:
-`replay ../shared/data/log171.bin --export` and `demo --out DIR` (the live CSV and the
-events CSV), and compares the files byte for byte. Prints one line per file; exits 1 on any
-difference. A restructuring that changes no behaviour keeps every line `same`.
+- `replay ../shared/data/log171.bin --export` (the default estimators: no fault detection);
+- the batch path's fault detection: `replay` of log171 and of a simulated 4-IMU flight with a
+  bias, a stuck IMU, a dropout and a noise burst (written once, by this tree's `sim`), with
+  fault-tolerant estimators, `--events` and `--export`;
+- `demo --out DIR`: the live path (the live CSV and the events CSV).
+and compares the files byte for byte. Prints one line per file; exits 1 on any difference.
+The demo runs over real links in real time, and on a loaded machine its live CSV can differ
+between two runs of the same commit: when it differs, the other commit's demo runs again, and
+the line says whether that commit agrees with itself.
 """
 
 from __future__ import annotations
@@ -21,6 +27,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LOG171 = ROOT.parent / "shared" / "data" / "log171.bin"
+FAULTS = ("bias:imu=2,start=20,axis=3,size=0.035", "stuck:imu=1,start=40,duration=5",
+          "dropout:imu=4,start=55,duration=2", "noise:imu=3,start=65,duration=8,factor=10")
+FDI_ESTIMATORS = "imu1,m1f,m2f,m3f"
 
 
 def install(ref: str, into: Path) -> Path:
@@ -34,43 +43,66 @@ def install(ref: str, into: Path) -> Path:
     return site
 
 
-def run(python_path: Path | None, out: Path, demo: bool) -> list[Path]:
+def _cli(python_path: Path | None, out: Path, *args) -> None:
     env = dict(os.environ)
     if python_path is not None:
         env["PYTHONPATH"] = str(python_path)
+    # not in the repository: the other commit's package must win the import
+    subprocess.run([sys.executable, "-m", "redimu_gcs", *map(str, args)], env=env, cwd=out,
+                   check=True, stdout=subprocess.DEVNULL)
+
+
+def run(python_path: Path | None, flight: Path, out: Path) -> list[Path]:
+    """The replays' files under `out`, from the package at python_path (None: this tree)."""
     out.mkdir(parents=True)
-    cli = [sys.executable, "-m", "redimu_gcs"]
-    cwd = out  # not the repository: the other commit's package must win the import
-    subprocess.run([*cli, "replay", str(LOG171), "--export", str(out / "log171.csv")],
-                   env=env, cwd=cwd, check=True, stdout=subprocess.DEVNULL)
+    _cli(python_path, out, "replay", LOG171, "--export", out / "log171.csv")
     files = [out / "log171.csv"]
-    if demo:
-        subprocess.run([*cli, "demo", "--out", str(out / "demo")], env=env, cwd=cwd,
-                       check=True, stdout=subprocess.DEVNULL)
-        files += [out / "demo" / "demo-seed0-live.csv", out / "demo" / "demo-seed0-events.csv"]
+    for name, path in (("log171-fdi", LOG171), ("faulty-flight", flight)):
+        _cli(python_path, out, "replay", path, "--estimators", FDI_ESTIMATORS, "--headless",
+             "--events", out / f"{name}-events.csv", "--export", out / f"{name}.csv")
+        files += [out / f"{name}-events.csv", out / f"{name}.csv"]
     return files
+
+
+def demo(python_path: Path | None, out: Path) -> list[Path]:
+    out.mkdir(parents=True)
+    _cli(python_path, out, "demo", "--out", out)
+    return [out / "demo-seed0-live.csv", out / "demo-seed0-events.csv"]
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", required=True, help="the commit to compare with")
-    parser.add_argument("--skip-demo", action="store_true", help="only the log171 replay")
+    parser.add_argument("--skip-demo", action="store_true", help="only the replays")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="same-outputs-") as tmp:
         tmp = Path(tmp)
+        flight = tmp / "faulty-flight.tlog"
+        _cli(None, tmp, "sim", "--tlog", flight, "--duration", 90, "--imus", 4, "--seed", 3,
+             *[a for f in FAULTS for a in ("--fault", f)])
         try:
             site = install(args.against, tmp / "ref")
-            theirs = run(site, tmp / "theirs", not args.skip_demo)
-            ours = run(None, tmp / "ours", not args.skip_demo)
+            pairs = list(zip(run(None, flight, tmp / "ours"), run(site, flight, tmp / "theirs")))
+            if not args.skip_demo:
+                pairs += [(a, b, tmp / "theirs-again")
+                          for a, b in zip(demo(None, tmp / "ours" / "demo"),
+                                          demo(site, tmp / "theirs" / "demo"))]
+            differ = 0
+            for a, b, *again in pairs:
+                same = filecmp.cmp(a, b, shallow=False)
+                differ += not same
+                note = ""
+                if not same and again:
+                    if not again[0].exists():
+                        demo(site, again[0])
+                    agrees = filecmp.cmp(b, again[0] / b.name, shallow=False)
+                    note = (f"; {args.against} run again gives "
+                            f"{'the same file' if agrees else 'another file: the demo varies'}")
+                print(f"{'same' if same else 'DIFFERENT'}  {a.name}  ({a.stat().st_size} "
+                      f"bytes here, {b.stat().st_size} at {args.against}{note})")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "ref" / "tree")],
                            cwd=ROOT, capture_output=True)
-        differ = 0
-        for a, b in zip(ours, theirs):
-            same = filecmp.cmp(a, b, shallow=False)
-            differ += not same
-            print(f"{'same' if same else 'DIFFERENT'}  {a.name}  ({a.stat().st_size} bytes here, "
-                  f"{b.stat().st_size} at {args.against})")
     return 1 if differ else 0
 
 

@@ -88,7 +88,9 @@ def test_frames_written_to_the_pty_arrive_as_records(pty):
     assert not source.running
 
 
+@pytest.mark.realtime
 def test_link_reads_lost_after_silence_and_back_when_frames_return(pty):
+    """Real time: the link's 0.2 s timeout is on the wall clock."""
     emit = Collector()
     writer = CompactFrameWriter(pty.master_fd)
     with SerialSource(pty.slave_path, emit, {"timeout_s": 0.2}):
@@ -98,6 +100,8 @@ def test_link_reads_lost_after_silence_and_back_when_frames_return(pty):
         emit.wait_for(lambda: emit.states() == ["lost", "up", "lost"])
         write_samples(writer, 5, t0_us=1_000_000)
         emit.wait_for(lambda: emit.states()[-1] == "back")
+        # the link reads "back" at the first frame; the other four are still on their way
+        emit.wait_for(lambda: len(emit.of(ImuSample)) == 20)
     statuses = emit.of(LinkStatus)
     lost_again = [s for s in statuses if s.state == "lost"][-1]
     assert 0.2 < lost_again.last_age_s < 1.0 and lost_again.link == f"serial:{pty.slave_path}"
