@@ -10,9 +10,11 @@ package with no dependencies, run with this venv's libraries), then runs in both
   fault-tolerant estimators, `--events` and `--export`;
 - `demo --out DIR`: the live path (the live CSV and the events CSV).
 and compares the files byte for byte. Prints one line per file; exits 1 on any difference.
-The demo runs over real links in real time, and on a loaded machine its live CSV can differ
-between two runs of the same commit: when it differs, the other commit's demo runs again, and
-the line says whether that commit agrees with itself.
+The demo runs over real links in real time, and its live CSV can differ between two runs of
+the same commit: when it differs, the other commit's demo runs again, and the line says
+whether that commit agrees with itself. This tree's demo recording (.rrd) is then replayed
+through both trees' live path (`replay demo-seed0.rrd --export`), which leaves the links'
+timing out: that file must be the same.
 """
 
 from __future__ import annotations
@@ -87,6 +89,13 @@ def main() -> int:
                 pairs += [(a, b, tmp / "theirs-again")
                           for a, b in zip(demo(None, tmp / "ours" / "demo"),
                                           demo(site, tmp / "theirs" / "demo"))]
+                # one live recording through both trees' live path: timing left out
+                rrd = tmp / "ours" / "demo" / "demo-seed0.rrd"
+                for name, where in (("ours", None), ("theirs", site)):
+                    _cli(where, tmp / name, "replay", rrd, "--export",
+                         tmp / name / "demo-rrd-replay.csv")
+                pairs.append((tmp / "ours" / "demo-rrd-replay.csv",
+                              tmp / "theirs" / "demo-rrd-replay.csv"))
             differ = 0
             for a, b, *again in pairs:
                 same = filecmp.cmp(a, b, shallow=False)
