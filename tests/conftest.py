@@ -2,10 +2,10 @@
 files go under a session temp dir instead of the user's home. `records`: the live records
 of a simulated 48 s flight, as a replayed tlog gives them (a module may define its own).
 
-The suite runs in worker processes (pytest-xdist, `--dist loadgroup` in
-[tool.pytest.ini_options] addopts). Tests marked `realtime` check timing on the wall
-clock: they all go to one worker, one at a time (xdist group "realtime"), so that two of
-them never share the machine, and they come first, being the longest unit. Every other
+With `-n 3 --dist loadgroup` the suite runs in worker processes (pytest-xdist). Tests
+marked `realtime` check timing on the wall clock: they all go to one worker, one at a time
+(xdist group "realtime"), so that two of them never share the machine, and they come first,
+being the longest unit. Every other
 module is one unit, so that its module-scoped fixtures (a flight, a tlog, 20 seeded
 flights) are built once, not once per worker."""
 
