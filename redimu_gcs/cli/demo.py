@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from redimu_gcs.cli.arguments import check_duration
+from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
 from redimu_gcs.pipeline.aligned_recording import align_records
@@ -30,6 +31,8 @@ from redimu_gcs.sinks.rerun_viewers import viewer_lines
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 CAN_CHANNEL = "redimu-demo"
+DRAIN_TIMEOUT_S = 600.0
+"""How long (s) a demo flown to its end waits for the estimators to finish its records."""
 
 
 class RecordKeeper(Sink):
@@ -50,6 +53,12 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
     OUT/demo-seedN.rrd as well."""
 
 
+    try:
+        flight = simulate_flight(seed=seed, imu_count=len(config.imus), duration_s=duration_s,
+                                 imu_sigma=np.array([config.imu(k).sigma
+                                                     for k in range(len(config.imus))]))
+    except ValueError as exc:  # a flight too short for the plan
+        raise InputError(f"demo --duration: {exc}") from None
     rrd_path = out / f"demo-seed{seed}.rrd"
     keeper = RecordKeeper()
     events_csv = out / f"demo-seed{seed}-events.csv"
@@ -61,9 +70,6 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
 
     for line in viewer_lines(run.streams[0]):  # --serve, --serve-web, --connect
         say(line)
-    flight = simulate_flight(seed=seed, imu_count=len(config.imus), duration_s=duration_s,
-                             imu_sigma=np.array([config.imu(k).sigma
-                                                 for k in range(len(config.imus))]))
     port = free_udp_port()
     plan = LinkPlan(can_channel=CAN_CHANNEL, mavlink_target=f"udpout:127.0.0.1:{port}")
     raw_tlog = out / f"demo-seed{seed}-raw.tlog"
@@ -76,6 +82,7 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
                        {"node_map": plan.node_map(), "gnss_node": plan.gnss_node})
         run.add_source(f"serial:{emitter.serial_path}", {"domain": "serial:imu3"})
         run.add_source(f"mavlink:udpin:127.0.0.1:{port}", {"tlog": str(raw_tlog)})
+        finished = False
         try:
             run.start()
             time.sleep(0.3)
@@ -88,16 +95,21 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
                     say(f"  {len(pipe.estimates)} epochs estimated, latency p50 {p50:.1f} ms "
                         f"p99 {p99:.1f} ms, queue {pipe.health.queue_depth}")
             time.sleep(0.5)
+            finished = True
         finally:
-            # also on Ctrl-C / SIGTERM: every record received is recorded and the .rrd
-            # is finalized before the exception goes on
-            run.stop(5.0)
+            # A flight flown to its end waits for the estimators to catch up with every
+            # record (a loaded machine may leave them seconds behind), so the live CSV
+            # holds every epoch. On Ctrl-C / SIGTERM the usual deadline holds; either way
+            # every record received is recorded and the .rrd finalized.
+            run.stop(DRAIN_TIMEOUT_S if finished else STOP_TIMEOUT_S)
     live_csv = out / f"demo-seed{seed}-live.csv"
     estimates = list(pipe.estimates)  # a snapshot, should the estimator thread lag on
     write_export(str(live_csv), *estimates_to_columns(estimates))
     p50, p99 = pipe.health.latency_percentiles()
     say(f"demo: {pipe.health.epochs} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms; "
         f"records dropped from estimation {pipe.health.dropped_records}")
+    for line in run.shortfall_lines() + run.link_drop_lines():
+        say(line)
     say(f"  recording {rrd_path} (open it with: rerun {rrd_path}); raw MAVLink {raw_tlog}; "
         f"live estimates {live_csv}; fault-detection events {events_csv}")
     flagged = sorted({imu + 1 for e in estimates if e.health is not None

@@ -157,18 +157,29 @@ class LiveRun:
 
     def summary_lines(self) -> list[str]:
         """Clock domains (bound or not) and every drop, after the run."""
-        est = self.pipe.estimator
+        h = self.pipe.health
+        return [*self.clock_lines(), *self.shortfall_lines(),
+                f"  dropped from estimation {h.dropped_records} records "
+                f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
+                f"epochs; queue depth max {h.queue_depth_max}",
+                *self.link_drop_lines()]
+
+    def clock_lines(self) -> list[str]:
         lines = []
-        for name, st in est.aligner.status().domains.items():
+        for name, st in self.pipe.estimator.aligner.status().domains.items():
             if st.bound:
                 lines.append(f"  clock {name}: bound by {st.basis} ({st.bindings} bindings, "
                              f"drift {st.drift * 1e6:+.1f} ppm)")
             else:
                 lines.append(f"  clock {name}: NOT bound to GPS time")
-        for domain, waiting in sorted(est.waiting_for_binding().items()):
+        return lines
+
+    def shortfall_lines(self) -> list[str]:
+        """Why records that were recorded were not estimated, if any were not."""
+        lines = []
+        for domain, waiting in sorted(self.pipe.estimator.waiting_for_binding().items()):
             lines.append(f"  {waiting} records of clock {domain} waited for a binding that "
                          "never came: not estimated")
-        h = self.pipe.health
         if self.pipe.estimator_error:
             lines.append(f"  {self.pipe.estimator_error}: the estimates stop there (the "
                          "inputs are all recorded)")
@@ -176,12 +187,11 @@ class LiveRun:
             lines.append(f"  the estimators were behind at the stop deadline: "
                          f"{self.pipe.backlog_batches} batches are recorded but not "
                          "estimated here (replay the recording for every epoch)")
-        lines.append(f"  dropped from estimation {h.dropped_records} records "
-                     f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
-                     f"epochs; queue depth max {h.queue_depth_max}")
-        for (link, reason), n in sorted(self.monitor.dropped.items()):
-            lines.append(f"  {link}: dropped {n} {reason}")
         return lines
+
+    def link_drop_lines(self) -> list[str]:
+        return [f"  {link}: dropped {n} {reason}"
+                for (link, reason), n in sorted(self.monitor.dropped.items())]
 
 
 def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = None,

@@ -118,6 +118,8 @@ class Pipeline:
         next_health = self._clock() + 1.0
         gate = self.sink_gate
         while not (self._stop.is_set() and self._queue.empty()):
+            if self._abandon.is_set():  # past the stop deadline: what is queued is recorded
+                return
             if gate is not None and self._queue.empty():
                 gate.open()  # nothing to estimate: the sinks may send meanwhile
             try:
@@ -131,6 +133,8 @@ class Pipeline:
                 # completes it is processed, not after the rest of its batch (a reader's
                 # batch can hold many epochs). The estimates do not depend on the split.
                 for record in batch:
+                    if self._abandon.is_set():
+                        return
                     estimates = self.estimator.process((record,))
                     if estimates:
                         self._deliver(estimates)
@@ -192,7 +196,7 @@ class Pipeline:
         if self.estimator_process:
             return (self._worker is not None and not self._finished.is_set()
                     and self.estimator_error is None)
-        return self._thread.is_alive()
+        return self._thread.is_alive() or self._abandon.is_set()
 
     @property
     def worker_running(self) -> bool:
@@ -228,6 +232,8 @@ class Pipeline:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(max(0.0, deadline - self._clock()))
+        if not self.estimator_process and self._thread.is_alive():
+            self._abandon.set()  # it ends after its current record; `estimating` says so
         if self.sink_gate is not None:  # the sinks drain unhindered, even if it is behind
             self.sink_gate.end()
         if self._collector is not None:

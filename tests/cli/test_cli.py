@@ -139,7 +139,15 @@ def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path)
     replayed = tmp_path / "replayed.csv"
     r2 = run_cli("replay", rrd, "--export", replayed)
     assert r2.returncode == 0, r2.stderr
-    assert replayed.read_bytes() == (out / "demo-seed0-live.csv").read_bytes()
+    # every record was estimated live: none left behind at the end, no estimator failure
+    assert "behind at the stop deadline" not in r.stdout, r.stdout[-3000:]
+    assert "the estimator failed" not in r.stdout, r.stdout[-3000:]
+    live = (out / "demo-seed0-live.csv").read_text().splitlines()
+    rows = replayed.read_text().splitlines()
+    first = next((i for i, (a, b) in enumerate(zip(rows, live)) if a != b), None)
+    assert first is None and len(rows) == len(live) > 20_000, (
+        f"replayed {len(rows)} rows, live {len(live)}; first different row {first}; "
+        f"the demo said: {r.stdout[-3000:]}")
 
 
 def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):
@@ -148,6 +156,13 @@ def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):
     r = run_cli("demo", "--out", blocked / "sub")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and str(blocked) in r.stderr
+
+
+def test_demo_too_short_for_its_flight_plan_is_one_line(tmp_path):
+    r = run_cli("demo", "--out", tmp_path / "rec", "--duration", "30")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "--duration" in r.stderr
+    assert not (tmp_path / "rec" / "demo-seed0.rrd").exists()
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

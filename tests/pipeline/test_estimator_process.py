@@ -107,3 +107,14 @@ def test_the_worker_ignores_sigint_and_ends_when_its_parent_goes(records):
     orphan.send(records[:100])
     orphan._conn.close()  # the parent is gone: the worker sees the end of its input
     assert orphan._proc.wait(30) == 0
+
+
+def test_a_stop_deadline_cuts_the_thread_short_and_time_to_spare_does_not(records):
+    """A run stopped past its deadline says it was behind and estimates no more; given the
+    time (a demo flown to its end), every record is estimated."""
+    full = run_pipeline(records, False, batch=len(records))
+    cut = run_pipeline(records, False, batch=len(records), timeout_s=0.05)
+    assert not full.estimating and len(full.estimates) > 1000
+    assert cut.estimating and len(cut.estimates) < len(full.estimates)
+    cut._thread.join(10.0)  # it ends after its current record, not after the backlog
+    assert not ours_alive() and len(cut.estimates) < len(full.estimates)
