@@ -1,5 +1,6 @@
 """The real MAVProxy, headless, with the module loaded, against the simulator over UDP
-on 127.0.0.1: estimates are produced and unloading leaves none of our threads behind."""
+on 127.0.0.1: estimates are produced and unloading leaves none of our threads behind.
+The flight is sent at 2x real time (MAVProxy's loop took every epoch at 2x here)."""
 
 import re
 import shutil
@@ -7,6 +8,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
@@ -20,7 +23,9 @@ def send(proc, line):
     proc.stdin.flush()
 
 
+@pytest.mark.realtime
 def test_mavproxy_runs_the_pipeline_and_unloads_cleanly(tmp_path):
+    """The wall clock matters: MAVProxy's loop must keep up with the link (2x here)."""
     port = free_udp_port()
     proc = subprocess.Popen(
         [sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--nowait",
@@ -32,7 +37,7 @@ def test_mavproxy_runs_the_pipeline_and_unloads_cleanly(tmp_path):
         flight = simulate_flight(seed=2, duration_s=50.0)
         plan = LinkPlan(can_channel=None, serial=False, mavlink_imus=(0, 1, 2, 3),
                         mavlink_target=f"udpout:127.0.0.1:{port}")
-        with LinkEmitter(flight, plan, speed=1.0) as emitter:
+        with LinkEmitter(flight, plan, speed=2.0) as emitter:
             emitter.start()
             assert emitter.join(120)
         time.sleep(2.0)

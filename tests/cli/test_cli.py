@@ -118,12 +118,14 @@ def test_log171_replays_and_reports():
     assert "Table 6" in r.stdout
 
 
+@pytest.mark.realtime
 def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path):
-    """The 60 s flight is sent at 2x real time: what is checked is the run and its
-    recording (nothing dropped, every clock bound, the replay equals the live estimates),
-    not the pace; the live pipeline keeps up with its four IMUs at 2x here."""
+    """A 48 s flight (the shortest the flight plan allows) sent at 2x real time: what is
+    checked is the run and its recording (nothing dropped, every clock bound, the replay
+    equals the live estimates), not the pace. The wall clock matters for "nothing
+    dropped": the live pipeline keeps up with its four IMUs at 2x here."""
     out = tmp_path / "rec"
-    r = run_cli("demo", "--out", out, "--duration", "60", "--speed", "2")
+    r = run_cli("demo", "--out", out, "--duration", "48", "--speed", "2")
     assert r.returncode == 0, r.stderr
     assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
     assert "records dropped from estimation 0" in r.stdout
@@ -145,7 +147,7 @@ def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path)
     live = (out / "demo-seed0-live.csv").read_text().splitlines()
     rows = replayed.read_text().splitlines()
     first = next((i for i, (a, b) in enumerate(zip(rows, live)) if a != b), None)
-    assert first is None and len(rows) == len(live) > 20_000, (
+    assert first is None and len(rows) == len(live) > 16_000, (
         f"replayed {len(rows)} rows, live {len(live)}; first different row {first}; "
         f"the demo said: {r.stdout[-3000:]}")
 

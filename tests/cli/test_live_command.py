@@ -146,10 +146,10 @@ def test_live_shows_a_link_lost_and_back_and_keeps_estimating(tmp_path):
     within a couple of seconds of its return, and the epochs go on meanwhile.
 
     Real time matters: the link's timeout and the status lines are on the wall clock
-    (the flight itself is sent at 2x)."""
+    (the flight itself is sent at 3x)."""
     port = free_udp_port()
     flight = simulate_flight(seed=3, duration_s=60.0)
-    speed, silent_from, silent_for = 2.0, 16.0, 20.0  # flight s: 8 s .. 18 s of wall time
+    speed, silent_from, silent_for = 3.0, 16.0, 20.0  # flight s: 5.3 s .. 12 s of wall time
     plan = LinkPlan(can_channel=None, mavlink_target=f"udpout:127.0.0.1:{port}",
                     serial_imus=(2,), mavlink_imus=(0, 1, 3),
                     silences=(("serial", silent_from, silent_for),))

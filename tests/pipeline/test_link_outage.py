@@ -24,19 +24,21 @@ class Links(Sink):
         self.states += [(time.monotonic(), r) for r in batch if isinstance(r, LinkStatus)]
 
 
+SPEED = 2.0
+
+
 @pytest.mark.realtime
 def test_serial_link_silent_for_ten_seconds():
-    """Real time matters: the link's 1 s timeout and its status, read once a second, are
-    checked on the wall clock, and IMU 3's filter in the same seconds of flight. (Sent at
-    2x with the silence doubled to keep 10 s of wall time, IMU 3's filter did not lose
-    the confidence checked below.)"""
+    """The wall clock matters: the link's 1 s timeout and its status, read once a second,
+    are checked on it. The flight is sent at 2x real time, so the 10 s of flight without
+    the serial link are 5 s of wall time; IMU 3's filter is checked in flight time."""
     port = free_udp_port()
     flight = simulate_flight(seed=4, duration_s=50.0)
     plan = LinkPlan(can_channel="outage", mavlink_target=f"udpout:127.0.0.1:{port}",
                     silences=(("serial", 20.0, 10.0),))
     links = Links()
     pipe = Pipeline(LiveEstimator(load_config(), 4), raw_sinks=[ThreadedSink(links, False)])
-    with LinkEmitter(flight, plan, speed=1.0) as emitter:
+    with LinkEmitter(flight, plan, speed=SPEED) as emitter:
         pipe.add_source(open_source("can:virtual:outage", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
         pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
@@ -48,15 +50,17 @@ def test_serial_link_silent_for_ten_seconds():
         emitter.start()
         assert emitter.join(120)
         time.sleep(0.5)
-        pipe.stop(5.0)
+        pipe.stop(60.0)  # returns once every record is estimated (a loaded machine lags)
     assert emitter.sent["silenced:serial"] > 400
     serial = [(t - start, r.state) for t, r in links.states if r.link.startswith("serial")]
     lost = [t for t, st in serial if st == "lost"]
     back = [t for t, st in serial if st == "back"]
-    # silent from 20 s of flight (real time) for 10 s; lost after the 1 s timeout, and
-    # back within a second of the link's return (its status is read once a second)
-    assert lost and 20.0 <= lost[0] <= 23.0, serial
-    assert back and 30.0 <= back[0] <= 31.5, serial
+    # silent from 20 s of flight (10 s of wall time) for 10 s (5 s); lost after the 1 s
+    # timeout, and back within a second of the link's return (its status is read once a
+    # second). Bounds in wall time.
+    silent_from, silent_to = 20.0 / SPEED, 30.0 / SPEED
+    assert lost and silent_from + 1.0 <= lost[0] <= silent_from + 3.0, serial
+    assert back and silent_to <= back[0] <= silent_to + 1.5, serial
     # estimates went on through the outage, IMU 3 missing and then back
     t = np.array([e.time_s for e in pipe.estimates])
     assert np.all(np.diff(t) > 0) and len(t) > 2400

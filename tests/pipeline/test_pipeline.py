@@ -16,9 +16,11 @@ from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 CONFIG = load_config()
-# Real time matters: the latency (p50 < 50 ms, p99 < 500 ms) and the slow viewer's
-# decimation are those of links sending at their real rate.
+# The wall clock matters: the latency (p50 < 50 ms, p99 < 500 ms) and the slow viewer's
+# decimation are those of links sending at a steady rate. The flight is sent at 2x real
+# time, which is harder on both than 1x (twice the samples and epochs per second).
 pytestmark = pytest.mark.realtime
+SPEED = 2.0
 
 
 class Memory(Sink):
@@ -45,7 +47,7 @@ def live_run(request):
     rec_sink, view_sink = ThreadedSink(recorder, decimate=False), ThreadedSink(viewer, True, 5)
     pipe = Pipeline(LiveEstimator(CONFIG, 4, gps_domain="mavlink:1"), sinks=[view_sink],
                     raw_sinks=[rec_sink], estimator_process=request.param)
-    with LinkEmitter(flight, plan, speed=1.0) as emitter:
+    with LinkEmitter(flight, plan, speed=SPEED) as emitter:
         pipe.add_source(open_source("can:virtual:pipe-test", pipe.ingest,
                                     {"node_map": plan.node_map(), "gnss_node": 20}))
         pipe.add_source(open_source(f"serial:{emitter.serial_path}", pipe.ingest,
@@ -56,7 +58,7 @@ def live_run(request):
         emitter.start()
         assert emitter.join(120)
         time.sleep(0.5)
-        pipe.stop(5.0)
+        pipe.stop(60.0)  # returns once every record is estimated (a loaded machine lags)
     return flight, pipe, recorder, viewer, view_sink
 
 

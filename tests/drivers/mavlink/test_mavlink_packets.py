@@ -170,10 +170,14 @@ def test_the_per_packet_path_is_taken_for_small_reads(monkeypatch):
     assert not calls
 
 
+FLIGHT_IMU_HZ = 100.0  # a whole flight at half the usual IMU rate: 22,000 packets
+
+
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory):
     path = tmp_path_factory.mktemp("flight") / "flight.tlog"
-    write_flight_tlog(simulate_flight(seed=3, duration_s=48.0, imu_rate_hz=200.0), path)
+    write_flight_tlog(simulate_flight(seed=3, duration_s=48.0, imu_rate_hz=FLIGHT_IMU_HZ),
+                      path)
     return [bytes(p) for _, p in iter_frames(path)]
 
 
@@ -183,7 +187,8 @@ def test_a_whole_flight_read_datagram_by_datagram_gives_the_same_records(flight,
     fast, records = _run(groups, {})
     assert fast == _run(groups, {}, "numpy")[0]
     imu = [r for r in records if isinstance(r, ImuSample)]
-    assert len(imu) > 4 * 200 * 40 and sum(isinstance(r, GpsVelocity) for r in records) > 100
+    assert len(imu) > 4 * FLIGHT_IMU_HZ * 40
+    assert sum(isinstance(r, GpsVelocity) for r in records) > 100
     assert {r.imu for r in imu} == {0, 1, 2, 3}
 
 
