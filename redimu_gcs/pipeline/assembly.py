@@ -17,6 +17,7 @@ from pathlib import Path
 
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.batch import InputError
@@ -153,7 +154,8 @@ class LiveRun:
         return (f"{now - self.started_s:6.1f} s  {self.monitor.link_text(now)}; "
                 f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
                 f"{h.queue_depth}; dropped {h.dropped_records} records, viewer skipped "
-                f"{self.viewer_skipped} epochs, links dropped {link_drops}")
+                f"{self.viewer_skipped} epochs, links dropped {link_drops}, refused "
+                f"{self.pipe.estimator.guard.refused}")
 
     def summary_lines(self) -> list[str]:
         """Clock domains (bound or not) and every drop, after the run."""
@@ -190,8 +192,14 @@ class LiveRun:
         return lines
 
     def link_drop_lines(self) -> list[str]:
-        return [f"  {link}: dropped {n} {reason}"
-                for (link, reason), n in sorted(self.monitor.dropped.items())]
+        """What the drivers dropped, then what the estimator's guard refused, per link."""
+        guard = self.pipe.estimator.guard
+        return ([f"  {link}: dropped {n} {reason}"
+                 for (link, reason), n in sorted(self.monitor.dropped.items())]
+                + [f"  clock {domain}: refused {n} records ({GUARD_REASONS[reason]})"
+                   for (domain, reason), n in sorted(guard.dropped_by_domain.items())]
+                + [f"  clock {domain}: the sender's clock {what}; bound to GPS time afresh"
+                   for domain, what in guard.events])
 
 
 def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = None,

@@ -30,6 +30,7 @@ from redimu_gcs.pipeline.batch import (
     rotate_rows,
 )
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.record_guard import RecordGuard
 from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
 from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 from redimu_gcs.timing.aligner import Aligner
@@ -85,6 +86,7 @@ class LiveEstimator:
                                     reorder_window_s=reorder_window_s,
                                     complete_early=complete_early)
         self.counts: Counter = Counter()
+        self.guard = RecordGuard(imu_count, config.input_ranges(imu_count))
         self._pending: dict[str, list] = {}
         self._fixes: list[tuple[float, GpsVelocity]] = []  # (GPS time of validity, fix)
         self._reference: list[tuple[float, tuple]] = []
@@ -103,6 +105,11 @@ class LiveEstimator:
         """Take records (in arrival order); return the estimates of the epochs completed."""
         out: list[EpochEstimate] = []
         for rec in records:
+            verdict = self.guard.check(rec)
+            if not verdict.accept:
+                continue
+            if verdict.restart:
+                self._restart(rec.domain)
             self._last_arrival = rec.arrival_s
             if isinstance(rec, ClockBinding):
                 self.aligner.add(rec)
@@ -125,6 +132,12 @@ class LiveEstimator:
                     self._pending.setdefault(rec.domain, []).append(rec)
                     self.counts["waiting_for_binding"] += 1
         return out
+
+    def _restart(self, domain: str) -> None:
+        """A sender's clock restarted (RecordGuard): bind it afresh; what waited for a
+        binding on the old clock cannot get one now."""
+        self.aligner.restart(domain)
+        self.counts["clock_restart_unplaced"] += len(self._pending.pop(domain, ()))
 
     def finish(self) -> list[EpochEstimate]:
         """Emit the epochs still in the reorder window (end of a run)."""

@@ -125,6 +125,13 @@ class Aligner:
         self._host.add(binding.arrival_s, gps, host.sigma_s, host.gate_s, binding.kind)
         return fit.add(binding.local_s, gps, kind.sigma_s, kind.gate_s, binding.kind)
 
+    def restart(self, domain: str) -> None:
+        """The domain's sender restarted its clock: its fit starts again from the next
+        binding (until then its records have no GPS time)."""
+        fit = self._fits.get(domain)
+        if fit is not None:
+            fit.restart()
+
     def _gps_on_scale(self, binding: ClockBinding) -> float:
         if binding.week < 0:
             return float(binding.gps_s)

@@ -152,6 +152,15 @@ class SlidingClockFit:
         for q in (self._local, self._offset, self._sigma, self._gate, self._tag):
             q.popleft()
 
+    def restart(self) -> None:
+        """Forget every binding: the sender's clock restarted (counted in `resets`)."""
+        while self._local:
+            self._drop_oldest()
+        self._inlier = np.zeros(0, dtype=bool)
+        self.model = ClockModel()
+        self.resets += 1
+        self._rejected_run = 0
+
     def _restart_from_newest(self, keep: int) -> None:
         while len(self._local) > keep:
             self._drop_oldest()

@@ -1,6 +1,7 @@
 """The estimator in a process of its own: the same estimates bit for bit as in the pipeline
 thread, a failure in one line, and no process left behind however the run ends."""
 
+import dataclasses
 import os
 import signal
 import threading
@@ -11,7 +12,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.estimator_process import EstimatorProcess
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
-from redimu_gcs.records.stream import ImuSample
+from redimu_gcs.records.stream import ClockBinding
 
 CONFIG = load_config()
 
@@ -58,10 +59,9 @@ def test_a_failing_estimator_is_one_line_and_the_inputs_are_still_taken(records)
     pipe = Pipeline(LiveEstimator(CONFIG, 4), estimator_process=True).start()
     good = records[:2000]
     pipe.ingest(good)
-    # IMU 9 of a four-IMU estimator: the estimator raises on it
-    last = next(r for r in reversed(good) if isinstance(r, ImuSample))
-    pipe.ingest([ImuSample(9, last.local_s + 0.001, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0),
-                           last.domain, last.arrival_s)])
+    # a binding of a kind the aligner does not know: the estimator raises on it
+    last = next(r for r in reversed(good) if isinstance(r, ClockBinding))
+    pipe.ingest([dataclasses.replace(last, kind="sundial")])
     pipe.ingest(records[2000:3000])
     pipe.stop(30.0)
     assert pipe.estimator_error is not None
