@@ -155,7 +155,18 @@ class LiveRun:
                 f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
                 f"{h.queue_depth}; dropped {h.dropped_records} records, viewer skipped "
                 f"{self.viewer_skipped} epochs, links dropped {link_drops}, refused "
-                f"{self.pipe.estimator.guard.refused}")
+                f"{h.refused_records}{self._failure_text()}")
+
+    def _failure_text(self) -> str:
+        """What the operator must see at once: records the estimator failed on, or the
+        estimation stopped while the links are still up."""
+        h, pipe = self.pipe.health, self.pipe
+        text = ""
+        if h.failed_records:
+            text += f"; ESTIMATOR FAILED on {h.failed_records} records ({h.last_failure})"
+        if pipe.estimator_error or not (pipe.estimating or pipe.stopped):
+            text += f"; ESTIMATION STOPPED: {pipe.estimator_error or 'its thread ended'}"
+        return text
 
     def summary_lines(self) -> list[str]:
         """Clock domains (bound or not) and every drop, after the run."""
@@ -182,6 +193,10 @@ class LiveRun:
         for domain, waiting in sorted(self.pipe.estimator.waiting_for_binding().items()):
             lines.append(f"  {waiting} records of clock {domain} waited for a binding that "
                          "never came: not estimated")
+        h = self.pipe.health
+        if h.failed_records:
+            lines.append(f"  the estimator failed on {h.failed_records} records, skipped "
+                         f"(the newest: {h.last_failure})")
         if self.pipe.estimator_error:
             lines.append(f"  {self.pipe.estimator_error}: the estimates stop there (the "
                          "inputs are all recorded)")

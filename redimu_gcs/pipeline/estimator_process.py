@@ -14,10 +14,11 @@ Pickling is exact (floats and arrays round-trip bit for bit), so the estimates a
 of the in-thread estimator, bit for bit.
 
 Messages, parent to worker: the estimator, then ("records", batch)... ("finish", None).
-Worker to parent: ("estimates", [EpochEstimate...], stamps)... ("done", estimator), or
-("error", one line) if the estimator raised. The worker runs in a session of its own and
-ignores SIGINT: the parent stops it, against its own deadline. It ends on EOF if the
-parent goes away.
+Worker to parent: ("estimates", [EpochEstimate...], stamps, refusals)... ("done",
+estimator), or ("error", one line) if the estimator raised (it counts a failure on one
+record and goes on: `refusals` is (records refused, records failed, the newest failure)).
+The worker runs in a session of its own and ignores SIGINT: the parent stops it, against
+its own deadline. It ends on EOF if the parent goes away.
 
 `stamps` say where the time went, for the latency bench: (host monotonic s the batch
 was received, host monotonic s the estimates were sent, CPU s of the record that
@@ -110,7 +111,9 @@ def serve(conn: Connection) -> None:
                     if estimates:
                         cpu_s = time.thread_time() - cpu_s
                         conn.send(("estimates", estimates, (received_s, time.monotonic(),
-                                                            cpu_s)))
+                                                            cpu_s),
+                                   (estimator.guard.refused, estimator.failures,
+                                    estimator.last_failure)))
             else:
                 conn.send(("estimates", estimator.finish(), None))
                 conn.send(("done", estimator))

@@ -87,6 +87,8 @@ class LiveEstimator:
                                     complete_early=complete_early)
         self.counts: Counter = Counter()
         self.guard = RecordGuard(imu_count, config.input_ranges(imu_count))
+        self.failures = 0  # records the estimator failed on (skipped; the run goes on)
+        self.last_failure: str | None = None  # the newest failure, in one line
         self._pending: dict[str, list] = {}
         self._fixes: list[tuple[float, GpsVelocity]] = []  # (GPS time of validity, fix)
         self._reference: list[tuple[float, tuple]] = []
@@ -102,35 +104,46 @@ class LiveEstimator:
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
-        """Take records (in arrival order); return the estimates of the epochs completed."""
+        """Take records (in arrival order); return the estimates of the epochs completed.
+        A record the guard refuses is counted there; one the estimator fails on is counted
+        in `failures` and skipped, with the epochs it would have completed."""
         out: list[EpochEstimate] = []
         for rec in records:
             verdict = self.guard.check(rec)
             if not verdict.accept:
                 continue
-            if verdict.restart:
-                self._restart(rec.domain)
-            self._last_arrival = rec.arrival_s
-            if isinstance(rec, ClockBinding):
-                self.aligner.add(rec)
-                waiting = self._pending.pop(rec.domain, None)
-                if waiting and self.aligner.model(rec.domain).bound:
-                    for r in waiting:
-                        out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
-                elif waiting:
-                    self._pending[rec.domain] = waiting
-            elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
-                if isinstance(rec, GpsVelocity):
-                    self.gps_domain = self.gps_domain or rec.domain
-                    if rec.domain != self.gps_domain:
-                        self.counts["secondary_gps"] += 1
-                        continue
-                t, bound = self.aligner.to_gps(rec.domain, rec.local_s)
-                if bound:
-                    out += self._place(rec, t)
-                else:
-                    self._pending.setdefault(rec.domain, []).append(rec)
-                    self.counts["waiting_for_binding"] += 1
+            try:
+                if verdict.restart:
+                    self._restart(rec.domain)
+                self._last_arrival = rec.arrival_s
+                out += self._take(rec)
+            except Exception as exc:  # counted and shown; the next record goes on
+                self.failures += 1
+                self.last_failure = f"{type(rec).__name__}: {type(exc).__name__}: {exc}"
+        return out
+
+    def _take(self, rec) -> list[EpochEstimate]:
+        out: list[EpochEstimate] = []
+        if isinstance(rec, ClockBinding):
+            self.aligner.add(rec)
+            waiting = self._pending.pop(rec.domain, None)
+            if waiting and self.aligner.model(rec.domain).bound:
+                for r in waiting:
+                    out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
+            elif waiting:
+                self._pending[rec.domain] = waiting
+        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
+            if isinstance(rec, GpsVelocity):
+                self.gps_domain = self.gps_domain or rec.domain
+                if rec.domain != self.gps_domain:
+                    self.counts["secondary_gps"] += 1
+                    return out
+            t, bound = self.aligner.to_gps(rec.domain, rec.local_s)
+            if bound:
+                out += self._place(rec, t)
+            else:
+                self._pending.setdefault(rec.domain, []).append(rec)
+                self.counts["waiting_for_binding"] += 1
         return out
 
     def _restart(self, domain: str) -> None:

@@ -140,8 +140,13 @@ class Pipeline:
                         self._deliver(estimates)
             next_health = self._health_due(next_health)
         self._deliver(self.estimator.finish())
+        self._count_refusals(self.estimator.guard.refused, self.estimator.failures,
+                             self.estimator.last_failure)
 
     def _health_due(self, next_health: float) -> float:
+        if not self.estimator_process:  # else the worker's messages bring them
+            self._count_refusals(self.estimator.guard.refused, self.estimator.failures,
+                                 self.estimator.last_failure)
         depth = self._queue.qsize()
         self.health.queue_depth = depth
         self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
@@ -150,6 +155,11 @@ class Pipeline:
             for sink in self.sinks:
                 sink.on_health(self.health)
         return next_health
+
+    def _count_refusals(self, refused: int, failed: int, last: str | None) -> None:
+        self.health.refused_records = refused
+        self.health.failed_records = failed
+        self.health.last_failure = last
 
     # with the estimator in its own process ---------------------------------------------
     def _feed(self) -> None:
@@ -179,9 +189,13 @@ class Pipeline:
                 continue
             kind, payload = message[:2]
             if kind == "estimates":
+                if len(message) > 3:
+                    self._count_refusals(*message[3])
                 self._deliver(payload)
             elif kind == "done":
                 self.estimator = payload
+                self._count_refusals(payload.guard.refused, payload.failures,
+                                     payload.last_failure)
                 self._finished.set()
                 return
             else:
@@ -197,6 +211,11 @@ class Pipeline:
             return (self._worker is not None and not self._finished.is_set()
                     and self.estimator_error is None)
         return self._thread.is_alive() or self._abandon.is_set()
+
+    @property
+    def stopped(self) -> bool:
+        """Whether stop() was called."""
+        return self._stopped
 
     @property
     def worker_running(self) -> bool:

@@ -122,6 +122,9 @@ class PipelineHealth:
     dropped_batches: int = 0
     dropped_records: int = 0
     epochs: int = 0
+    refused_records: int = 0  # refused by the estimator's guard (pipeline/record_guard.py)
+    failed_records: int = 0  # the estimator failed on them (skipped)
+    last_failure: str | None = None
 
     def latency_percentiles(self) -> tuple[float, float]:
         if not self.latency_ms:

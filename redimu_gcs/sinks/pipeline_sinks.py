@@ -25,7 +25,8 @@ class RerunViewSink(Sink):
     def on_health(self, health: PipelineHealth) -> None:
         p50, _ = health.latency_percentiles()
         self.live.log_pipeline(0.0 if np.isnan(p50) else p50, health.queue_depth,
-                               health.dropped_records)
+                               health.dropped_records, refused=health.refused_records,
+                               failed=health.failed_records)
 
     def close(self) -> None:
         self.live.close()

@@ -17,7 +17,7 @@ Entity paths (one function or constant each, so no other module spells a path):
                                              missing), logged only when it changes
     /gps/velocity/{n,e,d}                    Scalars, m/s NED
     /gps/track                               Points3D, m NED from the first fix with a position
-    /pipeline/{latency_ms,queue_depth,dropped}  Scalars
+    /pipeline/{latency_ms,queue_depth,dropped,refused,estimator_failed}  Scalars
     /pipeline/links/<link>                   StateChange of a link ("up", "lost", "back")
 
 <k> is the IMU number from 1, as in the estimator names imu1..imuN (IMU index k - 1).
@@ -46,6 +46,8 @@ GPS_TRACK = "/gps/track"
 PIPELINE_LATENCY = "/pipeline/latency_ms"
 PIPELINE_QUEUE_DEPTH = "/pipeline/queue_depth"
 PIPELINE_DROPPED = "/pipeline/dropped"
+PIPELINE_REFUSED = "/pipeline/refused"
+PIPELINE_FAILED = "/pipeline/estimator_failed"
 FAULT_STATES = STATES
 FAULT_COLORS = ((60, 180, 60), (240, 170, 30), (214, 39, 40), (150, 110, 190), (150, 150, 150))
 LINK_STATES = ("up", "back", "lost")

@@ -434,13 +434,16 @@ class RerunLiveSink:
         self._scalar(f"{path}/rate_hz", status.rate_hz, time_s)
 
     def log_pipeline(self, latency_ms: float, queue_depth: int, dropped: int,
-                     time_s: float | None = None) -> None:
-        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far;
+                     time_s: float | None = None, refused: int = 0, failed: int = 0) -> None:
+        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far,
+        records the estimator's guard refused and records the estimator failed on;
         streaming to a viewer that may come and go (a ViewerStream), its state ("up",
         "lost", "back") and how often it was lost, under the viewer's link."""
         self._scalar(layout.PIPELINE_LATENCY, latency_ms, time_s)
         self._scalar(layout.PIPELINE_QUEUE_DEPTH, queue_depth, time_s)
         self._scalar(layout.PIPELINE_DROPPED, dropped, time_s)
+        self._scalar(layout.PIPELINE_REFUSED, refused, time_s)
+        self._scalar(layout.PIPELINE_FAILED, failed, time_s)
         if hasattr(self.rec, "disconnects"):  # a ViewerStream: the viewer's link too
             path = layout.link_path(f"viewer {self.rec.url}")
             self._change(path, self.rec.state, time_s)

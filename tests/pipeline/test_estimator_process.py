@@ -7,6 +7,7 @@ import signal
 import threading
 
 import numpy as np
+import pytest
 
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.estimator_process import EstimatorProcess
@@ -55,8 +56,11 @@ def test_the_process_gives_the_estimates_of_the_thread_bit_for_bit(records):
     assert in_process.health.epochs == len(in_process.estimates)
 
 
-def test_a_failing_estimator_is_one_line_and_the_inputs_are_still_taken(records):
-    pipe = Pipeline(LiveEstimator(CONFIG, 4), estimator_process=True).start()
+@pytest.mark.parametrize("in_process", [False, True], ids=["thread", "process"])
+def test_a_record_the_estimator_fails_on_is_counted_and_the_run_goes_on(records, in_process):
+    clean = run_pipeline(records[:3000], in_process)
+    pipe = Pipeline(LiveEstimator(CONFIG, 4), lossless=True,
+                    estimator_process=in_process).start()
     good = records[:2000]
     pipe.ingest(good)
     # a binding of a kind the aligner does not know: the estimator raises on it
@@ -64,10 +68,12 @@ def test_a_failing_estimator_is_one_line_and_the_inputs_are_still_taken(records)
     pipe.ingest([dataclasses.replace(last, kind="sundial")])
     pipe.ingest(records[2000:3000])
     pipe.stop(30.0)
-    assert pipe.estimator_error is not None
-    assert pipe.estimator_error.startswith("the estimator failed: ")
-    assert "\n" not in pipe.estimator_error
+    assert pipe.estimator_error is None
+    assert pipe.health.failed_records == 1 and pipe.estimator.failures == 1
+    assert "sundial" in pipe.health.last_failure and "\n" not in pipe.health.last_failure
     assert pipe.records_in == 3001  # every record was still handed on (to the recorder)
+    # the estimation went on past it, epoch for epoch as without it
+    assert len(pipe.estimates) == len(clean.estimates) > 100
     assert not pipe.worker_running
     assert not ours_alive()
 

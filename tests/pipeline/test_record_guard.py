@@ -141,14 +141,22 @@ def test_what_a_real_imu_reads_beyond_a_narrow_configured_range_is_kept():
 
 
 def test_the_run_summary_and_status_line_name_the_refusals(records):
-    run = assemble(CONFIG, 4, record_raw=False)
+    run = assemble(CONFIG, 4, record_raw=False, lossless=True)
     k = middle_imu(records)
     bad = dataclasses.replace(records[k], imu=7)
-    run.pipe.estimator.process(records[:k] + [bad] + restarted(records[k:], bad.domain, 0))
+    binding = next(r for r in records[k:] if isinstance(r, ClockBinding))
+    failing = dataclasses.replace(binding, kind="sundial")  # the aligner raises on it
+    stream = records[:k] + [bad, failing] + restarted(records[k:], bad.domain, 0)
+    run.start()
+    for i in range(0, len(stream), 100):
+        run.pipe.ingest(stream[i:i + 100])
+    run.stop(60.0)
     lines = run.link_drop_lines()
     assert f"  clock {bad.domain}: refused 1 records (IMU index outside the configuration)" \
         in lines, lines
     assert f"  clock {bad.domain}: the sender's clock restarted; bound to GPS time afresh" \
         in lines, lines
-    assert run.status_line().endswith(f"refused {1 + CONFIRM_RECORDS - 1}")
-    run.stop(1.0)
+    status = run.status_line()
+    assert f"refused {1 + CONFIRM_RECORDS - 1}; ESTIMATOR FAILED on 1 records (" in status
+    assert "sundial" in status and "ESTIMATION STOPPED" not in status
+    assert any("the estimator failed on 1 records" in line for line in run.summary_lines())

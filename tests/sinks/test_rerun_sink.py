@@ -197,7 +197,7 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
             sink.log_link_status(LinkStatus(link, "lost", 0.0, 3.0, 10.0))
             sink.log_fault(1, "faulty")
             sink.log_fault(1, "faulty")
-            sink.log_pipeline(1.0, 7, 2)
+            sink.log_pipeline(1.0, 7, 2, refused=4, failed=1)
     sink.close()
     rec.disconnect()
     entities, static = read_entities(path)
@@ -213,6 +213,8 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     latency = entities[layout.PIPELINE_LATENCY]
     assert column(entities, layout.PIPELINE_LATENCY, "Scalars:scalars").tolist() == [2.5, 1.0]
     assert latency["time"] == ns([times[0], times[12]]).tolist()
+    assert column(entities, layout.PIPELINE_REFUSED, "Scalars:scalars").tolist() == [0, 4]
+    assert column(entities, layout.PIPELINE_FAILED, "Scalars:scalars").tolist() == [0, 1]
     assert len(entities[layout.gps_nis_path("imu1")]["time"]) == 1
     assert layout.body_path("m3:1+2+4") in static
     assert verify(path).returncode == 0
