@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from redimu_gcs.estimation.run import EstimateRun
+from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.records.batch import Recording
 from redimu_gcs.sinks.events import event_rows, format_event, write_events
 
@@ -35,6 +36,8 @@ def run_summary(run: EstimateRun) -> str:
              f"velocity {run.init.velocity_source}",
              "  time_s in the export: " + ("GPS time of week" if run.clock.bound
                                            else "source clock (no GPS time in the recording)")]
+    lines += [f"  refused {n} IMU samples: {GUARD_REASONS[reason]}"
+              for reason, n in sorted(run.refused.items())]
     return "\n".join(lines)
 
 

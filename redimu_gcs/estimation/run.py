@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,3 +33,5 @@ class EstimateRun:
     gps_used: int
     use_gps: bool
     health: HealthHistory | None = None
+    refused: Counter = field(default_factory=Counter)
+    """Samples refused before the epochs, by reason (pipeline/record_guard.py)."""

@@ -15,6 +15,7 @@ from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.record_guard import GUARD_REASONS, guard_samples
 from redimu_gcs.records.batch import ImuSamples, InputError, Recording
 from redimu_gcs.timing.clock import fit_clock
 from redimu_gcs.timing.epochs import build_epochs
@@ -110,8 +111,10 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     available = available_imus(recording)
     origin = "--estimators" if names else f"{config.path}: estimators.run"
     specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
-    epochs = build_epochs(to_body_frame(recording.imu, config, n_imu), n_imu,
-                          config.epoch_rate_hz)
+    samples, refused = guard_samples(recording.imu, n_imu, config.input_ranges(n_imu))
+    if len(samples) == 0:
+        raise InputError(f"{recording.path}: no usable IMU samples ({_refusals(refused)})")
+    epochs = build_epochs(to_body_frame(samples, config, n_imu), n_imu, config.epoch_rate_hz)
     if len(epochs) < 2:
         raise InputError(f"{recording.path}: too short to estimate (one epoch)")
     gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
@@ -126,4 +129,8 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     delay = float(config.gps.get("delay_s", 0.0))
     clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
     return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
-                       report, len(used) if use_gps else 0, use_gps, health)
+                       report, len(used) if use_gps else 0, use_gps, health, refused)
+
+
+def _refusals(refused) -> str:
+    return ", ".join(f"{n} refused: {GUARD_REASONS[reason]}" for reason, n in refused.items())

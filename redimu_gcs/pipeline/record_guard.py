@@ -1,5 +1,11 @@
-"""The live estimator's gate on what a link delivers: a record that cannot be right is
-counted and dropped before it reaches the aligner, the epochs or the filters.
+"""The gate on what a link or a log delivers: a sample that cannot be right is counted and
+dropped before it reaches the aligner, the epochs or the filters.
+
+`RecordGuard` checks a live stream record by record (the live path, and every replay
+through it); `guard_samples` checks a whole recording's samples at once (the batch path
+of `replay FILE.tlog/.bin`). Both refuse the same IMU indices and values; for time
+stamps the batch, which has no arrival times, refuses the few samples a gap of more than
+JUMP_S isolates from the rest of their IMU's samples.
 
 Pure and deterministic (records in, decisions out), so a replay of a recording decides as
 the live run did. Per record:
@@ -23,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from redimu_gcs.records.batch import ImuSamples
 from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 
 PLAUSIBLE_FACTOR = 4.0
@@ -40,6 +47,48 @@ GUARD_REASONS = {"imu_index": "IMU index outside the configuration",
 """What each refusal means, for the run's summary."""
 CONFIRM_RECORDS = 3
 """Records in a row on one new clock that make a jump a clock event (else one bad stamp)."""
+
+
+ISOLATED_SAMPLES = 10
+"""At most this many samples cut off by JUMP_S gaps on both sides are stray time stamps (a
+real stretch of samples, even 50 ms of them, is longer)."""
+
+
+def plausible_limits(input_ranges: np.ndarray) -> np.ndarray:
+    """(N, 6) largest |value| a sample may have (m/s^2, rad/s), from (N, 6) ranges."""
+    return PLAUSIBLE_FACTOR * np.maximum(np.asarray(input_ranges, dtype=float),
+                                         np.array(RANGE_FLOOR))
+
+
+def guard_samples(samples: ImuSamples, imu_count: int,
+                  input_ranges: np.ndarray) -> tuple[ImuSamples, Counter]:
+    """The samples the batch may use, and the refused ones counted by reason (module doc).
+    `samples` are sorted by time; so are those returned."""
+    counts: Counter = Counter()
+    imu = samples.imu.astype(np.int64)
+    keep = (imu >= 0) & (imu < imu_count)
+    counts["imu_index"] = int((~keep).sum())
+    values = np.concatenate([samples.accel, samples.gyro], axis=1)
+    limit = plausible_limits(input_ranges)[np.where(keep, imu, 0)]
+    with np.errstate(invalid="ignore"):
+        wild = (np.abs(values) > limit).any(axis=1) & keep
+    counts["imu_implausible"] = int(wild.sum())
+    keep &= ~wild
+    for k in range(imu_count):
+        idx = np.flatnonzero(keep & (imu == k) & np.isfinite(samples.time_s))
+        if len(idx) == 0:
+            continue
+        cluster = np.concatenate([[0], np.cumsum(np.diff(samples.time_s[idx]) > JUMP_S)])
+        stray = np.bincount(cluster)[cluster] <= ISOLATED_SAMPLES
+        if stray.all():  # nothing longer to tell them from: keep them all
+            continue
+        keep[idx[stray]] = False
+        counts["time_jump"] += int(stray.sum())
+    counts = Counter({reason: n for reason, n in counts.items() if n})
+    if not counts:
+        return samples, counts
+    return ImuSamples(samples.imu[keep], samples.time_s[keep], samples.accel[keep],
+                      samples.gyro[keep], samples.domain), counts
 
 
 @dataclass
@@ -69,8 +118,7 @@ class RecordGuard:
     def __init__(self, imu_count: int, input_ranges: np.ndarray):
         """input_ranges: (imu_count, 6) full-scale range per input (m/s^2, rad/s)."""
         self.imu_count = int(imu_count)
-        self._limit = [tuple(PLAUSIBLE_FACTOR * max(float(v), floor)
-                             for v, floor in zip(row, RANGE_FLOOR)) for row in input_ranges]
+        self._limit = plausible_limits(input_ranges).tolist()
         self._clocks: dict[str, _DomainClock] = {}
         self.counts: Counter = Counter()
         self.dropped_by_domain: Counter = Counter()  # (domain, reason) -> records

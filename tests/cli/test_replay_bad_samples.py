@@ -1,0 +1,59 @@
+"""A log with one impossible IMU sample replays as if the sample were not there: a time
+stamp jumping far ahead (it asked for a 2.4 GiB epoch grid and died with a MemoryError),
+or a value no IMU can read, is refused, counted in the summary, and nothing else changes."""
+
+import subprocess
+import sys
+
+import pytest
+
+from redimu_gcs.drivers.logs.tlog import iter_frames
+from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bad") / "flight.tlog"
+    write_flight_tlog(simulate_flight(seed=11, duration_s=48.0), path)
+    return list(iter_frames(path))
+
+
+def replay(path, export):
+    return subprocess.run([sys.executable, "-m", "redimu_gcs", "replay", str(path),
+                           "--export", str(export)], capture_output=True, text=True,
+                          timeout=300)
+
+
+def imu_frame(frames):
+    """Index and message of a HIGHRES_IMU half way through the flight."""
+    parser = common.MAVLink(None)
+    for i in range(len(frames) // 2, len(frames)):
+        msg = parser.decode(bytearray(frames[i][1]))
+        if msg.get_type() == "HIGHRES_IMU":
+            return i, msg
+
+
+@pytest.mark.parametrize("change", [{"time_usec": 2**63 - 1}, {"time_usec": "+1e11"},
+                                    {"xgyro": 3e38}, {"zacc": -1e6}])
+def test_one_impossible_sample_is_refused_and_changes_nothing_else(frames, tmp_path, change):
+    i, msg = imu_frame(frames)
+    for name, value in change.items():
+        setattr(msg, name, getattr(msg, name) + int(float(value)) if isinstance(value, str)
+                else value)
+    sender = common.MAVLink(None, srcSystem=msg.get_srcSystem(),
+                            srcComponent=msg.get_srcComponent())
+    sender.seq = msg.get_seq()
+    bad = msg.pack(sender)
+    mutated = frames[:i] + [(frames[i][0], bad)] + frames[i + 1:]
+    without = frames[:i] + frames[i + 1:]
+    (tmp_path / "bad.tlog").write_bytes(tlog_bytes(*zip(*mutated)))
+    (tmp_path / "without.tlog").write_bytes(tlog_bytes(*zip(*without)))
+    r = replay(tmp_path / "bad.tlog", tmp_path / "bad.csv")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "refused 1 IMU samples" in r.stdout, r.stdout
+    r0 = replay(tmp_path / "without.tlog", tmp_path / "without.csv")
+    assert r0.returncode == 0, r0.stderr[-2000:]
+    assert (tmp_path / "bad.csv").read_bytes() == (tmp_path / "without.csv").read_bytes()
