@@ -56,7 +56,8 @@ class RedimuModule(mp_module.MPModule):
         self.latest = LatestEstimate()
         self.pipeline = Pipeline(LiveEstimator(self.config, len(self.config.imus)),
                                  sinks=[self.latest],
-                                 estimator_process=self.config.estimator_process)
+                                 estimator_process=self.config.estimator_process,
+                                 keep_estimates=False)  # a session may last for hours
         self.counts: Counter = Counter()
         self._packets: deque = deque()
         self._stop = threading.Event()

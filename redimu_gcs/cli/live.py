@@ -20,8 +20,6 @@ from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.assembly import assemble
 from redimu_gcs.pipeline.configuration import LinkConfig, load_config
 from redimu_gcs.records.batch import InputError, check_writable
-from redimu_gcs.sinks.export import write_export
-from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 
 
 def recording_folder(out: str | Path) -> Path:
@@ -86,7 +84,8 @@ def cmd_live(args) -> int:
                    names=parse_estimator_list(args.estimators),
                    events_path=getattr(args, "events", None), show_events=True,
                    say=lambda line: print(line, flush=True),
-                   estimator_process=config.estimator_process)
+                   estimator_process=config.estimator_process, export_path=args.export,
+                   keep_estimates=False)
     with StopRequest() as request:
         try:
             for url, options in links:
@@ -137,10 +136,10 @@ def _wait(run, duration_s: float | None, request: StopRequest) -> str:
 
 def _finish(run, args, why: str, rrd_path: Path) -> int:
     pipe = run.pipe
-    estimates = list(pipe.estimates)  # a snapshot, should the estimator thread lag on
+    epochs = pipe.health.epochs
     p50, p99 = pipe.health.latency_percentiles()
     print(f"live: stopped on {why} after {time.monotonic() - run.started_s:.1f} s: "
-          f"{len(estimates)} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms")
+          f"{epochs} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms")
     for line in run.summary_lines():
         print(line)
     for source in pipe.sources:
@@ -148,12 +147,14 @@ def _finish(run, args, why: str, rrd_path: Path) -> int:
             print(f"  {source.spec}: the reader stopped: {source.error}")
     print(f"  recording {rrd_path} (open it with: rerun {rrd_path}; replay it with: "
           f"redimu-gcs replay {rrd_path})")
-    if not estimates:
+    if not epochs:
+        if run.export is not None:  # a header alone is not an export
+            Path(args.export).unlink(missing_ok=True)
         raise InputError("live: no IMU samples were estimated (none received, or their "
                          "clocks never bound to GPS time)")
-    if args.export:
-        rows = write_export(args.export, *estimates_to_columns(estimates))
-        print(f"  wrote {rows} rows to {args.export}")
+    if run.export is not None:
+        print(f"  {run.export.error}" if run.export.error else
+              f"  wrote {run.export.writer.rows} rows to {args.export}")
     if getattr(args, "events", None):
         print(f"  fault-detection events in {args.events}")
     return 0

@@ -23,7 +23,12 @@ from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
 from redimu_gcs.sinks.gate import GatedStream, SinkGate
-from redimu_gcs.sinks.pipeline_sinks import HealthEventSink, RawRecordSink, RerunViewSink
+from redimu_gcs.sinks.pipeline_sinks import (
+    ExportSink,
+    HealthEventSink,
+    RawRecordSink,
+    RerunViewSink,
+)
 from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
@@ -114,6 +119,7 @@ class LiveRun:
     view_sink: ThreadedSink | None
     streams: list = field(default_factory=list)
     started_s: float = 0.0
+    export: ExportSink | None = None
 
     def add_source(self, spec: str, options: dict | None = None):
 
@@ -222,7 +228,8 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
              use_gps: bool = True, decimate_view: bool = True, view_batch_epochs: int = 10,
              lossless: bool = False, raw_sinks=(), say=print,
              events_path: str | None = None, show_events: bool = False,
-             estimator_process: bool = False) -> LiveRun:
+             estimator_process: bool = False, export_path: str | None = None,
+             keep_estimates: bool = True) -> LiveRun:
     """The pipeline of a run, sources not added yet.
 
     rrd_path: the .rrd of the view and (record_raw) the raw inputs; viewer_args: Rerun's
@@ -231,7 +238,9 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     sources wait for the estimator instead of dropping (a replay). raw_sinks: more sinks
     that see every raw record. events_path: the fault-detection events CSV; show_events:
     print each state change as it happens. estimator_process: the estimators in a process
-    of their own (a live run; the estimates are the same bit for bit).
+    of their own (a live run; the estimates are the same bit for bit). export_path: the
+    export CSV, written as the epochs come (`LiveRun.export`). keep_estimates=False: the
+    pipeline keeps no estimates (memory stays bounded however long the run).
     """
 
     estimator = LiveEstimator(config, imu_count, names, use_gps=use_gps)
@@ -274,6 +283,11 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     sinks = [view_sink] if view_sink else []
     if events_path or show_events:
         sinks.append(HealthEventSink(say if show_events else None, events_path))
+    export = None
+    if export_path:
+        export = ExportSink(export_path)
+        sinks.append(ThreadedSink(export, decimate=False))
     pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
-                    estimator_process=estimator_process, sink_gate=gate)
-    return LiveRun(pipe, monitor, view_sink, streams)
+                    estimator_process=estimator_process, sink_gate=gate,
+                    keep_estimates=keep_estimates)
+    return LiveRun(pipe, monitor, view_sink, streams, export=export)

@@ -40,9 +40,10 @@ class Pipeline:
     def __init__(self, estimator: LiveEstimator, sinks: list[Sink] = (),
                  raw_sinks: list[Sink] = (), queue_size: int = 4096, clock=time.monotonic,
                  lossless: bool = False, estimator_process: bool = False,
-                 sink_gate: SinkGate | None = None):
+                 sink_gate: SinkGate | None = None, keep_estimates: bool = True):
         """sink_gate: the gate the sinks' streams wait at (GatedStream); unused with
-        estimator_process (the estimation has its own GIL there)."""
+        estimator_process (the estimation has its own GIL there). keep_estimates=False (a
+        live run, however long): `estimates` stays empty, the sinks get every epoch."""
         self.estimator = estimator
         self.lossless = lossless
         self.estimator_process = estimator_process
@@ -53,7 +54,8 @@ class Pipeline:
         self.health = PipelineHealth()
         self.counts: Counter = Counter()
         self.records_in = 0  # records handed to ingest(), every one recorded
-        self.estimates: list[EpochEstimate] = []  # kept for the end-of-run table
+        self.estimates: list[EpochEstimate] = []  # every epoch, if keep_estimates
+        self.keep_estimates = keep_estimates
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._ingest_lock = threading.Lock()
         self._clock = clock
@@ -234,7 +236,8 @@ class Pipeline:
             if not e.initial:
                 self.health.latency_ms.append(1e3 * (now - e.arrival_s))
         self.health.epochs += len(estimates)
-        self.estimates.extend(estimates)
+        if self.keep_estimates:
+            self.estimates.extend(estimates)
         for sink in self.sinks:
             sink.on_estimates(estimates)
 
@@ -263,9 +266,9 @@ class Pipeline:
             self._thread.join(1.0)
             self._collector.join(1.0)
             self._worker.close(0.0)
-        for sink in self.sinks:
+        for sink in self.sinks:  # a sink that never drops (the export) is drained whole
             if isinstance(sink, ThreadedSink):
-                sink.close(max(0.1, deadline - self._clock()))
+                sink.close(None if not sink.decimate else max(0.1, deadline - self._clock()))
             else:
                 sink.close()
         # The recorder never drops: it is drained whatever the deadline (it is fast).

@@ -7,6 +7,8 @@ Yaw is in (-180, 180]. Values are printed with fixed precision, so the same inpu
 gives a byte-identical file.
 """
 
+import os
+
 import numpy as np
 
 _BLOCK_ROWS = 8192
@@ -27,7 +29,60 @@ def _angle_deg(a_rad: np.ndarray) -> np.ndarray:
 
 def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> int:
     """Write rows epoch by epoch, estimators in `names` order. Returns the row count."""
+    with ExportWriter(path) as out:
+        out.write(time_s, names, x, sigma)
+    return out.rows
+
+
+class ExportWriter:
+    """The export written as it comes: to PATH.part, renamed to PATH by `close()`, so a
+    file under the final name is always whole. `flush()` makes what was written readable
+    (a killed run leaves PATH.part up to its last flush)."""
+
+    def __init__(self, path: str):
+        self.path = str(path)
+        self.part = self.path + ".part"
+        self.rows = 0
+        self._file = open(self.part, "w", newline="")  # closed in close()
+        self._file.write(HEADER + "\n")
+
+    def write(self, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> None:
+        """Rows of (E,) epochs, estimators in `names` order; x, sigma: (E, 6) per name."""
+        rows = _rows(np.asarray(time_s, dtype=float), names, x, sigma)
+        self.rows += rows.count("\n")
+        self._file.write(rows)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        """Flush, close and rename into place."""
+        if self._file.closed:
+            return
+        self._file.close()
+        os.replace(self.part, self.path)
+
+    def abandon(self) -> None:
+        """Close without renaming (the disk failed): PATH.part keeps what was written."""
+        try:
+            self._file.close()
+        except OSError:
+            pass
+
+    def __enter__(self) -> "ExportWriter":
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abandon()
+
+
+def _rows(time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> str:
     n_ep = len(time_s)
+    if n_ep == 0 or not names:
+        return ""
     blocks = []
     for name in names:
         xs, ss = x[name], sigma[name]
@@ -42,9 +97,6 @@ def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma
     cells[:, 0] = rows[:, 0]
     cells[:, 1] = np.tile(np.array(names, dtype=object), n_ep)
     cells[:, 2:] = rows[:, 1:]
-    with open(path, "w", newline="") as f:
-        f.write(HEADER + "\n")
-        for start in range(0, len(rows), _BLOCK_ROWS):
-            block = cells[start:start + _BLOCK_ROWS]
-            f.write((row_fmt * len(block)) % tuple(block.ravel().tolist()))
-    return len(rows)
+    return "".join((row_fmt * len(block)) % tuple(block.ravel().tolist())
+                   for block in (cells[k:k + _BLOCK_ROWS]
+                                 for k in range(0, len(rows), _BLOCK_ROWS)))

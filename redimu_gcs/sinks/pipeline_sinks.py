@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from redimu_gcs.records.stream import PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
+from redimu_gcs.sinks.export import ExportWriter
 from redimu_gcs.sinks.sink import Sink
 
 
@@ -77,6 +80,43 @@ class RawRecordSink(Sink):
 
     def close(self) -> None:
         self.recorder.close()
+
+
+class ExportSink(Sink):
+    """The export CSV written as the epochs come (run it behind a non-dropping
+    ThreadedSink), flushed at least every `flush_s` s; complete under its name once
+    closed. A write that fails (a full disk) ends the export with a one-line `error` and
+    keeps PATH.part; the run goes on."""
+
+    def __init__(self, path: str, flush_s: float = 1.0, clock=time.monotonic):
+        self.writer = ExportWriter(path)
+        self.error: str | None = None
+        self._flush_s, self._clock = flush_s, clock
+        self._next_flush = clock() + flush_s
+
+    def on_estimates(self, estimates) -> None:
+        if self.error is not None:
+            return
+        try:
+            self.writer.write(*estimates_to_columns(estimates))
+            if self._clock() >= self._next_flush:
+                self._next_flush = self._clock() + self._flush_s
+                self.writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+
+    def close(self) -> None:
+        if self.error is not None:
+            return
+        try:
+            self.writer.close()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        self.error = (f"{self.writer.path}: the export stopped: {exc.strerror or exc}; "
+                      f"{self.writer.part} holds the rows written before")
+        self.writer.abandon()
 
 
 def estimates_to_columns(estimates) -> tuple[np.ndarray, list[str], dict, dict]:
