@@ -14,8 +14,9 @@ the live run did. Per record:
   common MEMS full scale, where the configured range is narrower: a real Pixhawk reads
   far past the paper's 150 deg/s): corrupt, dropped (`imu_implausible`); non-finite
   values go on, for the fault detection to report;
-- a time stamp off its domain's clock by more than JUMP_S (the local time advancing
-  differently from the host's arrival time): dropped (`time_jump`). CONFIRM_RECORDS
+- a time stamp off its domain's clock (its local time going back by more than JUMP_S, or
+  running ahead of the host's arrival time by more than JUMP_S; falling behind is a
+  link's backlog, and accepted): dropped (`time_jump`). CONFIRM_RECORDS
   records in a row that agree with each other on the new clock mean the sender's clock
   really jumped (an autopilot reboot restarts it from zero): a clock event, after which
   the domain is bound to GPS time afresh (`clock_restart`).
@@ -38,9 +39,11 @@ range is corruption, not motion."""
 RANGE_FLOOR = (16.0 * 9.80665,) * 3 + (np.deg2rad(2000.0),) * 3
 """The range (m/s^2, rad/s) assumed where the configured one is narrower: 16 g, 2000 deg/s."""
 JUMP_S = 5.0
-"""A domain's local time may advance this much (s) more or less than the host's arrival
-time between two of its records (link buffering, a replay's batching) before it is a
-jump."""
+"""How far (s) a domain's local time may go back, or run ahead of the host's arrival time,
+between two of its records before it is a jump (reordering, a replay's batching)."""
+MAX_CLOCK_RATE = 4.0
+"""How much faster than the host a sender's clock may run (a simulated flight sent at up
+to 4x real time runs its senders' clocks that much faster, across a silence too)."""
 GUARD_REASONS = {"imu_index": "IMU index outside the configuration",
                  "imu_implausible": "IMU values beyond any IMU's range",
                  "time_jump": "time stamp off the sender's clock"}
@@ -93,9 +96,19 @@ def guard_samples(samples: ImuSamples, imu_count: int,
 
 @dataclass
 class _DomainClock:
-    offset_s: float  # local_s - arrival_s of the newest accepted record
-    candidate_s: float = math.nan  # the offset of records off the clock, if any
+    local_s: float  # the newest accepted record's local time (s)
+    arrival_s: float  # and its host arrival time (s)
+    candidate: tuple[float, float] | None = None  # the newest record off the clock, if any
     candidates: int = 0
+
+
+def _follows(local_s: float, arrival_s: float, ref: tuple[float, float]) -> bool:
+    """Whether a record at (local, arrival) can follow one at `ref` on the same clock: its
+    local time neither goes back by more than JUMP_S nor runs ahead by more than JUMP_S
+    beyond MAX_CLOCK_RATE times the host's arrival time. (Local time falling behind
+    arrival time is a backlog: a link that stalled and then delivers what it queued.)"""
+    step = local_s - ref[0]
+    return -JUMP_S <= step <= MAX_CLOCK_RATE * max(0.0, arrival_s - ref[1]) + JUMP_S
 
 
 @dataclass(frozen=True)
@@ -147,23 +160,24 @@ class RecordGuard:
         local, arrival = float(rec.local_s), float(rec.arrival_s)
         if not (math.isfinite(local) and math.isfinite(arrival)):
             return ACCEPT  # the aligner and the builder count what is not finite
-        offset = local - arrival
         clock = self._clocks.get(rec.domain)
         if clock is None:
-            self._clocks[rec.domain] = _DomainClock(offset)
+            self._clocks[rec.domain] = _DomainClock(local, arrival)
             return ACCEPT
-        if abs(offset - clock.offset_s) <= JUMP_S:
-            clock.offset_s, clock.candidates = offset, 0
+        if _follows(local, arrival, (clock.local_s, clock.arrival_s)):
+            clock.local_s, clock.arrival_s = max(clock.local_s, local), arrival
+            clock.candidate, clock.candidates = None, 0
             return ACCEPT
-        if clock.candidates and abs(offset - clock.candidate_s) <= JUMP_S:
+        if clock.candidate is not None and _follows(local, arrival, clock.candidate):
             clock.candidates += 1
         else:
-            clock.candidate_s, clock.candidates = offset, 1
-        clock.candidate_s = offset
+            clock.candidates = 1
+        clock.candidate = (local, arrival)
         if clock.candidates < CONFIRM_RECORDS:
             return self._drop(rec.domain, "time_jump")
-        backward = offset < clock.offset_s
-        clock.offset_s, clock.candidates = offset, 0
+        backward = local < clock.local_s
+        clock.local_s, clock.arrival_s = local, arrival
+        clock.candidate, clock.candidates = None, 0
         self.counts["clock_restart"] += 1
         self.events.append((rec.domain, "restarted" if backward else "jumped forward"))
         return Verdict(True, restart=True)

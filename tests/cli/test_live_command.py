@@ -185,6 +185,7 @@ def test_live_shows_a_link_lost_and_back_and_keeps_estimating(tmp_path):
     counts = [n for _, n in lost]
     assert counts[-1] - counts[0] > 50, state
     assert "lost 1x" in status[-1][1]
+    assert status[-1][1].rstrip().endswith("refused 0"), status[-1][1]  # no clock event
 
 
 def test_live_bad_input_is_one_line_exit_2(tmp_path):

@@ -52,6 +52,8 @@ def test_serial_link_silent_for_ten_seconds():
         time.sleep(0.5)
         pipe.stop(60.0)  # returns once every record is estimated (a loaded machine lags)
     assert emitter.sent["silenced:serial"] > 400
+    # an outage is not a clock event: nothing refused, no domain bound afresh
+    assert pipe.estimator.guard.refused == 0 and not pipe.estimator.guard.events
     serial = [(t - start, r.state) for t, r in links.states if r.link.startswith("serial")]
     lost = [t for t, st in serial if st == "lost"]
     back = [t for t, st in serial if st == "back"]

@@ -160,3 +160,19 @@ def test_the_run_summary_and_status_line_name_the_refusals(records):
     assert f"refused {1 + CONFIRM_RECORDS - 1}; ESTIMATOR FAILED on 1 records (" in status
     assert "sundial" in status and "ESTIMATION STOPPED" not in status
     assert any("the estimator failed on 1 records" in line for line in run.summary_lines())
+
+
+def test_a_link_that_stalls_and_then_delivers_its_backlog_keeps_its_clock():
+    """A sender's queued records arriving at once after a stall: local time falls behind
+    arrival time, which is a backlog, not a jump."""
+    guard = RecordGuard(1, CONFIG.input_ranges(1))
+
+    def sample(local, arrival):
+        return ImuSample(0, local, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), "d", arrival)
+
+    for i in range(100):
+        assert guard.check(sample(0.01 * i, 50.0 + 0.01 * i)).accept
+    # 12 s of silence on the link, then the 12 s it queued arrive within 0.2 s
+    for i in range(1200):
+        assert guard.check(sample(1.0 + 0.01 * i, 63.0 + 0.2 * i / 1200)).accept
+    assert guard.refused == 0 and not guard.events
