@@ -141,12 +141,14 @@ class LiveRun:
     def stop(self, timeout_s: float = 5.0) -> None:
         """Stop against one deadline; the recordings are finalized whatever it is.
         Idempotent."""
-        self.pipe.stop(timeout_s)
-        streams, self.streams = self.streams, []
-        for stream in streams:
-            if stream.is_enabled():
-                stream.flush()
-                stream.disconnect()
+        try:
+            self.pipe.stop(timeout_s)
+        finally:  # even if interrupted: the .rrd gets its footer
+            streams, self.streams = self.streams, []
+            for stream in streams:
+                if stream.is_enabled():
+                    stream.flush()
+                    stream.disconnect()
 
     @property
     def viewer_skipped(self) -> int:

@@ -159,9 +159,8 @@ class Pipeline:
         return next_health
 
     def _count_refusals(self, refused: int, failed: int, last: str | None) -> None:
-        self.health.refused_records = refused
-        self.health.failed_records = failed
-        self.health.last_failure = last
+        h = self.health
+        h.last_failure, h.refused_records, h.failed_records = last, refused, failed
 
     # with the estimator in its own process ---------------------------------------------
     def _feed(self) -> None:
@@ -229,7 +228,7 @@ class Pipeline:
         return self._queue.qsize()
 
     def _deliver(self, estimates: list[EpochEstimate]) -> None:
-        if not estimates:
+        if not estimates or self._abandon.is_set():  # past the deadline the sinks close
             return
         now = self._clock()
         for e in estimates:
@@ -249,6 +248,15 @@ class Pipeline:
             return
         self._stopped = True
         deadline = self._clock() + timeout_s
+        try:
+            self._stop_estimation(deadline)
+        except BaseException:  # interrupted (Ctrl-C while draining): estimate no more
+            self._abandon.set()
+            raise
+        finally:  # and every sink is closed, the recorder drained
+            self._close_sinks(deadline)
+
+    def _stop_estimation(self, deadline: float) -> None:
         for s in self.sources:
             s.close(max(0.0, deadline - self._clock()))
         self._stop.set()
@@ -256,6 +264,7 @@ class Pipeline:
             self._thread.join(max(0.0, deadline - self._clock()))
         if not self.estimator_process and self._thread.is_alive():
             self._abandon.set()  # it ends after its current record; `estimating` says so
+            self._thread.join(1.0)
         if self.sink_gate is not None:  # the sinks drain unhindered, even if it is behind
             self.sink_gate.end()
         if self._collector is not None:
@@ -266,6 +275,8 @@ class Pipeline:
             self._thread.join(1.0)
             self._collector.join(1.0)
             self._worker.close(0.0)
+
+    def _close_sinks(self, deadline: float) -> None:
         for sink in self.sinks:  # a sink that never drops (the export) is drained whole
             if isinstance(sink, ThreadedSink):
                 sink.close(None if not sink.decimate else max(0.1, deadline - self._clock()))

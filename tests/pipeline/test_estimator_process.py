@@ -5,6 +5,7 @@ import dataclasses
 import os
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.estimator_process import EstimatorProcess
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
-from redimu_gcs.records.stream import ClockBinding
+from redimu_gcs.records.stream import ClockBinding, ImuSample
 
 CONFIG = load_config()
 
@@ -124,3 +125,17 @@ def test_a_stop_deadline_cuts_the_thread_short_and_time_to_spare_does_not(record
     assert cut.estimating and len(cut.estimates) < len(full.estimates)
     cut._thread.join(10.0)  # it ends after its current record, not after the backlog
     assert not ours_alive() and len(cut.estimates) < len(full.estimates)
+
+
+def test_refusals_in_the_process_show_at_once_with_no_epoch_at_all(records):
+    """Records refused by the estimator's guard in its own process reach the status line
+    even when no epoch comes out of them."""
+    pipe = Pipeline(LiveEstimator(CONFIG, 4), estimator_process=True).start()
+    sample = next(r for r in records if isinstance(r, ImuSample))
+    pipe.ingest([dataclasses.replace(sample, imu=9) for _ in range(5)])
+    deadline = time.monotonic() + 30.0
+    while pipe.health.refused_records < 5 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    refused, epochs = pipe.health.refused_records, pipe.health.epochs
+    pipe.stop(10.0)
+    assert refused == 5 and epochs == 0
