@@ -148,8 +148,6 @@ def _finish(run, args, why: str, rrd_path: Path) -> int:
     print(f"  recording {rrd_path} (open it with: rerun {rrd_path}; replay it with: "
           f"redimu-gcs replay {rrd_path})")
     if not epochs:
-        if run.export is not None:  # a header alone is not an export
-            Path(args.export).unlink(missing_ok=True)
         raise InputError("live: no IMU samples were estimated (none received, or their "
                          "clocks never bound to GPS time)")
     if run.export is not None:

@@ -4,6 +4,7 @@ This is the batch path used by `replay`, `report` and `demo`. It is pure (arrays
 arrays out), so the same recording always gives the same estimates, bit for bit.
 """
 
+from dataclasses import replace
 
 import numpy as np
 
@@ -108,12 +109,12 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     n_imu = recording.imu_count
     if n_imu == 0 or len(recording.imu) == 0:
         raise InputError(f"{recording.path}: no IMU samples")
-    available = available_imus(recording)
-    origin = "--estimators" if names else f"{config.path}: estimators.run"
-    specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
     samples, refused = guard_samples(recording.imu, n_imu, config.input_ranges(n_imu))
     if len(samples) == 0:
         raise InputError(f"{recording.path}: no usable IMU samples ({_refusals(refused)})")
+    available = available_imus(replace(recording, imu=samples))  # what the guard left
+    origin = "--estimators" if names else f"{config.path}: estimators.run"
+    specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
     epochs = build_epochs(to_body_frame(samples, config, n_imu), n_imu, config.epoch_rate_hz)
     if len(epochs) < 2:
         raise InputError(f"{recording.path}: too short to estimate (one epoch)")

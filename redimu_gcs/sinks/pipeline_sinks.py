@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -84,9 +85,10 @@ class RawRecordSink(Sink):
 
 class ExportSink(Sink):
     """The export CSV written as the epochs come (run it behind a non-dropping
-    ThreadedSink), flushed at least every `flush_s` s; complete under its name once
-    closed. A write that fails (a full disk) ends the export with a one-line `error` and
-    keeps PATH.part; the run goes on."""
+    ThreadedSink), flushed with the epochs at most `flush_s` s apart and at every health
+    report (about once a second); complete under its name once closed. A write that fails
+    (a full disk) ends the export with a one-line `error` and keeps PATH.part; the run
+    goes on."""
 
     def __init__(self, path: str, flush_s: float = 1.0, clock=time.monotonic):
         self.writer = ExportWriter(path)
@@ -105,11 +107,24 @@ class ExportSink(Sink):
         except OSError as exc:
             self._fail(exc)
 
+    def on_health(self, health) -> None:  # about once a second, epochs or not
+        if self.error is None:
+            try:
+                self.writer.flush()
+            except OSError as exc:
+                self._fail(exc)
+
     def close(self) -> None:
+        """Rename the export into place; with no rows, leave no file (and any earlier
+        file of that name as it was)."""
         if self.error is not None:
             return
         try:
-            self.writer.close()
+            if self.writer.rows == 0:
+                self.writer.abandon()
+                os.remove(self.writer.part)
+            else:
+                self.writer.close()
         except OSError as exc:
             self._fail(exc)
 

@@ -2,6 +2,7 @@
 stamp jumping far ahead (it asked for a 2.4 GiB epoch grid and died with a MemoryError),
 or a value no IMU can read, is refused, counted in the summary, and nothing else changes."""
 
+import dataclasses
 import subprocess
 import sys
 
@@ -12,6 +13,8 @@ from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
 
 
 @pytest.fixture(scope="module")
@@ -57,3 +60,14 @@ def test_one_impossible_sample_is_refused_and_changes_nothing_else(frames, tmp_p
     r0 = replay(tmp_path / "without.tlog", tmp_path / "without.csv")
     assert r0.returncode == 0, r0.stderr[-2000:]
     assert (tmp_path / "bad.csv").read_bytes() == (tmp_path / "without.csv").read_bytes()
+
+
+def test_an_imu_whose_every_sample_is_refused_gets_no_estimator():
+    rec = simulate_flight(seed=12, duration_s=48.0).recording
+    accel = rec.imu.accel.copy()
+    accel[rec.imu.imu == 1] = (0.0, 0.0, -1e6)  # IMU 2 reads nothing any IMU can
+    bad = dataclasses.replace(rec, imu=dataclasses.replace(rec.imu, accel=accel))
+    run = estimate(bad, load_config())
+    names = [s.name for s in run.specs]
+    assert "imu2" not in names and {"imu1", "imu3", "imu4", "m1:1+3+4"} <= set(names)
+    assert run.refused["imu_implausible"] == int((rec.imu.imu == 1).sum())

@@ -61,3 +61,12 @@ def test_a_disk_that_fails_ends_the_export_in_one_line(records, tmp_path):
     assert not (tmp_path / "x.csv").exists() and part.exists()
     rows = part.read_text().splitlines()
     assert rows[0].startswith("time_s,estimator") and len(rows) > 100
+
+
+def test_an_export_with_no_rows_leaves_no_file_and_an_earlier_one_as_it_was(tmp_path):
+    earlier = tmp_path / "flight.csv"
+    earlier.write_text("an earlier export\n")
+    sink = ExportSink(str(earlier))
+    sink.close()
+    assert sink.error is None and earlier.read_text() == "an earlier export\n"
+    assert not (tmp_path / "flight.csv.part").exists()
