@@ -3,11 +3,10 @@ stamp jumping far ahead (it asked for a 2.4 GiB epoch grid and died with a Memor
 or a value no IMU can read, is refused, counted in the summary, and nothing else changes."""
 
 import dataclasses
-import subprocess
-import sys
 
 import pytest
 
+from redimu_gcs.cli.main import main
 from redimu_gcs.drivers.logs.tlog import iter_frames
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
@@ -24,10 +23,9 @@ def frames(tmp_path_factory):
     return list(iter_frames(path))
 
 
-def replay(path, export):
-    return subprocess.run([sys.executable, "-m", "redimu_gcs", "replay", str(path),
-                           "--export", str(export)], capture_output=True, text=True,
-                          timeout=300)
+def replay(path, export, capsys):
+    code = main(["replay", str(path), "--export", str(export)])
+    return code, capsys.readouterr().out
 
 
 def imu_frame(frames):
@@ -39,9 +37,22 @@ def imu_frame(frames):
             return i, msg
 
 
+@pytest.fixture(scope="module")
+def without(frames, tmp_path_factory):
+    """The export of the flight with that HIGHRES_IMU packet left out."""
+    i, _ = imu_frame(frames)
+    folder = tmp_path_factory.mktemp("without")
+    kept = frames[:i] + frames[i + 1:]
+    (folder / "without.tlog").write_bytes(tlog_bytes(*zip(*kept)))
+    assert main(["replay", str(folder / "without.tlog"), "--export",
+                 str(folder / "without.csv")]) == 0
+    return (folder / "without.csv").read_bytes()
+
+
 @pytest.mark.parametrize("change", [{"time_usec": 2**63 - 1}, {"time_usec": "+1e11"},
                                     {"xgyro": 3e38}, {"zacc": -1e6}])
-def test_one_impossible_sample_is_refused_and_changes_nothing_else(frames, tmp_path, change):
+def test_one_impossible_sample_is_refused_and_changes_nothing_else(frames, without, tmp_path,
+                                                                   capsys, change):
     i, msg = imu_frame(frames)
     for name, value in change.items():
         setattr(msg, name, getattr(msg, name) + int(float(value)) if isinstance(value, str)
@@ -49,17 +60,12 @@ def test_one_impossible_sample_is_refused_and_changes_nothing_else(frames, tmp_p
     sender = common.MAVLink(None, srcSystem=msg.get_srcSystem(),
                             srcComponent=msg.get_srcComponent())
     sender.seq = msg.get_seq()
-    bad = msg.pack(sender)
-    mutated = frames[:i] + [(frames[i][0], bad)] + frames[i + 1:]
-    without = frames[:i] + frames[i + 1:]
+    mutated = frames[:i] + [(frames[i][0], msg.pack(sender))] + frames[i + 1:]
     (tmp_path / "bad.tlog").write_bytes(tlog_bytes(*zip(*mutated)))
-    (tmp_path / "without.tlog").write_bytes(tlog_bytes(*zip(*without)))
-    r = replay(tmp_path / "bad.tlog", tmp_path / "bad.csv")
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "refused 1 IMU samples" in r.stdout, r.stdout
-    r0 = replay(tmp_path / "without.tlog", tmp_path / "without.csv")
-    assert r0.returncode == 0, r0.stderr[-2000:]
-    assert (tmp_path / "bad.csv").read_bytes() == (tmp_path / "without.csv").read_bytes()
+    code, out = replay(tmp_path / "bad.tlog", tmp_path / "bad.csv", capsys)
+    assert code == 0
+    assert "refused 1 IMU samples" in out, out
+    assert (tmp_path / "bad.csv").read_bytes() == without
 
 
 def test_an_imu_whose_every_sample_is_refused_gets_no_estimator():
