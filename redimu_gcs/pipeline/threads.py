@@ -13,7 +13,8 @@
   and a second thread hands what comes back to the sinks. The estimates are the same bit
   for bit; the estimator no longer waits for the GIL behind the readers and the viewer.
 - `stop(timeout)` closes everything against one deadline: sources first, then the rest of
-  the queue is estimated, then the sinks are flushed and closed.
+  the queue is estimated, then the sinks are flushed and closed (those that never drop,
+  the recorder and the export, are drained whatever the deadline).
 - `sink_gate` (a live run, estimator in the thread): closed from each ingest() until the
   pipeline thread has emptied the queue, so the sinks' sends to Rerun, which wait at it,
   fill the pipeline thread's idle time instead of sharing the GIL with its epochs
@@ -242,8 +243,9 @@ class Pipeline:
 
     # stopping --------------------------------------------------------------------------
     def stop(self, timeout_s: float = 5.0) -> None:
-        """Stop sources, estimate what is queued, flush and close the sinks: all within
-        one deadline. Idempotent."""
+        """Stop sources, estimate what is queued, flush and close the sinks within one
+        deadline; the sinks that never drop (the recorder, the export) are drained whatever
+        it is. Idempotent."""
         if self._stopped:
             return
         self._stopped = True
