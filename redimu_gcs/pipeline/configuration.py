@@ -182,9 +182,14 @@ def _check(value, schema, where: str, path: str) -> None:
             _check(item, schema[named], f"{where}.{key}" if where else key, path)
 
 
-def _extend(raw: dict, name: str) -> dict:
+MAX_EXTENDS = 8
+"""Longest chain of `extends:` files."""
+
+
+def _extend(raw: dict, name: str, chain: tuple[str, ...]) -> dict:
     """`extends: default` (or a path, relative to this file): the sections this file lacks
-    come from that one, whole; a section given here replaces the base's."""
+    come from that one, whole; a section given here replaces the base's. chain: the files
+    extended so far (resolved), so a cycle is refused, not followed."""
     target = raw["extends"]
     if target == "default":
         base = load_config(None).raw
@@ -192,7 +197,12 @@ def _extend(raw: dict, name: str) -> dict:
         base_path = Path(name).parent / target
         if not base_path.is_file():
             raise InputError(f"{name}: extends: no such configuration file {base_path}")
-        base = load_config(str(base_path)).raw
+        if str(base_path.resolve()) in chain:
+            raise InputError(f"{name}: extends: {target}: a cycle ({target} extends this "
+                             "file, directly or through others)")
+        if len(chain) >= MAX_EXTENDS:
+            raise InputError(f"{name}: extends: more than {MAX_EXTENDS} files deep")
+        base = load_config(str(base_path), _chain=chain).raw
     merged = {k: v for k, v in base.items() if k != "extends"}
     merged.update({k: v for k, v in raw.items() if k != "extends"})
     return merged
@@ -202,7 +212,7 @@ def default_config_text() -> str:
     return resources.files("redimu_gcs.config").joinpath("default.yaml").read_text()
 
 
-def load_config(path: str | None = None) -> Config:
+def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config:
     """Load and validate a configuration file (None: the embedded default)."""
     if path is None:
         text, name = default_config_text(), "config/default.yaml"
@@ -217,6 +227,8 @@ def load_config(path: str | None = None) -> Config:
         name = path
     try:
         raw = yaml.safe_load(text)
+    except RecursionError:
+        raise InputError(f"{name}: nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark is not None else ""
@@ -225,7 +237,8 @@ def load_config(path: str | None = None) -> Config:
         raise InputError(f"{name}: expected a mapping at the top level")
     _check(raw, SCHEMA, "", name)
     if "extends" in raw:
-        raw = _extend(raw, name)
+        here = () if path is None else (str(Path(path).resolve()),)
+        raw = _extend(raw, name, _chain + here)
     for key in REQUIRED:
         if key not in raw:
             raise InputError(f"{name}: missing key '{key}'")

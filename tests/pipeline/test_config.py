@@ -118,3 +118,22 @@ def test_the_estimator_process_switch(tmp_path):
     with pytest.raises(InputError, match=r"c\.yaml: pipeline\.estimator_process: expected "
                                          r"true or false, got int"):
         load_config(bad)
+
+
+def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
+    """Before: a RecursionError traceback for both."""
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\nepoch_rate_hz: 50\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(InputError, match=r"b\.yaml: extends: a\.yaml: a cycle"):
+        load_config(str(tmp_path / "a.yaml"))
+    (tmp_path / "self.yaml").write_text("extends: self.yaml\n")
+    with pytest.raises(InputError, match="a cycle"):
+        load_config(str(tmp_path / "self.yaml"))
+    for k in range(12):  # a chain of 12 files, each extending the next
+        (tmp_path / f"c{k}.yaml").write_text(f"extends: c{k + 1}.yaml\n")
+    (tmp_path / "c12.yaml").write_text("extends: default\n")
+    with pytest.raises(InputError, match="more than 8 files deep"):
+        load_config(str(tmp_path / "c0.yaml"))
+    (tmp_path / "deep.yaml").write_text("a: " + "[" * 100000)
+    with pytest.raises(InputError, match="nested too deeply"):
+        load_config(str(tmp_path / "deep.yaml"))
