@@ -105,17 +105,17 @@ def serve(conn: Connection) -> None:
         try:
             if kind == "records":
                 received_s = time.monotonic()
-                refusals = _refusals(estimator)
+                refusals = estimator.refusals()
                 for record in payload:
                     cpu_s = time.thread_time()
                     estimates = estimator.process((record,))
                     if estimates:
                         cpu_s = time.thread_time() - cpu_s
-                        refusals = _refusals(estimator)
+                        refusals = estimator.refusals()
                         conn.send(("estimates", estimates, (received_s, time.monotonic(),
                                                             cpu_s), refusals))
-                if _refusals(estimator) != refusals:  # shown at once, epochs or not
-                    conn.send(("estimates", [], None, _refusals(estimator)))
+                if estimator.refusals() != refusals:  # shown at once, epochs or not
+                    conn.send(("estimates", [], None, estimator.refusals()))
             else:
                 conn.send(("estimates", estimator.finish(), None))
                 conn.send(("done", estimator))
@@ -125,10 +125,6 @@ def serve(conn: Connection) -> None:
         except Exception as exc:  # reported in one line by the parent, not a traceback
             conn.send(("error", f"the estimator failed: {type(exc).__name__}: {exc}"))
             return
-
-
-def _refusals(estimator) -> tuple[int, int, str | None]:
-    return estimator.guard.refused, estimator.failures, estimator.last_failure
 
 
 def main(argv: list[str]) -> None:

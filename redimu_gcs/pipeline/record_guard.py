@@ -15,8 +15,8 @@ the live run did. Per record:
   far past the paper's 150 deg/s): corrupt, dropped (`imu_implausible`); non-finite
   values go on, for the fault detection to report;
 - a time stamp off its domain's clock (its local time going back by more than JUMP_S, or
-  running ahead of the host's arrival time by more than JUMP_S; falling behind is a
-  link's backlog, and accepted): dropped (`time_jump`). CONFIRM_RECORDS
+  running ahead by more than JUMP_S beyond MAX_CLOCK_RATE times the host's arrival time;
+  falling behind is a link's backlog, and accepted): dropped (`time_jump`). CONFIRM_RECORDS
   records in a row that agree with each other on the new clock mean the sender's clock
   really jumped (an autopilot reboot restarts it from zero): a clock event, after which
   the domain is bound to GPS time afresh (`clock_restart`).
@@ -39,8 +39,8 @@ range is corruption, not motion."""
 RANGE_FLOOR = (16.0 * 9.80665,) * 3 + (np.deg2rad(2000.0),) * 3
 """The range (m/s^2, rad/s) assumed where the configured one is narrower: 16 g, 2000 deg/s."""
 JUMP_S = 5.0
-"""How far (s) a domain's local time may go back, or run ahead of the host's arrival time,
-between two of its records before it is a jump (reordering, a replay's batching)."""
+"""How far (s) a domain's local time may go back, or run ahead of what the host's arrival
+time allows, between two of its records before it is a jump (reordering, batching)."""
 MAX_CLOCK_RATE = 4.0
 """How much faster than the host a sender's clock may run (a simulated flight sent at up
 to 4x real time runs its senders' clocks that much faster, across a silence too)."""
@@ -50,8 +50,6 @@ GUARD_REASONS = {"imu_index": "IMU index outside the configuration",
 """What each refusal means, for the run's summary."""
 CONFIRM_RECORDS = 3
 """Records in a row on one new clock that make a jump a clock event (else one bad stamp)."""
-
-
 ISOLATED_SAMPLES = 10
 """At most this many samples cut off by JUMP_S gaps on both sides are stray time stamps (a
 real stretch of samples, even 50 ms of them, is longer)."""
@@ -125,18 +123,26 @@ DROP = Verdict(False)
 
 
 class RecordGuard:
-    """Checks each record of a live stream (see the module doc). counts: by reason;
-    events: (domain, reason) of each clock event, for the run's summary."""
+    """Checks each record of a live stream (see the module doc). dropped_by_domain:
+    records refused per (domain, reason); events: (domain, what) of each clock event."""
 
     def __init__(self, imu_count: int, input_ranges: np.ndarray):
         """input_ranges: (imu_count, 6) full-scale range per input (m/s^2, rad/s)."""
         self.imu_count = int(imu_count)
         self._limit = plausible_limits(input_ranges).tolist()
         self._clocks: dict[str, _DomainClock] = {}
-        self.counts: Counter = Counter()
         self.dropped_by_domain: Counter = Counter()  # (domain, reason) -> records
         self.events: list[tuple[str, str]] = []
         self.refused = 0  # every record dropped (an int: read by the status line's thread)
+
+    @property
+    def counts(self) -> Counter:
+        """Records refused by reason, and `clock_restart`: the clock events."""
+        out: Counter = Counter()
+        for (_, reason), n in self.dropped_by_domain.items():
+            out[reason] += n
+        out["clock_restart"] = len(self.events)
+        return out
 
     def check(self, rec) -> Verdict:
         if isinstance(rec, ImuSample):
@@ -178,12 +184,10 @@ class RecordGuard:
         backward = local < clock.local_s
         clock.local_s, clock.arrival_s = local, arrival
         clock.candidate, clock.candidates = None, 0
-        self.counts["clock_restart"] += 1
         self.events.append((rec.domain, "restarted" if backward else "jumped forward"))
         return Verdict(True, restart=True)
 
     def _drop(self, domain: str, reason: str) -> Verdict:
-        self.counts[reason] += 1
         self.dropped_by_domain[(domain, reason)] += 1
         self.refused += 1
         return DROP

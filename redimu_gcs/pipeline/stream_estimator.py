@@ -122,6 +122,11 @@ class LiveEstimator:
                 self.last_failure = f"{type(rec).__name__}: {type(exc).__name__}: {exc}"
         return out
 
+    def refusals(self) -> tuple[int, int, str | None]:
+        """(records the guard refused, records the estimator failed on, the newest
+        failure): what the status line shows."""
+        return self.guard.refused, self.failures, self.last_failure
+
     def _take(self, rec) -> list[EpochEstimate]:
         out: list[EpochEstimate] = []
         if isinstance(rec, ClockBinding):

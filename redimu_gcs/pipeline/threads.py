@@ -143,13 +143,11 @@ class Pipeline:
                         self._deliver(estimates)
             next_health = self._health_due(next_health)
         self._deliver(self.estimator.finish())
-        self._count_refusals(self.estimator.guard.refused, self.estimator.failures,
-                             self.estimator.last_failure)
+        self._count_refusals(*self.estimator.refusals())
 
     def _health_due(self, next_health: float) -> float:
         if not self.estimator_process:  # else the worker's messages bring them
-            self._count_refusals(self.estimator.guard.refused, self.estimator.failures,
-                                 self.estimator.last_failure)
+            self._count_refusals(*self.estimator.refusals())
         depth = self._queue.qsize()
         self.health.queue_depth = depth
         self.health.queue_depth_max = max(self.health.queue_depth_max, depth)
@@ -196,8 +194,7 @@ class Pipeline:
                 self._deliver(payload)
             elif kind == "done":
                 self.estimator = payload
-                self._count_refusals(payload.guard.refused, payload.failures,
-                                     payload.last_failure)
+                self._count_refusals(*payload.refusals())
                 self._finished.set()
                 return
             else:

@@ -48,9 +48,8 @@ class ExportWriter:
 
     def write(self, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> None:
         """Rows of (E,) epochs, estimators in `names` order; x, sigma: (E, 6) per name."""
-        rows = _rows(np.asarray(time_s, dtype=float), names, x, sigma)
-        self.rows += rows.count("\n")
-        self._file.write(rows)
+        self._file.write(_rows(np.asarray(time_s, dtype=float), names, x, sigma))
+        self.rows += len(time_s) * len(names)
 
     def flush(self) -> None:
         self._file.flush()
