@@ -17,6 +17,7 @@ from redimu_gcs.estimation.fdi.monitor import FdiSettings
 from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records.batch import InputError
+from redimu_gcs.records.files import input_file_size
 
 SIGMA_RATE_HZ = 50.0
 """The configured sigmas are per sample at this rate (the paper's Table 2, T_s = 0.02 s)."""
@@ -184,6 +185,8 @@ def _check(value, schema, where: str, path: str) -> None:
 
 MAX_EXTENDS = 8
 """Longest chain of `extends:` files."""
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest configuration file read (the embedded default is about 5 kB)."""
 
 
 def _extend(raw: dict, name: str, chain: tuple[str, ...]) -> dict:
@@ -195,7 +198,7 @@ def _extend(raw: dict, name: str, chain: tuple[str, ...]) -> dict:
         base = load_config(None).raw
     else:
         base_path = Path(name).parent / target
-        if not base_path.is_file():
+        if not base_path.exists():
             raise InputError(f"{name}: extends: no such configuration file {base_path}")
         if str(base_path.resolve()) in chain:
             raise InputError(f"{name}: extends: {target}: a cycle ({target} extends this "
@@ -218,8 +221,9 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
         text, name = default_config_text(), "config/default.yaml"
     else:
         p = Path(path)
-        if not p.is_file():
+        if not p.exists():
             raise InputError(f"{path}: no such configuration file")
+        input_file_size(p, "configuration", MAX_CONFIG_BYTES)
         try:
             text = p.read_text()
         except (OSError, UnicodeDecodeError) as exc:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 
 from redimu_gcs.drivers.logs.dataflash import read_dataflash
-from redimu_gcs.drivers.logs.formats import detect_format, read_head
+from redimu_gcs.drivers.logs.formats import detect_format
 from redimu_gcs.drivers.logs.rrd_reader import read_raw_records
 from redimu_gcs.drivers.logs.tlog import read_tlog
 from redimu_gcs.pipeline.aligned_recording import align_records
@@ -30,10 +30,9 @@ def read_recording(path: str | os.PathLike) -> Recording:
     elif kind == "bin":
         rec, expected = read_dataflash(path), "IMU, IMU2 or IMU3"
     else:
-        data = read_head(path)
-        rec, expected = read_tlog(data, path=path), "HIGHRES_IMU, RAW_IMU or SCALED_IMU*"
-        mavlink_bytes = len(data) - rec.stats.skipped_bytes
-        if mavlink_bytes < _MIN_MAVLINK_SHARE * len(data):
+        rec, expected = read_tlog(path), "HIGHRES_IMU, RAW_IMU or SCALED_IMU*"
+        size = os.path.getsize(path)
+        if size - rec.stats.skipped_bytes < _MIN_MAVLINK_SHARE * size:
             raise InputError(f"{path}: not a tlog or ArduPilot .bin")
     if len(rec.imu) == 0:
         dropped = rec.stats.skipped["non_finite"]

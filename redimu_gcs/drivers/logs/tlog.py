@@ -19,6 +19,7 @@ live MAVLink links:
 
 from __future__ import annotations
 
+import mmap
 import os
 from collections import Counter
 from collections.abc import Iterable, Iterator
@@ -120,8 +121,8 @@ def scan_tlog(buf: bytes) -> TlogFrames:
 
 def iter_frames(source: str | os.PathLike | bytes) -> Iterator[tuple[int, bytes]]:
     """(receive time µs, raw MAVLink packet) for every valid record of a tlog."""
-    buf = source if isinstance(source, bytes | bytearray) else _read_bytes(source)
-    return scan_tlog(bytes(buf)).packets()
+    buf = source if isinstance(source, bytes | bytearray) else map_tlog(source)
+    return scan_tlog(buf).packets()
 
 
 def write_tlog(path: str | os.PathLike, records: Iterable[tuple[int, bytes]]) -> None:
@@ -131,9 +132,11 @@ def write_tlog(path: str | os.PathLike, records: Iterable[tuple[int, bytes]]) ->
         f.write(tlog_bytes((t for t, _ in records), (p for _, p in records)))
 
 
-def _read_bytes(path) -> bytes:
+def map_tlog(path) -> bytes | mmap.mmap:
+    """The bytes of the tlog at `path`, memory-mapped (read only), not read whole."""
     with open(path, "rb") as f:
-        return f.read()
+        return mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) if os.fstat(
+            f.fileno()).st_size else b""
 
 
 # ----------------------------------------------------------------------------
@@ -263,7 +266,7 @@ def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Rec
     if isinstance(source, bytes | bytearray):
         buf, path = bytes(source), path or "<bytes>"
     else:
-        buf, path = _read_bytes(source), path or os.fspath(source)
+        buf, path = map_tlog(source), path or os.fspath(source)
     frames = scan_tlog(buf)
     skipped = Counter(frames.skipped)
     stats = ReadStats(read=frames.read_counts(), skipped=skipped,

@@ -367,7 +367,8 @@ def scan(buf: bytes, stamp: int = 0, final: bool = True, trust_end: bool = True,
     if not final and stamp:
         raise ValueError("a live stream has no stamps")
     n = len(buf)
-    a = np.frombuffer(bytes(buf) + bytes(PAD), np.uint8)
+    a = np.zeros(n + PAD, np.uint8)  # one copy of `buf`, a memory map of a file included
+    a[:n] = np.frombuffer(buf, np.uint8)
     skipped: Counter = Counter()
     accepted: list[np.ndarray] = []
     resync: _Resync | None = None
