@@ -15,6 +15,7 @@ import yaml
 
 from redimu_gcs.estimation.fdi.monitor import FdiSettings
 from redimu_gcs.estimation.model import rotation_body_to_ned
+from redimu_gcs.estimation.names import EstimatorNameError, parse_estimator
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.files import input_file_size
@@ -57,17 +58,42 @@ SCHEMA = {
     "links": [dict],
     "gps_source": str,
     "fdi": dict,
-    "viewer": dict,
-    "recording": dict,
+    "viewer": {},  # no options yet: any key is unknown
+    "recording": {},
     "pipeline": {"estimator_process": bool},
     "imu_models": {str: IMU_MODEL_SCHEMA},  # any model name
 }
-POSITIVE = {
-    "gps": ("speed_accuracy_mps", "min_speed_accuracy_mps", "course_min_speed_mps"),
-    "initialization": ("rest_window_s", "rest_gyro_dps", "rest_accel_tolerance_mps2",
-                       "sigma_velocity_mps", "sigma_roll_pitch_deg", "sigma_yaw_deg",
-                       "sigma_yaw_unknown_deg"),
+LIMITS = {
+    "epoch_rate_hz": (1.0, 2000.0, "Hz"),
+    "imus.mounting_rpy_deg": (-360.0, 360.0, "deg"),
+    "imus.sigma.accel_g": (1e-6, 1.0, "g"),
+    "imus.sigma.gyro_dps": (1e-5, 50.0, "deg/s"),
+    "imus.range.accel_g": (1.0, 1000.0, "g"),
+    "imus.range.gyro_dps": (10.0, 20000.0, "deg/s"),
+    "gps.speed_accuracy_mps": (1e-3, 100.0, "m/s"),
+    "gps.min_speed_accuracy_mps": (1e-4, 100.0, "m/s"),
+    "gps.course_min_speed_mps": (0.1, 1000.0, "m/s"),
+    "gps.delay_s": (0.0, 5.0, "s"),
+    "initialization.rest_window_s": (0.1, 600.0, "s"),
+    "initialization.rest_gyro_dps": (0.01, 100.0, "deg/s"),
+    "initialization.rest_accel_tolerance_mps2": (0.01, 10.0, "m/s^2"),
+    "initialization.sigma_velocity_mps": (1e-3, 100.0, "m/s"),
+    "initialization.sigma_roll_pitch_deg": (1e-3, 180.0, "deg"),
+    "initialization.sigma_yaw_deg": (1e-3, 360.0, "deg"),
+    "initialization.sigma_yaw_unknown_deg": (1e-3, 360.0, "deg"),
+    "imu_models.*.accel_random_walk_mps_per_sqrt_h": (1e-4, 100.0, "m/s/sqrt(h)"),
+    "imu_models.*.gyro_random_walk_deg_per_sqrt_h": (1e-4, 1000.0, "deg/sqrt(h)"),
+    "fdi.*_s": (1e-3, 3600.0, "s"),
+    "fdi.accel_tolerance_mps2": (1e-4, 100.0, "m/s^2"),
+    "fdi.gyro_tolerance_dps": (1e-4, 1000.0, "deg/s"),
+    "fdi.tolerance_fraction": (0.0, 1.0, ""),
+    "fdi.*_level": (1e-3, 1e6, ""),
+    "fdi.saturation_fraction": (0.5, 1.0, ""),
 }
+"""Physical limits (low, high, unit) of the configured numbers: outside them a value is a
+mistake (a sigma of 1e-300, an epoch rate of 100 kHz) that would hang or overflow the run.
+`imus`: every entry; `*`: any key (a model's name, or a key name ending so)."""
+_ANY_ESTIMATOR_IMUS = 255  # the grammar of estimator names is checked for any IMU count
 REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
 
 
@@ -141,6 +167,35 @@ class Config:
         """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""
         return np.array([[self.imu(k).accel_range_mps2] * 3 + [self.imu(k).gyro_range_rps] * 3
                          for k in range(imu_count)])
+
+
+def _check_limits(raw: dict, path: str) -> None:
+    """InputError naming the key for a number outside its LIMITS."""
+    for key, (low, high, unit) in LIMITS.items():
+        for where, value in _values_at(raw, key.split("."), ""):
+            for v in value if isinstance(value, list) else [value]:
+                if isinstance(v, (int, float)) and not isinstance(v, bool) \
+                        and not low <= v <= high:  # a wrong type is _check's to name
+                    raise InputError(f"{path}: {where}: {v:g} is outside {low:g}..{high:g}"
+                                     + (f" {unit}" if unit else ""))
+
+
+def _values_at(node, parts: list[str], where: str):
+    """(dotted key, value) of every value at the LIMITS key `parts` in `node`."""
+    if not parts:
+        yield where, node
+        return
+    head, rest = parts[0], parts[1:]
+    if isinstance(node, list):
+        for i, item in enumerate(node):
+            yield from _values_at(item, parts, f"{where}[{i}]")
+    elif isinstance(node, dict):
+        if head.startswith("*"):
+            keys = [k for k in node if isinstance(k, str) and k.endswith(head[1:])]
+        else:
+            keys = [head] if head in node else []
+        for k in keys:
+            yield from _values_at(node[k], rest, f"{where}.{k}" if where else k)
 
 
 def _check(value, schema, where: str, path: str) -> None:
@@ -270,19 +325,17 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
             accel_range_mps2=float(rng.get("accel_g", 16.0)) * G0,
             gyro_range_rps=float(np.deg2rad(rng.get("gyro_dps", 2000.0))),
         ))
-    if raw["epoch_rate_hz"] <= 0:
-        raise InputError(f"{name}: epoch_rate_hz: must be positive")
-    for section, keys in POSITIVE.items():
-        for key in keys:
-            value = raw.get(section, {}).get(key)
-            if value is not None and not value > 0:
-                raise InputError(f"{name}: {section}.{key}: must be positive")
-    if raw["gps"].get("delay_s", 0.0) < 0:
-        raise InputError(f"{name}: gps.delay_s: must not be negative")
+    _check_limits(raw, name)
     ids = [imu.get("id", i) for i, imu in enumerate(raw["imus"])]
     if len(set(ids)) != len(ids):
         raise InputError(f"{name}: imus: two IMUs share an id")
     est = raw.get("estimators", {})
+    for where, label in [(f"estimators.run[{i}]", n) for i, n in enumerate(est.get("run", []))] \
+            + [("estimators.primary", est.get("primary", "m1"))]:
+        try:
+            parse_estimator(label, _ANY_ESTIMATOR_IMUS)
+        except EstimatorNameError as exc:
+            raise InputError(f"{name}: {where}: {exc}") from None
     links = []
     for i, item in enumerate(raw.get("links", [])):
         url = item.get("url")

@@ -137,3 +137,49 @@ def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
     (tmp_path / "deep.yaml").write_text("a: " + "[" * 100000)
     with pytest.raises(InputError, match="nested too deeply"):
         load_config(str(tmp_path / "deep.yaml"))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    # each of these loaded before, and then hung, overflowed or gave NaN estimates
+    ("epoch_rate_hz: 50.0", "epoch_rate_hz: 100000", r"epoch_rate_hz: 100000 is outside "
+                                                      r"1\.\.2000 Hz"),
+    ("min_speed_accuracy_mps: 0.05", "min_speed_accuracy_mps: 1.0e+300",
+     r"gps\.min_speed_accuracy_mps: 1e\+300 is outside 0\.0001\.\.100 m/s"),
+    ("gyro_dps: [0.2157, 0.2681, 0.2365]", "gyro_dps: [1.0e-300, 0.2681, 0.2365]",
+     r"imus\[0\]\.sigma\.gyro_dps: 1e-300 is outside"),
+    ("accel_g: [0.002889, 0.002899, 0.002471]", "accel_g: [0.002889, 1.0e+300, 0.002471]",
+     r"imus\[0\]\.sigma\.accel_g: 1e\+300 is outside"),
+    ("range: {accel_g: 18.0, gyro_dps: 150.0}", "range: {accel_g: 0, gyro_dps: 150.0}",
+     r"imus\[0\]\.range\.accel_g: 0 is outside 1\.\.1000 g"),
+    ("range: {accel_g: 18.0, gyro_dps: 150.0}", "range: {accel_g: 18.0, gyro_dps: -5}",
+     r"imus\[0\]\.range\.gyro_dps: -5 is outside"),
+    ("rest_window_s: 2.0", "rest_window_s: 1.0e+9", r"initialization\.rest_window_s"),
+    ("sigma_yaw_unknown_deg: 90.0", "sigma_yaw_unknown_deg: 1.0e+300",
+     r"initialization\.sigma_yaw_unknown_deg"),
+    ("window_s: 0.5", "window_s: 1.0e+12", r"fdi\.window_s: 1e\+12 is outside"),
+    ("learn_s: 20.0", "learn_s: 1.0e-300", r"fdi\.learn_s"),
+    ("primary: m1", "primary: bogus", r"estimators\.primary: unknown estimator 'bogus'"),
+    ("run: []", "run: [m1, m7]", r"estimators\.run\[1\]: unknown estimator 'm7'"),
+    ("estimator_process: false", "estimator_process: false\nviewer:\n  fps: 3",
+     r"unknown key 'viewer\.fps'"),
+    ("estimator_process: false", "estimator_process: false\nrecording:\n  path: x",
+     r"unknown key 'recording\.path'"),
+])
+def test_values_outside_physical_limits_are_one_line_errors(tmp_path, old, new, match):
+    text = default_config_text()
+    assert old in text
+    path = write(tmp_path, text.replace(old, new, 1))
+    with pytest.raises(InputError, match=match) as err:
+        load_config(path)
+    assert str(err.value).startswith(f"{path}: ") and "\n" not in str(err.value)
+
+
+def test_the_limits_leave_real_imus_alone(tmp_path):
+    """A tactical-grade gyro's noise, a 32 g / 4000 deg/s MEMS range, a 1 kHz epoch."""
+    text = (default_config_text().replace("epoch_rate_hz: 50.0", "epoch_rate_hz: 1000")
+            .replace("gyro_dps: [0.2157, 0.2681, 0.2365]", "gyro_dps: [0.0005, 0.0005, 0.0005]")
+            .replace("range: {accel_g: 18.0, gyro_dps: 150.0}",
+                     "range: {accel_g: 32, gyro_dps: 4000}", 1))
+    config = load_config(write(tmp_path, text))
+    assert config.epoch_rate_hz == 1000 and config.imus[0].gyro_range_rps == pytest.approx(
+        np.deg2rad(4000))
