@@ -48,6 +48,8 @@ def cmd_replay(args) -> int:
     run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps,
                    fdi=fdi)
     print(run_summary(run))
+    for _, line in run.warnings:
+        print(f"  {line}")
     if run.health is not None:
         report_health(run.time_s, run.health.events, events)
     if rec.reference is not None and len(rec.reference):

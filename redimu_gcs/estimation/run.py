@@ -35,3 +35,6 @@ class EstimateRun:
     health: HealthHistory | None = None
     refused: Counter = field(default_factory=Counter)
     """Samples refused before the epochs, by reason (pipeline/record_guard.py)."""
+    warnings: list = field(default_factory=list)
+    """(epoch, line) per configuration warning: a reading past an IMU's configured range
+    (estimation/fdi/saturation.py), with the fault detection run or not."""

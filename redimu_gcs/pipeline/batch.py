@@ -121,16 +121,20 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
     init, report = initial_state(epochs, recording.gps, used, recording.reference,
                                  config.initialization, config.gps, use_gps)
-    health = None
+    health, monitor = None, health_monitor(config, n_imu)
     if fdi or any(s.tolerant for s in specs):
-        health = monitor_epochs(health_monitor(config, n_imu), epochs.u, epochs.count)
+        health = monitor_epochs(monitor, epochs.u, epochs.count)
+        warnings = health.warnings
+    else:
+        warnings = [(w[0], monitor.describe(w)) for w in monitor.range_warnings.check(epochs.u)]
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init,
                       None if health is None else health.admitted)
     delay = float(config.gps.get("delay_s", 0.0))
     clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
     return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
-                       report, len(used) if use_gps else 0, use_gps, health, refused)
+                       report, len(used) if use_gps else 0, use_gps, health, refused,
+                       list(warnings))
 
 
 def _refusals(refused) -> str:

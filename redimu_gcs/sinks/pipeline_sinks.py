@@ -52,6 +52,9 @@ class HealthEventSink(Sink):
         for e in estimates:
             if e.health is None:
                 continue
+            for line in e.health.warnings:
+                if self.say is not None:
+                    self.say(f"  {line}")
             for imu, state, reason in e.health.changes:
                 self.changes += 1
                 if self.log is not None:

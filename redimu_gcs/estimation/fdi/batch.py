@@ -95,16 +95,17 @@ class _Chunk:
         self.gap = np.where(last >= 0, t - last, m._gap + t + 1)
         before = np.vstack([np.full((1, n), -1), last[:-1]])  # last present before t
         known = np.concatenate([m._last_u[None], u])
-        same = present & (u == known[before + 1, imus]).all(axis=2)
+        previous = known[before + 1, imus]
+        same = present & (u == previous).all(axis=2)
         self.last_u = known[last + 1, imus]
         restart = np.maximum.accumulate(np.where(present & ~same, t, -1), axis=0)
         sames = np.cumsum(same, axis=0)
         self.stuck = np.where(restart >= 0, sames - sames[np.maximum(restart, 0), imus],
                               m._stuck + sames)
-        over = present[..., None] & (np.abs(u) >= m.limit)
+        over = m.saturated(u, previous, present)
         self.clean = m.clean(present, over, self.stuck)
         self.reasons = [None if self.clean[i] else
-                        m.sample_reasons(present[i], over[i], self.seen[i], self.gap[i],
+                        m.sample_reasons(u[i], present[i], over[i], self.seen[i], self.gap[i],
                                          self.stuck[i]) for i in range(length)]
         return np.array([[True] * n if r is None else [x is None for x in r]
                          for r in self.reasons]).reshape(length, n)

@@ -4,7 +4,8 @@ Every epoch, for every IMU (inputs u in m/s^2 and rad/s, body FRD, as the filter
 
 1. Checks on the samples themselves: `missing` (never seen), `stale` (no sample for
    `timeout_s`), stuck (all six inputs bitwise identical for `stuck_s`), saturated (an
-   input at `saturation_fraction` of the configured range), non-finite samples (dropped by
+   input at `saturation_fraction` of the configured range while another IMU reads more,
+   or the others all read less: saturation.py), non-finite samples (dropped by
    the readers, reported here), time stamps that jump or go backwards.
 2. The residual of the IMU against a leave-one-out consensus of the admitted others
    (consensus.py), averaged over `window_s`. Per triad (accel, gyro) the excess
@@ -34,12 +35,19 @@ Pure: no clocks, threads or I/O; the same epochs give the same decisions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
 from redimu_gcs.estimation.fdi.batch import run_epochs
 from redimu_gcs.estimation.fdi.consensus import leave_one_out
+from redimu_gcs.estimation.fdi.saturation import (  # noqa: F401  (AXES, TRIADS: API)
+    AXES,
+    TRIADS,
+    RangeWarnings,
+    clip_reason,
+    clipped,
+)
 from redimu_gcs.estimation.fdi.sliding_median import SlidingDiffMedians
 from redimu_gcs.estimation.fdi.statistics import (
     RING_COLUMNS,
@@ -58,8 +66,6 @@ HEALTHY, SUSPECT, FAULTY, STALE, MISSING = "healthy", "suspect", "faulty", "stal
 STATES = (HEALTHY, SUSPECT, FAULTY, STALE, MISSING)
 ADMITTED_STATES = (HEALTHY, SUSPECT)
 """States whose IMU the fault-tolerant estimators fuse."""
-AXES = ("x", "y", "z")
-TRIADS = ("accel", "gyro")
 
 
 @dataclass(frozen=True)
@@ -123,6 +129,7 @@ class HealthStep:
     statistic: np.ndarray
     noise: np.ndarray
     changes: tuple[tuple[int, str, str], ...]
+    warnings: tuple[str, ...] = ()
 
 
 class HealthMonitor:
@@ -139,7 +146,9 @@ class HealthMonitor:
         self.n = imu_count
         self.dt = dt
         self.var = np.asarray(input_var, dtype=float)
-        self.limit = np.asarray(ranges, dtype=float) * s.saturation_fraction
+        self.full_scale = np.asarray(ranges, dtype=float)
+        self.limit = self.full_scale * s.saturation_fraction
+        self.range_warnings = RangeWarnings(self.full_scale)
         self.window = max(2, int(round(s.window_s / dt)))
         self.min_valid = max(2, self.window // 2)
         self._epochs = {name: max(1, int(np.ceil(getattr(s, name) / dt - 1e-9)))
@@ -184,7 +193,16 @@ class HealthMonitor:
         raw_reason = self._sample_checks(u, present)
         usable = present & self._admitted & np.array([r is None for r in raw_reason])
         self._push(u, present, usable)
-        return self.judge(present, raw_reason, usable, bad_samples, time_anomalies)
+        health = self.judge(present, raw_reason, usable, bad_samples, time_anomalies)
+        said = self.range_warnings.check(u[None])
+        if said:
+            health = replace(health, warnings=tuple(self.describe(w) for w in said))
+        return health
+
+    def describe(self, warning) -> str:
+        """One line for a RangeWarnings (epoch, imu, axis, value)."""
+        _, k, axis, value = warning
+        return self.range_warnings.describe(k, axis, value, f"IMU {k + 1}")
 
     def judge(self, present, raw_reason, usable, bad_samples=None,
               time_anomalies=None) -> HealthStep:
@@ -315,18 +333,25 @@ class HealthMonitor:
 
     def _sample_checks(self, u, present) -> list[str | None]:
         """Per IMU the reason its samples themselves are unusable now, or None."""
-        same = present & (u == self._last_u).all(axis=1)
+        previous = self._last_u
+        same = present & (u == previous).all(axis=1)
         self._stuck = np.where(same, self._stuck + 1, np.where(present, 0, self._stuck))
         self._last_u = np.where(present[:, None], u, self._last_u)
-        over = present[:, None] & (np.abs(u) >= self.limit)  # NaN: not over
+        over = self.saturated(u, previous, present)
         if self.clean(present, over, self._stuck):
             return [None] * self.n
-        return self.sample_reasons(present, over, self._seen, self._gap, self._stuck)
+        return self.sample_reasons(u, present, over, self._seen, self._gap, self._stuck)
 
-    def sample_reasons(self, present, over, seen, gap, stuck) -> list[str | None]:
-        """The reasons of _sample_checks from this epoch's present (N,) and over (N, 6)
-        (an input at its range), and the IMUs seen so far, the epochs since each one's last
-        sample (gap) and its identical samples in a row (stuck), this epoch included."""
+    def saturated(self, u, previous, present) -> np.ndarray:
+        """(..., N, 6): the inputs flat at their range that count against their IMU
+        (saturation.py: clipping or alone at its rail, not the vehicle's motion);
+        previous: each IMU's inputs at its epoch before."""
+        return clipped(u, previous, present, self.limit, self.full_scale)
+
+    def sample_reasons(self, u, present, over, seen, gap, stuck) -> list[str | None]:
+        """The reasons of _sample_checks from this epoch's inputs u (N, 6), present (N,)
+        and over (N, 6) (saturated), and the IMUs seen so far, the epochs since each one's
+        last sample (gap) and its identical samples in a row (stuck), this epoch included."""
         ep = self._epochs
         out: list[str | None] = []
         for k in range(self.n):
@@ -338,8 +363,8 @@ class HealthMonitor:
             elif stuck[k] >= ep["stuck_s"]:
                 out.append(f"stuck: identical samples for {stuck[k] * self.dt:.2f} s")
             elif over[k].any():
-                a = int(np.argmax(over[k]))
-                out.append(f"saturated: {TRIADS[a // 3]} {AXES[a % 3]} at its range")
+                out.append(clip_reason(k, int(np.argmax(over[k])), u, present,
+                                       self.full_scale, lambda j: f"IMU {j + 1}"))
             else:
                 out.append(None)
         return out
@@ -418,13 +443,15 @@ class HealthMonitor:
 class HealthHistory:
     """FDI over a whole run: admitted (E, N) bool, residual (E, N, 6), statistic and noise
     (E, N, 2) per epoch (HealthStep), and the state changes as (epoch, imu, state, reason),
-    in order."""
+    in order; warnings: (epoch, line) for each configuration warning (a reading past an
+    IMU's configured range, saturation.py), in order."""
 
     admitted: np.ndarray
     residual: np.ndarray
     statistic: np.ndarray
     noise: np.ndarray
     events: list[tuple[int, int, str, str]]
+    warnings: list[tuple[int, str]] = ()
 
 
 def state_series(events, n_epochs: int, imu_count: int) -> list[np.ndarray]:
@@ -451,5 +478,8 @@ def monitor_epochs(monitor: HealthMonitor, u: np.ndarray, count: np.ndarray) -> 
         statistic[first:last], noise[first:last] = stat, nse
         events.extend((last - 1, *c) for c in changes)
 
-    run_epochs(monitor, np.asarray(u, dtype=float), np.asarray(count), record)
-    return HealthHistory(admitted, residual, statistic, noise, events)
+    u = np.asarray(u, dtype=float)
+    # first: the epochs run_epochs steps then find these said already
+    warnings = [(w[0], monitor.describe(w)) for w in monitor.range_warnings.check(u)]
+    run_epochs(monitor, u, np.asarray(count), record)
+    return HealthHistory(admitted, residual, statistic, noise, events, warnings)

@@ -147,14 +147,60 @@ def test_dropout_goes_stale_then_recovers_within_a_second():
     assert back is not None and (back - end) * DT < 1.0
 
 
-def test_saturation_at_the_configured_range_is_faulty_at_once():
+def test_saturation_at_the_configured_range_is_faulty_at_its_second_flat_epoch():
     t, u, count = epochs()
     start = int(5.0 / DT)
     u[start:start + 50, 0, 5] = RANGE[5]
     h = monitor_epochs(monitor(), u, count)
     hit = first(h.events, 0, FAULTY, start)
-    assert hit == start
-    assert "saturated: gyro z" in next(r for e, k, s, r in h.events if s == FAULTY)
+    assert hit == start + 1  # flat: the same at its epoch before
+    reason = next(r for e, k, s, r in h.events if s == FAULTY)
+    assert reason.startswith("saturated: gyro z at its 300 deg/s range while the others read")
+
+
+def test_every_imu_at_its_range_at_once_is_the_vehicle_not_a_fault():
+    t, u, count = epochs()
+    start = int(5.0 / DT)
+    u[start:start + 50, :, 5] = RANGE[5]  # a manoeuvre past every IMU's range
+    h = monitor_epochs(monitor(), u, count)
+    assert not any(s == FAULTY for _, _, s, _ in h.events), h.events
+    assert h.admitted[start:start + 50].all()
+
+
+def test_an_imu_flat_at_its_range_while_the_others_read_past_it_is_clipping():
+    t, u, count = epochs()
+    start = int(5.0 / DT)
+    ranges = np.tile(RANGE, (4, 1))
+    ranges[2, 3:] = np.deg2rad(100.0)  # IMU 3's gyro range is narrower
+    u[start:start + 50, :, 3] = np.deg2rad(140.0)  # the vehicle rolls at 140 deg/s
+    u[start:start + 50, 2, 3] = np.deg2rad(100.0)  # IMU 3 clips, flat
+    m = HealthMonitor(4, DT, np.tile(SIGMA**2, (4, 1)), ranges)
+    h = monitor_epochs(m, u, count)
+    hits = [(e, k, r) for e, k, s, r in h.events if s == FAULTY]
+    assert hits and hits[0][:2] == (start + 1, 2), hits
+    assert hits[0][2].startswith("saturated: gyro x flat at its 100 deg/s range while IMU")
+    assert hits[0][2].endswith("reads 140 deg/s (clipping)")
+    assert {k for _, k, _ in hits} == {2} and not h.warnings
+
+
+def test_a_reading_past_the_configured_range_is_a_configuration_warning_not_a_fault():
+    t, u, count = epochs()
+    start = int(5.0 / DT)
+    u[start:start + 50, 1, 4] = np.deg2rad(400.0) * np.sin(np.linspace(0, np.pi, 50))
+    u[start:start + 50, 1, 0] = -250.0  # and the accelerometer too
+    h = monitor_epochs(monitor(), u, count)
+    assert not any(s == FAULTY and "saturated" in r for _, _, s, r in h.events)
+    lines = [line for _, line in h.warnings]
+    assert len(lines) == 2, lines  # once per IMU and triad, however many epochs
+    assert lines[0].startswith("configuration: IMU 2 accel x read -250 m/s^2, beyond its "
+                               "configured 180 m/s^2 range: the range is wrong "
+                               "(imus[1].range.accel_g)")
+    assert lines[1].startswith("configuration: IMU 2 gyro y read +")
+    # the live step says the same, once, at the same epoch
+    m, said = monitor(), []
+    for j in range(len(t)):
+        said += [(j, w) for w in m.step(u[j], count[j]).warnings]
+    assert said == h.warnings
 
 
 def test_noise_burst_is_isolated_as_noise():

@@ -180,9 +180,12 @@ def test_log171_nominal_flight_is_never_flagged(log171):
     assert all((s[flying] == HEALTHY).all() for s in states)
 
 
-def test_log171_crash_is_flagged(log171):
+def test_log171_crash_spikes_at_the_range_are_not_blamed_on_a_sensor(log171):
+    """IMU 2 reads -164 m/s^2 in the crash, at its 16 g range: a spike, not flat at the
+    rail, and every IMU is thrown about. Nobody is isolated as saturated for it."""
     epochs, h = log171
     t = epochs.time_s
     crash = [(k, s, r) for e, k, s, r in h.events if t[e] > 228.0 and s == FAULTY]
-    assert any(k == 1 for k, _, _ in crash), crash  # IMU 2 reads -164 m/s^2
-    assert all("saturated" in r or "off the others" in r or "noise" in r for _, _, r in crash)
+    assert not any("saturated" in r for _, _, r in crash), crash
+    imu2 = epochs.u[(t > 228.0), 1, :3]
+    assert np.nanmin(imu2) < -160.0  # the spike is there
