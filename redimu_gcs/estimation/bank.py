@@ -114,6 +114,7 @@ class _Layout:
     group_lanes: np.ndarray
     group_consistent: np.ndarray  # (G2,) bool, True for m2c
     restarts: tuple  # (lane, members (n,), their single lanes (n,)) per fault-tolerant lane
+    returns: tuple  # (IMUs (n,), lanes (n,)): m3f's own single lanes, restarted on return
 
 
 def lane_key(spec: EstimatorSpec) -> tuple:
@@ -137,7 +138,8 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     for s in specs:
         if s.kind in ("single", "m3") or (dead_reckoning and s.kind in ("m2", "m2c")):
             for i in s.imus:
-                lane(("single", (i,)), "input", (i,))
+                key = m3_lane_key(s, i, dead_reckoning)
+                lane(key, "input", (i,), key[2:] == ("f",))
         else:
             lane(lane_key(s), "input" if s.kind == "m1" else s.kind, s.imus, s.tolerant)
             if s.tolerant:  # shadow lanes: the restart point when an IMU is isolated
@@ -165,6 +167,10 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     restarts = tuple((li, np.array(members), np.array([lanes[("single", (i,))]
                                                        for i in members]))
                      for li, members in enumerate(imus) if tolerant[li] and len(members) > 1)
+    m3f_lanes = {key[1][0]: li for key, li in lanes.items() if key[2:] == ("f",)
+                 and key[0] == "single"}
+    returns = (np.array(sorted(m3f_lanes), dtype=np.int64),
+               np.array([m3f_lanes[i] for i in sorted(m3f_lanes)], dtype=np.int64))
     nmax = max((len(g) for g in groups), default=0)
     group_rows = np.full((len(groups), nmax), -1, dtype=np.int64)
     for gi, rows in enumerate(groups):
@@ -174,7 +180,7 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
                           np.array(input_rows, dtype=np.int64),
                           np.array(input_lanes, dtype=np.int64),
                           group_rows, np.array(g_lanes, dtype=np.int64),
-                          np.array(g_cons, dtype=bool), restarts)
+                          np.array(g_cons, dtype=bool), restarts, returns)
 
 
 HELD_VARIANCE_FACTOR = 1e4
@@ -398,6 +404,9 @@ class BankState:
         if (admitted is not None and previous is not None and self.layout.restarts
                 and (previous & ~admitted).any()):
             self._restart(previous & ~admitted, admitted)
+        if (admitted is not None and previous is not None and len(self.layout.returns[0])
+                and (admitted & ~previous).any()):
+            self._readmit(admitted & ~previous, admitted & previous)
         x, p = self.x, self.p
         lay = self.layout
         xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),
@@ -446,6 +455,18 @@ class BankState:
                 fused = fuse_estimates(self.x[singles][None], self.p[singles][None], keep[None])
                 self.x[lane] = fused.x[0]
 
+    def _readmit(self, back: np.ndarray, stayed: np.ndarray) -> None:
+        """An IMU admitted again: the single filter m3f fuses for it restarts from the
+        fusion (eq. 4) of those of the IMUs that stayed admitted. It ran on the IMU's
+        faulty samples while isolated; it keeps its covariance."""
+        imus, lanes = self.layout.returns
+        keep = stayed[imus]
+        if keep.any():
+            fused = fuse_estimates(self.x[lanes][None], self.p[lanes][None], keep[None])
+            for i, lane in zip(imus, lanes):
+                if back[i]:
+                    self.x[lane] = fused.x[0]
+
     def estimates(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Every estimator now: {name: (state (6,), 1-sigma (6,))}; read-only (they are
         rows of one copy of the lanes, and estimators reading one lane share them)."""
@@ -471,8 +492,8 @@ class BankState:
         out = []
         for s in self.specs:
             if _as_m3(s, self.dead_reckoning):
-                out.append((s.name, [self.lanes[("single", (i,))] for i in s.imus],
-                            (list(s.imus), s.tolerant)))
+                out.append((s.name, [self.lanes[m3_lane_key(s, i, self.dead_reckoning)]
+                                     for i in s.imus], (list(s.imus), s.tolerant)))
             else:
                 out.append((s.name, self.lanes.get(lane_key(s), self.lanes.get(("single",
                                                                                  s.imus))),
@@ -534,6 +555,13 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
                     dead_reckoning=gps is None, admitted=admitted)
 
 
+def m3_lane_key(spec: EstimatorSpec, imu: int, dead_reckoning: bool) -> tuple:
+    """The key of the single-IMU filter of `imu` a Method 3 estimator fuses: m3f has its
+    own (restarted when their IMU is admitted again), the others share the plain ones."""
+    own = spec.kind == "m3" and spec.tolerant and not dead_reckoning
+    return ("single", (imu,)) + (("f",) if own else ())
+
+
 def _as_m3(spec: EstimatorSpec, dead_reckoning: bool) -> bool:
     return len(spec.imus) > 1 and (
         spec.kind == "m3" or (dead_reckoning and spec.kind in ("m2", "m2c")))
@@ -541,8 +569,8 @@ def _as_m3(spec: EstimatorSpec, dead_reckoning: bool) -> bool:
 
 def _m3_lanes(specs, lanes, dead_reckoning) -> list[int]:
     """The single-IMU filters whose outputs a Method 3 estimator fuses."""
-    return sorted({lanes[("single", (i,))] for s in specs if _as_m3(s, dead_reckoning)
-                   for i in s.imus})
+    return sorted({lanes[m3_lane_key(s, i, dead_reckoning)] for s in specs
+                   if _as_m3(s, dead_reckoning) for i in s.imus})
 
 
 def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning,
@@ -551,7 +579,7 @@ def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning,
     full_lanes, hist_full = full
     for s in specs:
         if _as_m3(s, dead_reckoning):
-            idx = [full_lanes.index(lanes[("single", (i,))]) for i in s.imus]
+            idx = [full_lanes.index(lanes[m3_lane_key(s, i, dead_reckoning)]) for i in s.imus]
             mask = None
             if s.tolerant and admitted is not None:
                 mask = _fallback_all(admitted[:, list(s.imus)])

@@ -189,3 +189,20 @@ def test_log171_crash_spikes_at_the_range_are_not_blamed_on_a_sensor(log171):
     assert not any("saturated" in r for _, _, r in crash), crash
     imu2 = epochs.u[(t > 228.0), 1, :3]
     assert np.nanmin(imu2) < -160.0  # the spike is there
+
+
+def test_an_imu_admitted_again_after_a_stuck_stretch_brings_back_no_diverged_filter():
+    """IMU 2 stuck for 60 s, then well again: its own filter ran on the stuck samples all
+    that time. Once it is admitted again, m3f fuses it restarted from the others, so m3f
+    is as good as Method 3 that never had IMU 2."""
+    rec = flight([F.Stuck(imu=1, start_s=START, duration_s=60.0)], seed=2, duration=200.0)
+    names = ["m3f", "m3:1+3+4", "imu2"]
+    run = estimate(rec, CONFIG, names)
+    t = run.epochs.time_s - run.epochs.time_s[0]
+    back = [t[e] for e, k, s, _ in run.health.events if k == 1 and s == HEALTHY
+            and t[e] > START + 60.0]
+    assert back, run.health.events  # it was admitted again
+    after = (run.epochs.time_s[0] + back[0] + 0.5, run.epochs.time_s[-1])
+    s = {n: v.sigma_m_deg for n, v in scores(run, after).items()}
+    assert s["m3f"] <= 1.15 * s["m3:1+3+4"], s
+    assert s["imu2"] > 3 * s["m3:1+3+4"], s  # its plain filter is the diverged one
