@@ -135,12 +135,16 @@ def empty_gps(domain: str = "source") -> GpsVelocities:
 
 
 def check_writable(path: str) -> None:
-    """An InputError naming `path` unless it can be written (its folder exists)."""
+    """An InputError naming `path` unless it can be written (its folder exists). Leaves
+    no empty file behind: the file appears only when it is written whole."""
     folder = Path(path).parent
     if not folder.is_dir():
         raise InputError(f"{path}: folder {folder} does not exist")
+    existed = Path(path).exists()
     try:
         with open(path, "a"):
             pass
+        if not existed:
+            Path(path).unlink()
     except OSError as exc:
         raise InputError(f"{path}: cannot write: {exc.strerror}") from None

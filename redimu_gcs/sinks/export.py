@@ -7,9 +7,9 @@ Yaw is in (-180, 180]. Values are printed with fixed precision, so the same inpu
 gives a byte-identical file.
 """
 
-import os
-
 import numpy as np
+
+from redimu_gcs.sinks.part_file import PartFile, write_whole
 
 _BLOCK_ROWS = 8192
 HEADER = ("time_s,estimator,roll_deg,pitch_deg,yaw_deg,vn_mps,ve_mps,vd_mps,"
@@ -28,54 +28,32 @@ def _angle_deg(a_rad: np.ndarray) -> np.ndarray:
 
 
 def write_export(path: str, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> int:
-    """Write rows epoch by epoch, estimators in `names` order. Returns the row count."""
-    with ExportWriter(path) as out:
-        out.write(time_s, names, x, sigma)
-    return out.rows
+    """Write rows epoch by epoch, estimators in `names` order. Returns the row count. A
+    write that fails (a full disk) is an InputError naming the file; PATH.part keeps the
+    rows written before."""
+
+    def write(out: PartFile) -> None:
+        out.file.write(HEADER + "\n")
+        out.file.write(_rows(np.asarray(time_s, dtype=float), names, x, sigma))
+
+    write_whole(path, write)
+    return len(time_s) * len(names)
 
 
-class ExportWriter:
+class ExportWriter(PartFile):
     """The export written as it comes: to PATH.part, renamed to PATH by `close()`, so a
     file under the final name is always whole. `flush()` makes what was written readable
     (a killed run leaves PATH.part up to its last flush)."""
 
     def __init__(self, path: str):
-        self.path = str(path)
-        self.part = self.path + ".part"
+        super().__init__(str(path))
         self.rows = 0
-        self._file = open(self.part, "w", newline="")  # closed in close()
-        self._file.write(HEADER + "\n")
+        self.file.write(HEADER + "\n")
 
     def write(self, time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> None:
         """Rows of (E,) epochs, estimators in `names` order; x, sigma: (E, 6) per name."""
-        self._file.write(_rows(np.asarray(time_s, dtype=float), names, x, sigma))
+        self.file.write(_rows(np.asarray(time_s, dtype=float), names, x, sigma))
         self.rows += len(time_s) * len(names)
-
-    def flush(self) -> None:
-        self._file.flush()
-
-    def close(self) -> None:
-        """Flush, close and rename into place."""
-        if self._file.closed:
-            return
-        self._file.close()
-        os.replace(self.part, self.path)
-
-    def abandon(self) -> None:
-        """Close without renaming (the disk failed): PATH.part keeps what was written."""
-        try:
-            self._file.close()
-        except OSError:
-            pass
-
-    def __enter__(self) -> "ExportWriter":
-        return self
-
-    def __exit__(self, exc_type, *exc) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abandon()
 
 
 def _rows(time_s: np.ndarray, names: list[str], x: dict, sigma: dict) -> str:

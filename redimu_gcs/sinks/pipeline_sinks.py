@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import os
+import threading
 import time
 
 import numpy as np
@@ -10,6 +10,7 @@ import numpy as np
 from redimu_gcs.records.stream import PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
 from redimu_gcs.sinks.export import ExportWriter
+from redimu_gcs.sinks.part_file import why
 from redimu_gcs.sinks.sink import Sink
 
 
@@ -65,6 +66,15 @@ class HealthEventSink(Sink):
                 if self.say is not None:
                     self.say(format_event(e.time_s, imu, state, reason))
 
+    @property
+    def error(self) -> str | None:
+        """The events CSV stopped (see EventLog), or None."""
+        return self.log.error if self.log is not None else None
+
+    def stop(self, reason: str) -> None:
+        if self.log is not None:
+            self.log.stop(reason)
+
     def close(self) -> None:
         if self.log is not None:
             self.log.close()
@@ -75,6 +85,14 @@ class RawRecordSink(Sink):
 
     def __init__(self, recorder):
         self.recorder = recorder
+
+    @property
+    def error(self) -> str | None:
+        """The recording stopped (see RawRecorder), or None."""
+        return self.recorder.error
+
+    def stop(self, reason: str) -> None:
+        self.recorder.stop(reason)
 
     def on_records(self, batch) -> None:
         self.recorder.record(batch)
@@ -87,51 +105,62 @@ class ExportSink(Sink):
     """The export CSV written as the epochs come (run it behind a non-dropping
     ThreadedSink), flushed with the epochs at most `flush_s` s apart and at every health
     report (about once a second); complete under its name once closed. A write that fails
-    (a full disk) ends the export with a one-line `error` and keeps PATH.part; the run
-    goes on."""
+    (a full disk) or `stop(reason)` ends the export with a one-line `error` and keeps
+    PATH.part; the run goes on. Thread-safe."""
 
     def __init__(self, path: str, flush_s: float = 1.0, clock=time.monotonic):
         self.writer = ExportWriter(path)
         self.error: str | None = None
         self._flush_s, self._clock = flush_s, clock
         self._next_flush = clock() + flush_s
+        self._lock = threading.Lock()
 
     def on_estimates(self, estimates) -> None:
-        if self.error is not None:
-            return
-        try:
-            self.writer.write(*estimates_to_columns(estimates))
-            if self._clock() >= self._next_flush:
-                self._next_flush = self._clock() + self._flush_s
-                self.writer.flush()
-        except OSError as exc:
-            self._fail(exc)
+        with self._lock:
+            if self.error is not None:
+                return
+            try:
+                self.writer.write(*estimates_to_columns(estimates))
+                if self._clock() >= self._next_flush:
+                    self._next_flush = self._clock() + self._flush_s
+                    self.writer.flush()
+            except OSError as exc:
+                self._end(why(exc))
 
     def on_health(self, health) -> None:  # about once a second, epochs or not
-        if self.error is None:
-            try:
-                self.writer.flush()
-            except OSError as exc:
-                self._fail(exc)
+        with self._lock:
+            if self.error is None:
+                try:
+                    self.writer.flush()
+                except OSError as exc:
+                    self._end(why(exc))
+
+    def stop(self, reason: str) -> None:
+        with self._lock:
+            if self.error is None:
+                try:
+                    self.writer.flush()
+                except OSError as exc:
+                    reason = why(exc)
+                self._end(reason)
 
     def close(self) -> None:
         """Rename the export into place; with no rows, leave no file (and any earlier
         file of that name as it was)."""
-        if self.error is not None:
-            return
-        try:
-            if self.writer.rows == 0:
-                self.writer.abandon()
-                os.remove(self.writer.part)
-            else:
-                self.writer.close()
-        except OSError as exc:
-            self._fail(exc)
+        with self._lock:
+            if self.error is not None:
+                return
+            try:
+                if self.writer.rows == 0:
+                    self.writer.discard()
+                else:
+                    self.writer.close()
+            except OSError as exc:
+                self._end(why(exc))
 
-    def _fail(self, exc: OSError) -> None:
-        self.error = (f"{self.writer.path}: the export stopped: {exc.strerror or exc}; "
-                      f"{self.writer.part} holds the rows written before")
+    def _end(self, reason: str) -> None:
         self.writer.abandon()
+        self.error = self.writer.stopped("the export", reason)
 
 
 def estimates_to_columns(estimates) -> tuple[np.ndarray, list[str], dict, dict]:

@@ -30,6 +30,8 @@ from redimu_gcs.records.stream import (
 )
 from redimu_gcs.sinks.gate import wait_turn
 from redimu_gcs.sinks.rerun_sink import open_recording_stream
+from redimu_gcs.sinks.saved_rrd import end_stream, writer_hung
+from redimu_gcs.sinks.saved_rrd import flush_stream as flush_stream_of
 
 _ARROW_TYPES = {"f": pa.float64(), "i": pa.int64(), "s": pa.utf8()}
 
@@ -71,11 +73,20 @@ class RawRecorder:
     Thread-safe: `record` may be called from any thread; the order of the calls is the
     order recorded. `close()` sends the rest, flushes and, when `close_stream`,
     disconnects the stream, which finalizes the file (footer included).
+
+    A stream that fails (Rerun's file writer stops on a full disk, and only its flush then
+    raises) or `stop(reason)` ends the recording, never the run: `error` says in one line
+    why and what the file keeps (`path`, the .rrd, names it), and the records given after
+    that are counted in `unrecorded`.
     """
 
     def __init__(self, rec: rr.RecordingStream, close_stream: bool = True,
-                 flush_interval_s: float = 0.5, batch_records: int = 2000):
+                 flush_interval_s: float = 0.5, batch_records: int = 2000,
+                 path: str | None = None):
         self.rec = rec
+        self.path = path
+        self.error: str | None = None
+        self.unrecorded = 0
         self.close_stream = close_stream
         self.flush_interval_s = flush_interval_s
         self.batch_records = batch_records
@@ -91,7 +102,8 @@ class RawRecorder:
         """A recorder writing its own stream to the .rrd at `path` (InputError at once if
         the path cannot be written)."""
 
-        return cls(open_recording_stream(app_id, save=path), close_stream=True, **options)
+        return cls(open_recording_stream(app_id, save=path), close_stream=True,
+                   path=str(path), **options)
 
     def record(self, records: Sequence[LiveRecord]) -> None:
         """Take a batch of live records (any mix of types), in the order given."""
@@ -101,6 +113,9 @@ class RawRecorder:
         with self._lock:
             if self._closed:
                 raise RuntimeError("RawRecorder.record after close()")
+            if self.error is not None:
+                self.unrecorded += len(records)
+                return
             self._buffer.extend(records)
             due = time.monotonic() - self._last_send >= self.flush_interval_s
             if due or len(self._buffer) >= self.batch_records:
@@ -112,6 +127,16 @@ class RawRecorder:
             self._send(flush_stream=True)
 
     def _send(self, flush_stream: bool) -> None:
+        if self.error is not None:
+            return
+        try:
+            failed = self._send_buffer(flush_stream)
+        except (RuntimeError, OSError) as exc:
+            failed = f"Rerun's file writer failed ({exc}; a full disk?)"
+        if failed:
+            self._end(failed)
+
+    def _send_buffer(self, flush_stream: bool) -> str | None:
         groups: dict[type, tuple[list[int], list]] = {}
         for i, r in enumerate(self._buffer, start=self._next):
             seq, rows = groups.setdefault(type(r), ([], []))
@@ -131,14 +156,30 @@ class RawRecorder:
         self._next += len(self._buffer)
         self._buffer = []
         self._last_send = time.monotonic()
-        if flush_stream:
-            self.rec.flush()
+        return flush_stream and flush_stream_of(self.rec) or None
 
     @property
     def recorded(self) -> int:
         """Records taken so far (sent or buffered)."""
         with self._lock:
             return self._next + len(self._buffer)
+
+    def stop(self, reason: str) -> None:
+        """End the recording now (the disk is nearly full): send what is buffered, flush,
+        and take no more records; the stream stays open (`close` finalizes it)."""
+        with self._lock:
+            if self.error is None:
+                self._send(flush_stream=True)
+                if self.error is None:
+                    self._end(reason)
+                    if self.close_stream:  # nothing else sends on it: finalize the file now
+                        end_stream(self.rec)
+
+    def _end(self, why: str) -> None:
+        self.unrecorded += len(self._buffer)
+        self._buffer = []
+        self.error = (f"{self.path or 'the .rrd'}: the recording stopped: {why}; it keeps "
+                      "the records written before (replay reads it)")
 
     def close(self) -> None:
         """Send the rest and flush; finalize the stream when it is ours. Idempotent."""
@@ -147,8 +188,8 @@ class RawRecorder:
                 return
             self._closed = True
             self._send(flush_stream=True)
-            if self.close_stream:
-                self.rec.disconnect()
+            if self.close_stream and not writer_hung():
+                self.rec.disconnect()  # a failed file writer: Rerun logs it, never raises
 
     def __enter__(self) -> RawRecorder:
         return self

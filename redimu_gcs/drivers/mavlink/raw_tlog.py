@@ -5,8 +5,12 @@ then the raw packet, the format drivers/logs/tlog.py reads. RawTlog keeps
 every packet a link received, as it came. Every framed packet is written,
 including those with message ids outside the dialect and those the link has no use
 for; bytes in no packet (line noise, damaged packets) are counted by the link, not
-written. The file is appended to, so an existing log is never overwritten. Data is
-flushed to the operating system every `flush_s` and on close.
+written. The file is appended to, so an existing log is never overwritten (and not
+renamed into place: a killed run's log is readable up to its last whole record, which is
+all a tlog has). Data is flushed to the operating system every `flush_s` and on close.
+
+A write that fails (a full disk) or `stop(reason)` ends the log, never the link: `error`
+then says, in one line, what happened and what the file keeps.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ class RawTlog:
         self._unix_offset_s = time.time() - time.monotonic()
         self.packets = 0
         self._dirty = False  # written since the last flush
+        self.error: str | None = None
 
     def unix_us(self, monotonic_s: np.ndarray) -> list[int]:
         return np.round((np.asarray(monotonic_s) + self._unix_offset_s) * 1e6).astype(
@@ -54,7 +59,11 @@ class RawTlog:
         with self._lock:
             if self._file.closed:
                 return
-            self._file.write(out)
+            try:
+                self._file.write(out)
+            except OSError as exc:
+                self._end(exc.strerror or str(exc))
+                return
             self.packets += len(start)
             self._dirty = True
         self.flush_if_due()
@@ -69,13 +78,34 @@ class RawTlog:
     def flush(self) -> None:
         with self._lock:
             if not self._file.closed:
-                self._file.flush()
+                try:
+                    self._file.flush()
+                except OSError as exc:
+                    self._end(exc.strerror or str(exc))
                 self._dirty = False
 
     def close(self) -> None:
         with self._lock:
             if not self._file.closed:
-                self._file.close()
+                try:
+                    self._file.close()
+                except OSError as exc:
+                    self._end(exc.strerror or str(exc))
+
+    def stop(self, reason: str) -> None:
+        """End the log now (e.g. the disk is nearly full), keeping what was written."""
+        with self._lock:
+            if not self._file.closed:
+                self._end(reason)
+
+    def _end(self, why: str) -> None:
+        """Close without raising (the lock held); `error` says why and what is kept."""
+        try:
+            self._file.close()  # the buffer's rest may be refused too: the fd closes anyway
+        except OSError:
+            pass
+        self.error = (f"{self.path}: the raw tlog stopped: {why}; it keeps the packets "
+                      "written before (replay reads it to its last whole record)")
 
     @property
     def closed(self) -> bool:

@@ -44,7 +44,8 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     """Write `flight` to `path` as a tlog; returns the number of messages written.
 
     Message time stamps are sim time + sender_boot_s on the sender's clock; the tlog's
-    receive stamps are start_unix_s + sim time.
+    receive stamps are start_unix_s + sim time. Written to PATH.part, renamed to PATH when
+    whole: an OSError (a full disk) leaves PATH.part.
     """
     rec = flight.recording
     imu, gps, ref = rec.imu, rec.gps, rec.reference
@@ -89,7 +90,9 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
         stamps.append(start_us + t_us)
         packets.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) % 256
-    Path(path).write_bytes(tlog_bytes(stamps, packets))
+    part = Path(f"{path}.part")  # renamed into place when whole; an OSError leaves it
+    part.write_bytes(tlog_bytes(stamps, packets))
+    part.replace(path)
     return len(order)
 
 

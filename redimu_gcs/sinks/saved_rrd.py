@@ -1,0 +1,68 @@
+"""An .rrd saved by a command that runs to its end (`replay --save`, `calibrate --save`):
+written as PATH.part and renamed to PATH once Rerun has finalized it, so a file under the
+final name is whole. A live run's .rrd keeps its final name from the start instead: a
+killed run must leave it where the operator was told, and the reader tolerates the
+missing footer (drivers/logs/rrd_reader.py).
+
+Rerun's file writer that fails (a full disk) raises nothing where the data is logged: it
+logs an error of its own, drops what comes after, and only `flush()` raises
+(RuntimeError "File-writer thread shut down prematurely"; rerun-sdk 0.41). When it fails
+during a flush (about 1 time in 3 under load, seen here), that flush never returns, nor
+does any later flush, set_sinks, disconnect, or the interpreter's exit: so every flush
+here has a timeout, a stream whose flush timed out is never touched again, and
+`writer_hung()` tells the command line to end the process without Python's finalization.
+"""
+
+from __future__ import annotations
+
+import os
+
+from redimu_gcs.records.batch import InputError
+
+
+def part_path(path: str | os.PathLike) -> str:
+    return f"{os.fspath(path)}.part"
+
+
+FLUSH_TIMEOUT_S = 10.0
+"""A flush is given this long (s); a healthy one takes milliseconds."""
+
+_hung: list[str] = []
+
+
+def writer_hung() -> bool:
+    """A flush timed out: Rerun's file writer died during it (see the module doc)."""
+    return bool(_hung)
+
+
+def flush_stream(stream) -> str | None:
+    """Flush `stream` to its sinks; why it failed (one phrase), or None."""
+    try:
+        stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
+    except RuntimeError as exc:
+        if "timed out" in str(exc):
+            _hung.append(str(exc))
+        return f"Rerun's file writer failed ({exc}; a full disk?)"
+    return None
+
+
+def end_stream(stream) -> str | None:
+    """Flush and disconnect `stream` (finalizing its file); what failed, or None."""
+    if not stream.is_enabled():
+        return None
+    failed = flush_stream(stream)
+    if not writer_hung():
+        stream.disconnect()  # a failed file writer: Rerun logs it, never raises
+    return failed
+
+
+def finish_saved(stream, path: str | os.PathLike | None) -> None:
+    """End `stream`, whose file sink writes part_path(path), and rename that into place;
+    an InputError (one line) if the file writer failed, PATH.part keeping what it got."""
+    failed = end_stream(stream)
+    if path is None:
+        return
+    if failed:
+        raise InputError(f"{path}: the recording stopped: {failed}; {part_path(path)} keeps "
+                         "what was written before (replay reads it)")
+    os.replace(part_path(path), path)
