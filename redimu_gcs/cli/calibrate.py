@@ -10,6 +10,7 @@ vibration makes it larger, put in place of the configuration's for `replay` and 
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from dataclasses import replace
@@ -42,7 +43,9 @@ from redimu_gcs.pipeline.configuration import SIGMA_RATE_HZ, Config, load_config
 from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.records.batch import InputError, Recording
 from redimu_gcs.sinks.allan_rerun import allan_blueprint, log_allan
+from redimu_gcs.sinks.part_file import write_whole
 from redimu_gcs.sinks.rerun_sink import open_from_arguments
+from redimu_gcs.sinks.saved_rrd import finish_saved, part_path
 
 MIN_TAUS = 4
 """The noise fit needs this many octave averaging times: at least 17 samples."""
@@ -81,7 +84,8 @@ def cmd_calibrate(args) -> int:
     print(f"{args.path}: {len(rec.imu)} IMU samples, {len(noises)} IMUs, static from "
           f"{span[0]:.2f} s to {min(span[1], float(t[-1])):.2f} s")
     print(format_noise_table(noises, config))
-    Path(out).write_text(noise_yaml(config, noises, rec.path, span, out))
+    text = noise_yaml(config, noises, rec.path, span, out)
+    write_whole(out, lambda f: f.file.write(text))
     print(f"wrote the noise block to {out} (use it with --config {out})")
     _log_to_viewer(args, noises, config)
     print(f"calibrate took {time.perf_counter() - started:.1f} s")
@@ -255,13 +259,13 @@ def _log_to_viewer(args, noises: list[ImuNoise], config: Config) -> None:
     if not wanted:
         return
 
-    stream = open_from_arguments(args, "redimu-gcs-calibrate",
+    to_part = argparse.Namespace(**{**vars(args), "save": args.save and part_path(args.save)})
+    stream = open_from_arguments(to_part, "redimu-gcs-calibrate",
                                  blueprint=allan_blueprint([n.imu for n in noises]))
     try:
         log_allan(stream, noises, [config.imu(n.imu).model for n in noises])
     finally:
-        stream.flush()
-        stream.disconnect()
+        finish_saved(stream, args.save)
     if args.save:
         print(f"saved the Allan curves to {args.save} (open it with: rerun {args.save})")
 

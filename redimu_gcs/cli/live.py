@@ -20,6 +20,8 @@ from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.assembly import assemble
 from redimu_gcs.pipeline.configuration import LinkConfig, load_config
 from redimu_gcs.records.batch import InputError, check_writable
+from redimu_gcs.sinks.disk_space import MIN_FREE_MB, DiskWatch, check_free_space
+from redimu_gcs.sinks.pipeline_sinks import HealthEventSink
 
 
 def recording_folder(out: str | Path) -> Path:
@@ -71,10 +73,15 @@ def cmd_live(args) -> int:
         raise InputError(f"{config.path}: no links configured (see config/hil-bench.yaml)")
     if args.duration is not None and not (np.isfinite(args.duration) and args.duration > 0):
         raise InputError(f"--duration: expected a positive number, got {args.duration}")
-    for path in (args.export, getattr(args, "events", None)):
-        if path:
-            check_writable(path)
+    csvs = [path for path in (args.export, getattr(args, "events", None)) if path]
+    for path in csvs:
+        check_writable(path)
     out = recording_folder(args.out)
+    min_free_mb = getattr(args, "min_free_mb", MIN_FREE_MB)
+    if not (np.isfinite(min_free_mb) and min_free_mb >= 0):
+        raise InputError(f"--min-free-mb: expected a number of MB >= 0, got {min_free_mb}")
+    for folder in {out, *(Path(path).parent for path in csvs)}:
+        check_free_space(folder, min_free_mb)
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     rrd_path = unused_path(out / f"live-{stamp}.rrd")
     links = _links_with_tlogs(config, out, stamp)
@@ -101,7 +108,7 @@ def cmd_live(args) -> int:
             tlogs = [o["tlog"] for _, o in links if "tlog" in o]
             print(f"  recording {rrd_path}" + (f"; raw MAVLink {', '.join(tlogs)}"
                                               if tlogs else ""), flush=True)
-            why = _wait(run, args.duration, request)
+            why = _wait(run, args.duration, request, DiskWatch(out, min_free_mb))
         finally:
             run.stop(STOP_TIMEOUT_S)
     return _finish(run, args, why, rrd_path)
@@ -118,11 +125,20 @@ def _remove_empty_recordings(rrd_path: Path, links) -> None:
             pass
 
 
-def _wait(run, duration_s: float | None, request: StopRequest) -> str:
-    """Print a status line every second until the duration is up or a signal comes."""
+def _wait(run, duration_s: float | None, request: StopRequest, disk: DiskWatch) -> str:
+    """Print a status line every second until the duration is up or a signal comes; stop
+    recording when the disk is nearly full, and say once why each file stopped."""
     end = None if duration_s is None else run.started_s + duration_s
     next_line = run.started_s + 1.0
+    told: set[str] = set()
     while True:
+        low = disk.low()
+        if low is not None:
+            run.stop_recording(low)
+        for line in run.recording_errors():
+            if line not in told:
+                told.add(line)
+                print(f"  RECORDING STOPPED: {line}", flush=True)
         now = time.monotonic()
         if request.signal is not None:
             return request.name
@@ -147,13 +163,15 @@ def _finish(run, args, why: str, rrd_path: Path) -> int:
             print(f"  {source.spec}: the reader stopped: {source.error}")
     print(f"  recording {rrd_path} (open it with: rerun {rrd_path}; replay it with: "
           f"redimu-gcs replay {rrd_path})")
+    for line in run.recording_errors():
+        print(f"  recording stopped: {line}")
     if not epochs:
         raise InputError("live: no IMU samples were estimated (none received, or their "
                          "clocks never bound to GPS time)")
-    if run.export is not None:
-        print(f"  {run.export.error}" if run.export.error else
-              f"  wrote {run.export.writer.rows} rows to {args.export}")
-    if getattr(args, "events", None):
+    if run.export is not None and run.export.error is None:
+        print(f"  wrote {run.export.writer.rows} rows to {args.export}")
+    events = next((s for s in run.files if isinstance(s, HealthEventSink)), None)
+    if events is not None and events.error is None:
         print(f"  fault-detection events in {args.events}")
     return 0
 

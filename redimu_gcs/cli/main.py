@@ -7,11 +7,14 @@ and what was wrong), 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from redimu_gcs.cli import calibrate, demo, live, replay, report, sim
 from redimu_gcs.cli.arguments import add_common, add_events
 from redimu_gcs.records.batch import InputError
+from redimu_gcs.sinks.disk_space import MIN_FREE_MB
+from redimu_gcs.sinks.saved_rrd import writer_hung
 from redimu_gcs.sinks.viewer_flags import add_viewer_arguments
 
 COMMANDS = {"demo": demo.cmd_demo, "replay": replay.cmd_replay, "report": report.cmd_report,
@@ -90,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="read this link too, e.g. serial:/dev/pts/5 (repeatable)")
     p.add_argument("--out", default="recordings",
                    help="folder for the run's .rrd and raw tlogs (default: recordings/)")
+    p.add_argument("--min-free-mb", type=float, default=MIN_FREE_MB, metavar="MB",
+                   help="stop recording (and go on estimating) when less than this is "
+                        f"free; refuse to start below twice it (default {MIN_FREE_MB:g})")
     add_viewer_arguments(p)
     add_common(p)
 
@@ -124,13 +130,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return COMMANDS[args.command](args)
+        code = COMMANDS[args.command](args)
     except InputError as exc:
         print(f"redimu-gcs: error: {exc}", file=sys.stderr)
-        return 2
+        code = 2
     except KeyboardInterrupt:
         print("redimu-gcs: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
+    if writer_hung():  # Rerun would hang the interpreter's exit (sinks/saved_rrd.py)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
 

@@ -3,6 +3,7 @@ threaded pipeline (source `replay:PATH`), with the live run's estimates bit for 
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -22,6 +23,7 @@ from redimu_gcs.records.batch import InputError, check_writable
 from redimu_gcs.sinks.export import write_export
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 from redimu_gcs.sinks.rerun_sink import log_run
+from redimu_gcs.sinks.saved_rrd import finish_saved, part_path
 
 
 def cmd_replay(args) -> int:
@@ -70,15 +72,13 @@ def _save_run(run, config, path: str | None, viewer_args=None,
     (send_columns); with speed, paced on the recording's clock (1 = real time)."""
 
     primary = config.primary if config.primary in run.result.names else run.result.names[0]
-    stream = open_view_stream(path, viewer_args)
+    stream = open_view_stream(path and part_path(path), viewer_args)
     with StopRequest() as request:
         try:
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
                     stop=lambda: request.signal is not None)
         finally:
-            if stream.is_enabled():
-                stream.flush()
-                stream.disconnect()
+            finish_saved(stream, path if request.signal is None else None)
     if request.signal is not None:
         raise KeyboardInterrupt
     if path:
@@ -101,7 +101,8 @@ def replay_rrd(args, config, speed: float | None) -> int:
     # The GPS receiver is chosen as the live run chose it: the configured one, else the
     # domain of the first fix (the records come in the order the live run saw them).
     viewing = bool(args.save or args.connect or args.serve or args.serve_web)
-    run = assemble(config, n, rrd_path=args.save, viewer_args=args if viewing else None,
+    run = assemble(config, n, rrd_path=args.save and part_path(args.save),
+                   viewer_args=args if viewing else None,
                    record_raw=False, names=parse_estimator_list(args.estimators),
                    use_gps=not args.no_gps, decimate_view=False,
                    view_batch_epochs=10 if speed is not None else 500, lossless=True)
@@ -120,6 +121,11 @@ def replay_rrd(args, config, speed: float | None) -> int:
         raise KeyboardInterrupt
     if source.error is not None:
         raise InputError(f"{args.path}: replay stopped: {source.error}")
+    if args.save:
+        if run.recording_errors():
+            raise InputError(f"{run.recording_errors()[0]} as {part_path(args.save)} "
+                             "(replay reads it)")
+        os.replace(part_path(args.save), args.save)
     live, estimates = run.pipe.estimator, run.pipe.estimates
     pace = "as fast as possible" if speed is None else f"at {speed:g}x real time"
     print(f"{args.path}\n  {len(records)} raw records, {live.counts['imu']} IMU samples, "

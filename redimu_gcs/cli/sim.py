@@ -12,6 +12,7 @@ from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.records.batch import InputError, check_writable
+from redimu_gcs.sinks.part_file import why
 
 
 def _simulate(args, config):
@@ -50,7 +51,12 @@ def cmd_sim(args) -> int:
     rec = flight.recording
     if args.tlog:
         check_writable(args.tlog)
-        write_flight_tlog(flight, args.tlog)
+        try:
+            write_flight_tlog(flight, args.tlog)
+        except OSError as exc:
+            raise InputError(f"{args.tlog}: writing stopped: {why(exc)}; {args.tlog}.part "
+                             "keeps what was written before (replay reads it to its last "
+                             "whole record)") from None
         print(f"simulated {args.duration:g} s, seed {args.seed}, {rec.imu_count} IMUs, "
               f"{len(rec.gps)} GPS fixes -> {args.tlog}")
     if links:

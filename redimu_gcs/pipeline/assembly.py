@@ -31,6 +31,7 @@ from redimu_gcs.sinks.pipeline_sinks import (
 )
 from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
+from redimu_gcs.sinks.saved_rrd import end_stream, writer_hung
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 RECENT_BACK_S = 5.0
@@ -120,6 +121,10 @@ class LiveRun:
     streams: list = field(default_factory=list)
     started_s: float = 0.0
     export: ExportSink | None = None
+    files: list = field(default_factory=list)  # sinks that write a file: error, stop()
+    serving: bool = False  # a --serve server shares the .rrd's stream
+    rrd_path: str | None = None
+    closing_errors: list = field(default_factory=list)
 
     def add_source(self, spec: str, options: dict | None = None):
 
@@ -146,9 +151,30 @@ class LiveRun:
         finally:  # even if interrupted: the .rrd gets its footer
             streams, self.streams = self.streams, []
             for stream in streams:
-                if stream.is_enabled():
-                    stream.flush()
-                    stream.disconnect()
+                failed = end_stream(stream)
+                if failed and not self.recording_errors():  # not said by a recorder yet
+                    self.closing_errors.append(f"{self.rrd_path}: the recording stopped: "
+                                               f"{failed}; it keeps what was written before")
+
+    def writers(self) -> list:
+        """Everything of the run that writes a file: the sinks, each link's raw tlog."""
+        tlogs = [s.tlog for s in self.pipe.sources if getattr(s, "tlog", None) is not None]
+        return [*self.files, *tlogs]
+
+    def recording_errors(self) -> list[str]:
+        """One line for each file that stopped (a full disk, or `stop_recording`)."""
+        return [w.error for w in self.writers() if w.error is not None] + self.closing_errors
+
+    def stop_recording(self, reason: str) -> None:
+        """Stop writing every file now, keeping what each holds (the disk is nearly full);
+        the estimation and any viewer go on."""
+        for w in self.writers():
+            w.stop(reason)
+        if not (self.serving or writer_hung()):  # the .rrd is its stream's only sink
+            for stream in self.streams:
+                main = getattr(stream, "main", stream)  # a ViewerStream's file
+                if main.is_enabled():
+                    main.set_sinks()
 
     @property
     def viewer_skipped(self) -> int:
@@ -163,7 +189,8 @@ class LiveRun:
                 f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
                 f"{h.queue_depth}; dropped {h.dropped_records} records, viewer skipped "
                 f"{self.viewer_skipped} epochs, links dropped {link_drops}, refused "
-                f"{h.refused_records}{self._failure_text()}")
+                f"{h.refused_records}{self._failure_text()}"
+                + ("; RECORDING STOPPED" if self.recording_errors() else ""))
 
     def _failure_text(self) -> str:
         """What the operator must see at once: records the estimator failed on, or the
@@ -262,21 +289,23 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     monitor = LinkMonitor()
     raw = [monitor, *raw_sinks]
     view_sink = None
+    files = []
     try:
         if stream.is_enabled():  # else nothing would see the view: do not compute it
             view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
                 gated(stream), primary, imu_count, batch_epochs=view_batch_epochs)),
                 decimate=decimate_view)
         if record_raw:
-            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(stream),
-                                                              close_stream=False)),
-                                    decimate=False))
+            files.append(RawRecordSink(RawRecorder(gated(stream), close_stream=False,
+                                                   path=str(rrd_path))))
+            raw.append(ThreadedSink(files[-1], decimate=False))
         save = getattr(viewer_args, "save", None) if record_raw else None
         if save:
             say(f"  also saving the raw inputs to {save}")
             extra = open_recording_stream("redimu-gcs", save=save)
             streams.append(extra)
-            raw.append(ThreadedSink(RawRecordSink(RawRecorder(gated(extra))), decimate=False))
+            files.append(RawRecordSink(RawRecorder(gated(extra), path=save)))
+            raw.append(ThreadedSink(files[-1], decimate=False))
     except (InputError, OSError):
         for s in streams:
             if s.is_enabled():
@@ -285,11 +314,17 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     sinks = [view_sink] if view_sink else []
     if events_path or show_events:
         sinks.append(HealthEventSink(say if show_events else None, events_path))
+        if events_path:
+            files.append(sinks[-1])
     export = None
     if export_path:
         export = ExportSink(export_path)
+        files.append(export)
         sinks.append(ThreadedSink(export, decimate=False))
     pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
                     estimator_process=estimator_process, sink_gate=gate,
                     keep_estimates=keep_estimates)
-    return LiveRun(pipe, monitor, view_sink, streams, export=export)
+    return LiveRun(pipe, monitor, view_sink, streams, export=export, files=files,
+                   rrd_path=None if rrd_path is None else str(rrd_path),
+                   serving=bool(getattr(viewer_args, "serve", False)
+                                or getattr(viewer_args, "serve_web", False)))
