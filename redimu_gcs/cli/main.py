@@ -14,7 +14,7 @@ from redimu_gcs.cli import calibrate, demo, live, replay, report, sim
 from redimu_gcs.cli.arguments import add_common, add_events
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.sinks.disk_space import MIN_FREE_MB
-from redimu_gcs.sinks.saved_rrd import writer_hung
+from redimu_gcs.sinks.saved_rrd import writer_failed
 from redimu_gcs.sinks.viewer_flags import add_viewer_arguments
 
 COMMANDS = {"demo": demo.cmd_demo, "replay": replay.cmd_replay, "report": report.cmd_report,
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
-    if writer_hung():  # Rerun would hang the interpreter's exit (sinks/saved_rrd.py)
+    if writer_failed():  # Rerun may hang the interpreter's exit (sinks/saved_rrd.py)
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

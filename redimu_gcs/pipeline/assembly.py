@@ -31,7 +31,7 @@ from redimu_gcs.sinks.pipeline_sinks import (
 )
 from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
-from redimu_gcs.sinks.saved_rrd import end_stream, writer_hung
+from redimu_gcs.sinks.saved_rrd import end_stream, writer_failed
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
 RECENT_BACK_S = 5.0
@@ -170,7 +170,7 @@ class LiveRun:
         the estimation and any viewer go on."""
         for w in self.writers():
             w.stop(reason)
-        if not (self.serving or writer_hung()):  # the .rrd is its stream's only sink
+        if not (self.serving or writer_failed()):  # the .rrd is its stream's only sink
             for stream in self.streams:
                 main = getattr(stream, "main", stream)  # a ViewerStream's file
                 if main.is_enabled():

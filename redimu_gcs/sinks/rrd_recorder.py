@@ -30,7 +30,7 @@ from redimu_gcs.records.stream import (
 )
 from redimu_gcs.sinks.gate import wait_turn
 from redimu_gcs.sinks.rerun_sink import open_recording_stream
-from redimu_gcs.sinks.saved_rrd import end_stream, writer_hung
+from redimu_gcs.sinks.saved_rrd import end_stream, writer_failed
 from redimu_gcs.sinks.saved_rrd import flush_stream as flush_stream_of
 
 _ARROW_TYPES = {"f": pa.float64(), "i": pa.int64(), "s": pa.utf8()}
@@ -188,7 +188,7 @@ class RawRecorder:
                 return
             self._closed = True
             self._send(flush_stream=True)
-            if self.close_stream and not writer_hung():
+            if self.close_stream and not writer_failed():
                 self.rec.disconnect()  # a failed file writer: Rerun logs it, never raises
 
     def __enter__(self) -> RawRecorder:

@@ -8,9 +8,10 @@ Rerun's file writer that fails (a full disk) raises nothing where the data is lo
 logs an error of its own, drops what comes after, and only `flush()` raises
 (RuntimeError "File-writer thread shut down prematurely"; rerun-sdk 0.41). When it fails
 during a flush (about 1 time in 3 under load, seen here), that flush never returns, nor
-does any later flush, set_sinks, disconnect, or the interpreter's exit: so every flush
-here has a timeout, a stream whose flush timed out is never touched again, and
-`writer_hung()` tells the command line to end the process without Python's finalization.
+does any later flush, set_sinks or disconnect; and under load the interpreter's exit
+hangs after any failure (12 of 12 runs at once). So every flush here has a timeout, a
+stream whose file writer failed is not flushed or disconnected again, and
+`writer_failed()` tells the command line to end the process without Python's finalization.
 """
 
 from __future__ import annotations
@@ -27,12 +28,12 @@ def part_path(path: str | os.PathLike) -> str:
 FLUSH_TIMEOUT_S = 10.0
 """A flush is given this long (s); a healthy one takes milliseconds."""
 
-_hung: list[str] = []
+_failed: list[str] = []
 
 
-def writer_hung() -> bool:
-    """A flush timed out: Rerun's file writer died during it (see the module doc)."""
-    return bool(_hung)
+def writer_failed() -> bool:
+    """Rerun's file writer failed in this process (see the module doc)."""
+    return bool(_failed)
 
 
 def flush_stream(stream) -> str | None:
@@ -40,8 +41,7 @@ def flush_stream(stream) -> str | None:
     try:
         stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
     except RuntimeError as exc:
-        if "timed out" in str(exc):
-            _hung.append(str(exc))
+        _failed.append(str(exc))
         return f"Rerun's file writer failed ({exc}; a full disk?)"
     return None
 
@@ -50,9 +50,11 @@ def end_stream(stream) -> str | None:
     """Flush and disconnect `stream` (finalizing its file); what failed, or None."""
     if not stream.is_enabled():
         return None
+    if writer_failed():  # touching the stream again may hang
+        return f"Rerun's file writer failed ({_failed[0]}; a full disk?)"
     failed = flush_stream(stream)
-    if not writer_hung():
-        stream.disconnect()  # a failed file writer: Rerun logs it, never raises
+    if failed is None:
+        stream.disconnect()
     return failed
 
 

@@ -33,7 +33,7 @@ def test_the_raw_recorder_on_a_full_disk_ends_its_recording_in_one_line(records,
     got = run_with_file_limit(300_000, f"""
         import os, pickle
         from redimu_gcs.sinks.rrd_recorder import RawRecorder
-        from redimu_gcs.sinks.saved_rrd import writer_hung
+        from redimu_gcs.sinks.saved_rrd import writer_failed
         got = pickle.load(open({str(tmp_path / "records.pkl")!r}, "rb"))
         rec = RawRecorder.to_file({str(rrd)!r}, flush_interval_s=0.0, batch_records=500)
         for i in range(0, len(got), 500):
@@ -41,7 +41,7 @@ def test_the_raw_recorder_on_a_full_disk_ends_its_recording_in_one_line(records,
         rec.close()
         print(len(got), rec.unrecorded)
         print(rec.error, flush=True)
-        if writer_hung():  # as the command line does: Rerun would hang the exit
+        if writer_failed():  # as the command line does: Rerun would hang the exit
             os._exit(0)
     """)
     counts, line = got.split("\n", 1)
