@@ -32,6 +32,7 @@ import numpy as np
 
 from redimu_gcs.drivers.link_health import LinkHealth
 from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.duplicates import DuplicateFilter
 from redimu_gcs.drivers.mavlink.framing import known_ids
 from redimu_gcs.drivers.mavlink.mapping import MessageMapper
 from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
@@ -78,6 +79,7 @@ class MavlinkSource(Source):
         self.tlog: RawTlog | None = None
         self.health: LinkHealth | None = None
         self._framers: OrderedDict[object, StreamFramer] = OrderedDict()
+        self._duplicates = DuplicateFilter()
         self._backlog: list[Chunk] = []
         self._next_beat = 0.0
         self._beat_mav = None
@@ -159,9 +161,11 @@ class MavlinkSource(Source):
         return out
 
     def _take(self, batch: FramedBatch, now: float) -> list[LiveRecord]:
-        """Record, count and map one framed batch."""
-        found = batch.found
+        """Record, count and map the packets of one framed batch this link accepts."""
         dropped = Counter(batch.skipped)
+        self.counts["received"] += len(batch.found)
+        batch = self._accepted(batch, dropped)
+        found = batch.found
         out: list[LiveRecord] = []
         if len(found):
             if self.tlog is not None:
@@ -169,11 +173,20 @@ class MavlinkSource(Source):
             self._count_messages(found.msgid)
             out.extend(self.health.traffic(len(found), float(batch.arrival_s[-1])))
         records = self.mapper.records(batch, dropped)
-        self.counts["received"] += len(found)
         self.counts["records"] += len(records)
         out.extend(records)
         out.extend(self._dropped(dropped, now))
         return out
+
+    def _accepted(self, batch: FramedBatch, dropped: Counter) -> FramedBatch:
+        """The packets of `batch` that are not copies of one just received; the rest are
+        counted in `dropped` and go nowhere, not even to the raw tlog."""
+        if not len(batch.found):
+            return batch
+        keep = self._duplicates.keep(batch)
+        if not keep.all():
+            dropped["duplicate"] += int(len(keep) - keep.sum())
+        return batch.select(keep)
 
     def _framer(self, peer) -> StreamFramer:
         framer = self._framers.get(peer)

@@ -46,6 +46,15 @@ class FramedBatch:
     def packet(self, i: int) -> bytes:
         return self.buf[int(self.found.start[i]):int(self.found.end[i])]
 
+    def select(self, keep: np.ndarray) -> FramedBatch:
+        """The batch of only the packets where `keep` (n,) is True (the same buffer)."""
+        if keep.all():
+            return self
+        f = self.found
+        found = Scan(f.data, f.start[keep], f.end[keep], f.msgid[keep], f.stamp, f.skipped,
+                     f.consumed, f.resyncing)
+        return FramedBatch(found, self.buf, self.arrival_s[keep], self.skipped)
+
 
 class StreamFramer:
     """Frames one byte stream (one TCP connection, serial port or UDP peer).
