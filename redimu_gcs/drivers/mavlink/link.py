@@ -17,11 +17,18 @@ LinkStatus records on every change of state and about once a second.
 Options: tlog (path of the raw tlog, appended to), timeout_s (silence before "lost",
 default 1.0), bind, imu_map, imu_messages, gps_messages, gps_id, clock_domain,
 heartbeat_s (default 1.0 for udpout, else 0 = never send), sysid (of the heartbeat,
-default 255), reconnect_max_s (default 2.0), decode_batch_s (default DECODE_BATCH_S).
+default 255), reconnect_max_s (default 2.0), decode_batch_s (default DECODE_BATCH_S),
+signing_key_file (a file holding the link's MAVLink 2 signing passphrase or key: only
+packets signed with it are accepted; drivers/mavlink/signing.py, docs/signing.md).
+
+Before anything is recorded or decoded, a packet that is a copy of one just received is
+dropped (drivers/mavlink/duplicates.py), and so, on a link with a key, is one that is
+unsigned, badly signed or stale.
 
 `counts`: "received" (packets framed), "records", and dropped input by reason
-(bad_crc, unknown_msgid, truncated, unparsed_bytes, non_finite, no_3d_fix, ...);
-`messages`: packets framed per message name.
+(bad_crc, unknown_msgid, truncated, unparsed_bytes, duplicate, unsigned, bad_signature,
+stale_signature, non_finite, no_3d_fix, ...); `messages`: packets accepted per message
+name.
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ from redimu_gcs.drivers.mavlink.framing import known_ids
 from redimu_gcs.drivers.mavlink.mapping import MessageMapper
 from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
 from redimu_gcs.drivers.mavlink.sender import MavlinkSender  # noqa: F401  (part of the API)
+from redimu_gcs.drivers.mavlink.signing import SignatureCheck, load_signing_key
 from redimu_gcs.drivers.mavlink.stream_framing import FramedBatch, StreamFramer
 from redimu_gcs.drivers.mavlink.transport import Chunk, open_transport
 from redimu_gcs.drivers.source import Source, monotonic_s
@@ -80,6 +88,9 @@ class MavlinkSource(Source):
         self.health: LinkHealth | None = None
         self._framers: OrderedDict[object, StreamFramer] = OrderedDict()
         self._duplicates = DuplicateFilter()
+        key_file = self.options.get("signing_key_file")
+        self.signatures = None if key_file is None else SignatureCheck(
+            load_signing_key(key_file, self.link))
         self._backlog: list[Chunk] = []
         self._next_beat = 0.0
         self._beat_mav = None
@@ -179,14 +190,18 @@ class MavlinkSource(Source):
         return out
 
     def _accepted(self, batch: FramedBatch, dropped: Counter) -> FramedBatch:
-        """The packets of `batch` that are not copies of one just received; the rest are
-        counted in `dropped` and go nowhere, not even to the raw tlog."""
+        """The packets of `batch` that are not copies of one just received and, on a link
+        with a key, are signed with it (drivers/mavlink/signing.py); the rest are counted
+        in `dropped` and go nowhere, not even to the raw tlog."""
         if not len(batch.found):
             return batch
         keep = self._duplicates.keep(batch)
         if not keep.all():
             dropped["duplicate"] += int(len(keep) - keep.sum())
-        return batch.select(keep)
+            batch = batch.select(keep)
+        if self.signatures is not None and len(batch.found):
+            batch = batch.select(self.signatures.keep(batch, dropped))
+        return batch
 
     def _framer(self, peer) -> StreamFramer:
         framer = self._framers.get(peer)

@@ -13,6 +13,7 @@ from collections import Counter
 from collections.abc import Iterable
 
 from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.signing import signing_clock_now
 from redimu_gcs.records.batch import InputError
 
 MAX_DATAGRAM = 1400  # bytes: fits an Ethernet frame with IP and UDP headers
@@ -23,18 +24,21 @@ class MavlinkSender:
 
     target: "udpout:HOST:PORT" (a UDP socket of its own) or an open socket (UDP
     connected or with `address`, or a connected TCP socket). signing_key: 32 bytes to
-    sign outgoing MAVLink 2 packets with (link_id 0). `counts`: packets, datagrams, bytes.
+    sign outgoing MAVLink 2 packets with (link_id 0), from signing_timestamp (10 us since
+    2015; default: the wall clock, as pymavlink's setup_signing) up by one per packet.
+    `counts`: packets, datagrams, bytes.
     """
 
     def __init__(self, target: str | socket.socket, system: int = 1, component: int = 1,
                  address: tuple[str, int] | None = None, max_datagram: int = MAX_DATAGRAM,
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, signing_timestamp: int | None = None):
         self.mav = common.MAVLink(None, srcSystem=system, srcComponent=component)
         if signing_key is not None:
             self.mav.signing.secret_key = bytes(signing_key)
             self.mav.signing.sign_outgoing = True
             self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = 1
+            self.mav.signing.timestamp = (signing_clock_now() if signing_timestamp is None
+                                          else signing_timestamp)
         self.max_datagram = max_datagram
         self.address = address
         self.counts: Counter = Counter()

@@ -65,6 +65,8 @@ class LinkPlan:
     mavlink_target: str | None = "udpout:127.0.0.1:14550"
     mavlink_imus: tuple[int, ...] = (3,)
     mavlink_clock: LinkClock = LinkClock(987.125, 50e-6)
+    mavlink_signing_key: bytes | None = field(default=None, repr=False)
+    """32 bytes to sign the MAVLink packets with (MAVLink 2 signing); None: unsigned."""
     attitude_rate_hz: float = 25.0
     silences: tuple[tuple[str, float, float], ...] = ()
     """(link, start_s, duration_s): nothing is sent on "can", "serial" or "mavlink" then
@@ -116,7 +118,8 @@ class LinkEmitter:
             self.serial_path = self._pty.slave_path
         if p.mavlink_target is not None:
 
-            self._mav = MavlinkSender(p.mavlink_target, system=1, component=1)
+            self._mav = MavlinkSender(p.mavlink_target, system=1, component=1,
+                                      signing_key=p.mavlink_signing_key)
         return self
 
     def close(self) -> None:
