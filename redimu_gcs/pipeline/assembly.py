@@ -29,7 +29,12 @@ from redimu_gcs.sinks.pipeline_sinks import (
     RawRecordSink,
     RerunViewSink,
 )
-from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+from redimu_gcs.sinks.rerun_sink import (
+    DEFAULT_GRPC_PORT,
+    DEFAULT_WEB_PORT,
+    RerunLiveSink,
+    open_recording_stream,
+)
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
 from redimu_gcs.sinks.sink import Sink, ThreadedSink
 
@@ -106,7 +111,9 @@ def open_view_stream(save: str | Path | None, viewer_args=None):
     return open_recording_stream(
         "redimu-gcs", save=None if save is None else str(save),
         connect=getattr(args, "connect", None),
-        serve=bool(getattr(args, "serve", False) or serve_web), serve_web=serve_web)
+        serve=bool(getattr(args, "serve", False) or serve_web), serve_web=serve_web,
+        grpc_port=getattr(args, "port", DEFAULT_GRPC_PORT),
+        web_port=getattr(args, "web_viewer_port", DEFAULT_WEB_PORT))
 
 
 @dataclass

@@ -28,6 +28,7 @@ from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
     DEFAULT_WEB_PORT,
     LOOPBACK,
     add_viewer_arguments,
+    check_listen_port,
     grpc_url,
 )
 
@@ -48,7 +49,9 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     serve: host a gRPC server a viewer can connect to at `grpc_url(host, grpc_port)`
         (--serve). It binds `host`, 127.0.0.1 by default: rerun-sdk 0.41's
         GrpcServerSink takes a bind address (rr.serve_grpc always binds 0.0.0.0). Port 0
-        is not usable: the server would report port 0 as its URL.
+        is not usable: the server would report port 0 as its URL. A port taken is an
+        InputError naming it and --port (the sink would fail later, in a thread, and
+        take the stream's .rrd with it).
     serve_web: also serve the web viewer's files on `host`:web_port (None: a free port),
         connected to that server: a `rerun_viewers.WebViewer` (the rerun CLI in a child
         process, since rerun-sdk 0.41's serve_web_viewer can only listen on 0.0.0.0),
@@ -61,6 +64,10 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     blueprint: the default blueprint sent to every sink (also stored in the file).
     """
 
+    if serve:  # before anything is made: a port taken is a one-line error
+        check_listen_port(host, grpc_port, "--serve", "--port")
+        if serve_web and web_port:
+            check_listen_port(host, web_port, "--serve-web", "--web-viewer-port")
     wanted = bool(save or serve or spawn)
     if connect and recording_id is None:
         recording_id = str(uuid.uuid4())  # the viewer's stream and this one: one recording
@@ -83,7 +90,10 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     if serve:
         rec.served_url = grpc_url(host, grpc_port)
         if serve_web:
-            rec.web_viewer = WebViewer(rec.served_url, host, web_port or None)
+            try:
+                rec.web_viewer = WebViewer(rec.served_url, host, web_port or None)
+            except OSError as exc:
+                raise InputError(f"--serve-web: {exc} (port: --web-viewer-port)") from None
     return rec
 
 
@@ -102,7 +112,8 @@ def open_from_arguments(args, app_id: str = "redimu-gcs", blueprint=None) -> rr.
     serve = bool(args.serve or args.serve_web)
     spawn = not (args.headless or args.save or args.connect or serve) and has_display
     return open_recording_stream(app_id, save=args.save, connect=args.connect, serve=serve,
-                                 serve_web=args.serve_web, spawn=spawn, blueprint=blueprint)
+                                 serve_web=args.serve_web, spawn=spawn, blueprint=blueprint,
+                                 grpc_port=args.port, web_port=args.web_viewer_port)
 
 
 # --- columns shared by replay and live -----------------------------------------------------

@@ -12,6 +12,7 @@ options["bind"]; an address outside 127.0.0.0/8 is refused otherwise.
 
 from __future__ import annotations
 
+import errno
 import ipaddress
 import select
 import socket
@@ -87,6 +88,12 @@ class UdpTransport:
             raise
         except OSError as exc:
             self.sock.close()
+            if exc.errno == errno.EADDRINUSE and mode == "udpin":
+                raise InputError(
+                    f"link '{spec}': port {port} on {bind} is already in use (another "
+                    "ground station or run listening there?): change the port in the "
+                    "link's connection string (--link, or links[].url in the "
+                    "configuration)") from None
             raise InputError(f"link '{spec}': {exc.strerror or exc}") from None
         self.sock.setblocking(False)
         self.address = self.sock.getsockname()
