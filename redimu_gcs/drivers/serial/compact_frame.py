@@ -46,7 +46,7 @@ HEARTBEAT_PPS_LOCKED = 0x0001
 HEARTBEAT_IMU_FAULT = 0x0002
 
 DROP_REASONS = ("garbage_bytes", "bad_length", "bad_crc", "unknown_type", "non_finite",
-                "bad_value", "unknown_imu", "lost_frames")
+                "bad_value", "unknown_imu", "lost_frames", "duplicate")
 
 
 # CRC ------------------------------------------------------------------------------------
@@ -113,7 +113,8 @@ class CompactFrameDecoder:
     `counts` (a Counter, shared if one is passed in) holds "frames" (CRC-valid frames),
     "frame_bytes", "imu", "pps", "heartbeat", "received" (records made) and the drops
     by reason (DROP_REASONS; "garbage_bytes" counts bytes outside any CRC-valid frame,
-    "lost_frames" the frames a sequence gap says never arrived). `lost_by_stream`
+    "lost_frames" the frames a sequence gap says never arrived, "duplicate" a frame that
+    repeats its stream's last one: the same sequence number and CRC). `lost_by_stream`
     splits lost frames by stream ("imu0", "imu1", ..., "pps", "heartbeat"; IMU streams
     are named by frame index). At most MAX_FRAME - 1 bytes wait between calls.
     """
@@ -199,6 +200,8 @@ class CompactFrameDecoder:
                 i += 1
                 continue
             seq = buf[i + 4]
+            # seq and CRC: the same value again on a stream is the same frame again
+            mark = seq | (buf[end - 2] << 8) | (buf[end - 1] << 16)
             start = i + HEADER_LEN
             frame_bytes += end - i
             frames += 1
@@ -206,7 +209,10 @@ class CompactFrameDecoder:
             if frame_type == TYPE_IMU:
                 index, time_us, ax, ay, az, gx, gy, gz = unpack_imu(buf, start)
                 last = last_seq.get(index)
-                last_seq[index] = seq
+                if last == mark:
+                    drops["duplicate"] += 1
+                    continue
+                last_seq[index] = mark
                 if last is not None and (seq - last - 1) & 0xFF:
                     self._lost(f"imu{index}", (seq - last - 1) & 0xFF, drops)
                 n_imu += 1
@@ -223,15 +229,16 @@ class CompactFrameDecoder:
                 out.append(ImuSample(index, time_us * 1e-6, (ax, ay, az), (gx, gy, gz),
                                      domain, arrival_s))
             else:
-                self._decode_other(frame_type, seq, buf, start, arrival_s, out, drops)
+                self._decode_other(frame_type, mark, buf, start, arrival_s, out, drops)
         self._pending = buf[i:]
         self._account(out, drops, garbage, frame_bytes, frames, n_imu, arrival_s)
         return out
 
-    def _decode_other(self, frame_type: int, seq: int, buf: bytes, start: int,
+    def _decode_other(self, frame_type: int, mark: int, buf: bytes, start: int,
                       arrival_s: float, out: list, drops: Counter) -> None:
         if frame_type == TYPE_PPS:
-            self._check_seq("pps", seq, drops)
+            if self._check_seq("pps", mark, drops):
+                return
             self.counts["pps"] += 1
             time_us, week, tow_s = PPS_PAYLOAD.unpack_from(buf, start)
             if tow_s >= SECONDS_PER_WEEK:
@@ -240,17 +247,24 @@ class CompactFrameDecoder:
             out.append(ClockBinding(self.domain, time_us * 1e-6, float(tow_s), week, "pps",
                                     arrival_s))
         elif frame_type == TYPE_HEARTBEAT:
-            self._check_seq("heartbeat", seq, drops)
+            if self._check_seq("heartbeat", mark, drops):
+                return
             self.counts["heartbeat"] += 1
             self.last_heartbeat = HEARTBEAT_PAYLOAD.unpack_from(buf, start)
         else:
             drops["unknown_type"] += 1
 
-    def _check_seq(self, stream: str, seq: int, drops: Counter) -> None:
+    def _check_seq(self, stream: str, mark: int, drops: Counter) -> bool:
+        """Count the frames a sequence gap says were lost; True when the frame (`mark`:
+        its seq | CRC << 8) repeats the stream's last one: a duplicate, dropped."""
         last = self._last_seq.get(stream)
-        self._last_seq[stream] = seq
-        if last is not None and (seq - last - 1) & 0xFF:
-            self._lost(stream, (seq - last - 1) & 0xFF, drops)
+        if last == mark:
+            drops["duplicate"] += 1
+            return True
+        self._last_seq[stream] = mark
+        if last is not None and (mark - last - 1) & 0xFF:
+            self._lost(stream, (mark - last - 1) & 0xFF, drops)
+        return False
 
     def _lost(self, stream: str, lost: int, drops: Counter) -> None:
         self.lost_by_stream[stream] += lost

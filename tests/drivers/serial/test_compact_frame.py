@@ -316,3 +316,15 @@ def test_flush_recovers_frames_behind_a_false_sync():
     decoder = CompactFrameDecoder(DOMAIN)
     assert samples(decoder.feed(stream, 0.0)) == []
     assert len(samples(decoder.flush(1.0))) == 1
+
+
+def test_a_frame_repeated_is_dropped_as_a_duplicate_not_255_lost():
+    stream = imu_frame(0, seq=7) + imu_frame(0, seq=7) + imu_frame(1, seq=8)
+    stream += encode_pps(1, 2000, 5, seq=3) * 2 + encode_pps(2, 2000, 6, seq=4)
+    records, decoder = decode(stream)
+    assert [s.local_s for s in samples(records)] == [1.0, 1.002]
+    assert len([r for r in records if isinstance(r, ClockBinding)]) == 2
+    assert decoder.counts["duplicate"] == 2 and decoder.counts["lost_frames"] == 0
+    # the same sequence number with other bytes is a frame of its own (256 frames lost)
+    records, decoder = decode(imu_frame(0, seq=7) + imu_frame(1, seq=7))
+    assert len(samples(records)) == 2 and decoder.counts["lost_frames"] == 255
