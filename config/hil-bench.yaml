@@ -14,6 +14,7 @@ links:
   - url: mavlink:udpin:127.0.0.1:14550
     tlog: recordings/hil-raw.tlog       # everything received, with receive times
     timeout_s: 1.0
+    # signing_key_file: ~/.config/redimu-gcs/signing.key  # MAVLink 2 signing (docs/signing.md)
   # - url: can:socketcan:can0
   #   node_map: {11: 0, 12: 1}          # DroneCAN node id -> IMU index (from 0)
   #   gnss_node: 20                     # Fix2 from this node binds the CAN clock to GPS
