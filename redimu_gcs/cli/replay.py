@@ -14,6 +14,7 @@ from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S, StopRequest
 from redimu_gcs.cli.summary import recording_summary, report_health, run_summary
 from redimu_gcs.drivers.logs.formats import detect_format
 from redimu_gcs.drivers.logs.rrd_reader import read_raw_records
+from redimu_gcs.estimation.fdi.monitor import degraded_epochs
 from redimu_gcs.pipeline.assembly import assemble, open_view_stream
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
@@ -54,6 +55,10 @@ def cmd_replay(args) -> int:
         print(f"  {line}")
     if run.health is not None:
         report_health(run.time_s, run.health.events, events)
+        degraded = degraded_epochs(run.health)
+        if degraded.any():
+            print(f"  DEGRADED for {degraded.sum() / config.epoch_rate_hz:.1f} s: no IMU "
+                  "healthy, the fault-tolerant estimators fused the least suspect ones")
     if rec.reference is not None and len(rec.reference):
         print(f"  against {rec.reference.name}: s(roll) s(pitch) s_m, deg")
         for name, s in scores(run, window).items():

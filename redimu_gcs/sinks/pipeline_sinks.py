@@ -47,6 +47,7 @@ class HealthEventSink(Sink):
         self.log = EventLog(path) if path else None
         self._started: set[int] = set()
         self.changes = 0
+        self.degraded = False
 
     def on_estimates(self, estimates) -> None:
 
@@ -56,6 +57,11 @@ class HealthEventSink(Sink):
             for line in e.health.warnings:
                 if self.say is not None:
                     self.say(f"  {line}")
+            if e.health.degraded != self.degraded and self.say is not None:
+                self.say(f"  {e.time_s:.2f} s  " + ("DEGRADED: no IMU healthy, the "
+                         "fault-tolerant estimators fuse the least suspect ones"
+                         if e.health.degraded else "no longer degraded"))
+            self.degraded = e.health.degraded
             for imu, state, reason in e.health.changes:
                 self.changes += 1
                 if self.log is not None:

@@ -130,6 +130,7 @@ class HealthStep:
     noise: np.ndarray
     changes: tuple[tuple[int, str, str], ...]
     warnings: tuple[str, ...] = ()
+    degraded: bool = False  # no IMU healthy, some faulty: the least suspect ones are fused
 
 
 class HealthMonitor:
@@ -176,6 +177,9 @@ class HealthMonitor:
         self._fused = np.zeros(imu_count, dtype=bool)
         self._healthy = np.zeros(imu_count, dtype=bool)
         self._all_healthy = False
+        self.degraded = False
+        """No IMU healthy, some faulty: the fault-tolerant estimators fuse the least
+        suspect ones (every IMU faulty: the one with the smallest statistic)."""
         self.epoch = 0
 
     @property
@@ -317,10 +321,18 @@ class HealthMonitor:
         healthy = np.array([st == HEALTHY for st in new_states])
         self._healthy = healthy
         self._fused = healthy if healthy.sum() >= 2 else self._admitted
+        self.degraded = not healthy.any() and FAULTY in new_states
+        if self.degraded and not self._fused.any():
+            # every IMU present is faulty: fuse the least suspect, never nothing (the
+            # filters would run on held inputs, worse than any IMU)
+            fit = present & np.array([r is None for r in raw_reason])
+            fit = fit if fit.any() else np.asarray(present, dtype=bool)
+            score = np.where(fit, np.nan_to_num(t_max, nan=0.0), np.inf)
+            self._fused = score == score.min()
         self._all_healthy = all(st == HEALTHY for st in new_states) and not self._recovering.any()
         self.epoch += 1
         return HealthStep(tuple(new_states), tuple(new_reasons), self._fused.copy(), mean,
-                          stat, noise, changes), resets
+                          stat, noise, changes, degraded=self.degraded), resets
 
     def reset_windows(self, imus: list[int]) -> None:
         """Restart the windows of `imus`: they are judged afresh from the next epoch."""
@@ -461,6 +473,14 @@ def state_series(events, n_epochs: int, imu_count: int) -> list[np.ndarray]:
     for epoch, imu, state, _ in events:
         out[imu][epoch:] = state
     return out
+
+
+def degraded_epochs(history: HealthHistory) -> np.ndarray:
+    """(E,) bool: the epochs at which no IMU was healthy and some were faulty (the fault
+    detection fell back on the least suspect ones: HealthStep.degraded)."""
+    states = state_series(history.events, len(history.admitted), history.admitted.shape[1])
+    healthy = np.any([s == HEALTHY for s in states], axis=0)
+    return np.any([s == FAULTY for s in states], axis=0) & ~healthy
 
 
 def monitor_epochs(monitor: HealthMonitor, u: np.ndarray, count: np.ndarray) -> HealthHistory:

@@ -12,6 +12,7 @@ from redimu_gcs.estimation.fdi.monitor import (
     SUSPECT,
     FdiSettings,
     HealthMonitor,
+    degraded_epochs,
     monitor_epochs,
     state_series,
 )
@@ -255,3 +256,21 @@ def test_settings_are_validated(tmp_path):
         load_config(str(path))
     path.write_text("extends: default\nfdi:\n  window_s: 1.0\n")
     assert load_config(str(path)).fdi.window_s == 1.0
+
+
+def test_every_imu_faulty_at_once_fuses_the_least_suspect_and_says_degraded():
+    t, u, count = epochs()
+    start, end = int(5.0 / DT), int(7.0 / DT)
+    u[start:end] = u[start]  # every IMU repeats one sample: all stuck
+    h = monitor_epochs(monitor(), u, count)
+    stuck_from = start + int(np.ceil(0.25 / DT))
+    assert all(s[stuck_from:end].tolist() == [FAULTY] * (end - stuck_from)
+               for s in state_series(h.events, len(t), 4))
+    # never nothing to fuse: the filters would run on held inputs
+    assert h.admitted[stuck_from:end].any(axis=1).all()
+    degraded = degraded_epochs(h)
+    assert degraded[stuck_from:end].all() and not degraded[:start].any()
+    # the live step says the same
+    m = monitor()
+    steps = [m.step(u[j], count[j]) for j in range(len(t))]
+    assert [s.degraded for s in steps] == degraded.tolist()
