@@ -197,7 +197,8 @@ class LiveEstimator:
             self.counts["gps"] += 1
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
-        self._reference.append((t, rec.euler))
+        if self._state is None:  # only the initialization uses the reference
+            self._reference.append((t, rec.euler))
         return []
 
     def _hold_for_next_fix(self, t_valid: float) -> list[EpochEstimate]:
@@ -231,14 +232,15 @@ class LiveEstimator:
 
     def _initialize(self) -> list[EpochEstimate]:
         held, self._held = self._held, []
+        attitudes, self._reference = self._reference, []
         epochs = Epochs(np.array([e.time_s for e in held]), self.dt,
                         np.stack([e.u for e in held]), np.stack([e.count for e in held]))
         gps = self._gps_so_far()
         _, used = gps_on_epochs(epochs, gps, self.config.gps)
         reference = None
-        if self._reference:
-            t = np.array([r[0] for r in self._reference])
-            reference = AttitudeSamples(t, np.array([r[1] for r in self._reference]),
+        if attitudes:
+            t = np.array([r[0] for r in attitudes])
+            reference = AttitudeSamples(t, np.array([r[1] for r in attitudes]),
                                           "ATTITUDE", "gps")
         init, self.init_report = initial_state(epochs, gps, used, reference,
                                                self.config.initialization, self.config.gps,

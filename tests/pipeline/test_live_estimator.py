@@ -1,5 +1,7 @@
 """The live estimator: records in arrival order in, one estimate per epoch out."""
 
+import gc
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.records.stream import AttitudeSample
 
 CONFIG = load_config()
 
@@ -53,3 +56,15 @@ def test_live_estimates_equal_the_replay_path(records):
         x = np.array([e.estimates[name][0] for e in out])
         assert x.shape == run.result.x[name].shape
         np.testing.assert_array_equal(x, run.result.x[name])
+
+
+def test_the_attitude_reference_is_not_kept_past_initialization(records):
+    """Only the initialization uses the autopilot's attitude; kept after it, 25 samples a
+    second would grow a long flight's memory without bound."""
+    _, live = run_live(records, 1000)
+    assert live.init_report is not None  # initialized, some 2 s in
+    late = [r for r in records if isinstance(r, AttitudeSample) and r.local_s > 10.0 + min(
+        x.local_s for x in records if isinstance(x, AttitudeSample))]
+    assert len(late) > 1000
+    kept = [r for r in late if any(o is not r for o in gc.get_referrers(r.euler))]
+    assert kept == []
