@@ -120,6 +120,8 @@ class LiveRun:
     streams: list = field(default_factory=list)
     started_s: float = 0.0
     export: ExportSink | None = None
+    recording_errors: list[str] = field(default_factory=list)
+    """Why an .rrd was left without its footer at stop (sinks/rrd_file.py), one line each."""
 
     def add_source(self, spec: str, options: dict | None = None):
 
@@ -149,6 +151,9 @@ class LiveRun:
                 if stream.is_enabled():
                     stream.flush()
                     stream.disconnect()
+                    error = getattr(getattr(stream, "main", stream), "finalize_error", None)
+                    if error:
+                        self.recording_errors.append(error)
 
     @property
     def viewer_skipped(self) -> int:
@@ -183,7 +188,7 @@ class LiveRun:
                 f"  dropped from estimation {h.dropped_records} records "
                 f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
                 f"epochs; queue depth max {h.queue_depth_max}",
-                *self.link_drop_lines()]
+                *self.link_drop_lines(), *(f"  {e}" for e in self.recording_errors)]
 
     def clock_lines(self) -> list[str]:
         lines = []

@@ -23,6 +23,7 @@ from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.gate import wait_turn
 from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
+from redimu_gcs.sinks.rrd_file import FooterAtCloseStream, file_sink
 from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
     DEFAULT_GRPC_PORT,
     DEFAULT_WEB_PORT,
@@ -41,6 +42,7 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     """A RecordingStream with every sink asked for, all at once (Rerun's usual flags).
 
     save: write an .rrd there (--save); checked writable up front (InputError otherwise).
+        Written without a footer, which disconnect() adds (rrd_file: memory stays flat).
     connect: True for the default viewer URL, or a URL (--connect): stream to a viewer.
         The viewer may go away and come back: the stream returned is then a
         `rerun_viewers.ViewerStream` (the other sinks on a RecordingStream of their own,
@@ -64,11 +66,13 @@ def open_recording_stream(app_id: str = "redimu-gcs", save: str | os.PathLike | 
     wanted = bool(save or serve or spawn)
     if connect and recording_id is None:
         recording_id = str(uuid.uuid4())  # the viewer's stream and this one: one recording
-    rec = rr.RecordingStream(app_id, recording_id=recording_id, default_enabled=wanted)
+    stream_class = FooterAtCloseStream if save else rr.RecordingStream
+    rec = stream_class(app_id, recording_id=recording_id, default_enabled=wanted)
     sinks = []
     if save:
         _check_writable(os.fspath(save))
-        sinks.append(rr.FileSink(os.fspath(save)))
+        sinks.append(file_sink(os.fspath(save)))
+        rec.rrd_path = os.fspath(save)  # its footer and compaction at disconnect()
     if spawn:
         viewer_port = grpc_port + 1 if serve else grpc_port  # our own server has grpc_port
         rec.spawn(port=viewer_port, connect=False)

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 
 from redimu_gcs.drivers.logs.formats import detect_format
 from redimu_gcs.drivers.logs.rrd_reader import read_raw, read_raw_records
@@ -35,6 +36,7 @@ from redimu_gcs.records.stream import (
     ImuSample,
     LinkStatus,
 )
+from redimu_gcs.sinks.rrd_file import file_sink
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -222,8 +224,15 @@ def test_a_recording_whose_writer_is_killed_is_read_up_to_what_was_written(tmp_p
 
 def test_a_message_cut_short_loses_only_its_own_records(tmp_path):
     records = mixed_records(2000, seed=3)
+    # The file as written while recording (what a killed writer leaves): no footer yet,
+    # the batches in recorded order (finalizing compacts them).
     whole = tmp_path / "whole.rrd"
-    record_in_batches(whole, records, sizes=(100,), batch_records=100)
+    stream = rr.RecordingStream("redimu-gcs", default_enabled=True)
+    stream.set_sinks(file_sink(str(whole)))
+    recorder = RawRecorder(stream, batch_records=100)
+    for i in range(0, len(records), 100):
+        recorder.record(records[i:i + 100])
+    recorder.close()
     data = whole.read_bytes()
     gaps = []
     for cut in (len(data) * 3 // 10, len(data) // 2, len(data) * 3 // 4):
@@ -236,8 +245,10 @@ def test_a_message_cut_short_loses_only_its_own_records(tmp_path):
         gaps.append(got.after_gap)
     assert max(gaps) > 0  # a batch's later types survived its lost message: left out
     # A cut footer loses nothing: every data message is whole.
+    finalized = tmp_path / "finalized.rrd"
+    record_in_batches(finalized, records, sizes=(100,), batch_records=100)
     part = tmp_path / "no_footer.rrd"
-    part.write_bytes(data[:-40])
+    part.write_bytes(finalized.read_bytes()[:-40])
     got = read_raw(part)
     assert not got.footer
     assert [bits(r) for r in got.records] == [bits(r) for r in records]

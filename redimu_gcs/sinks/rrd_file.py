@@ -1,0 +1,62 @@
+"""An .rrd that keeps memory flat while it is written, and gets its footer at close.
+
+rerun-sdk 0.41's FileSink keeps a manifest entry per chunk in memory, for the footer it
+writes when the file is closed: the memory grows with every chunk sent, the more so the
+more distinct columns the recording has (about 0.3 KB a chunk for the view alone, about
+3 KB with the raw records' columns beside it). A live view sends tens of chunks per
+batch of epochs, so a long flight grew by gigabytes (bench/soak.py). Here the file is
+written without a footer (`write_footer=False`: a valid .rrd, read by `replay`) and, once
+the stream is disconnected, `rerun rrd optimize` writes it again with its chunks compacted
+and a footer, to a temporary name renamed over it. If that fails (a full disk, an
+interrupt), the file stays as it was written, complete but without a footer.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import rerun as rr
+
+from redimu_gcs.sinks.rerun_viewers import rerun_binary
+
+
+def file_sink(path: str) -> rr.FileSink:
+    """A FileSink holding nothing per chunk (no footer: `finalize_rrd` adds it)."""
+    return rr.FileSink(path, write_footer=False)
+
+
+def finalize_rrd(path: str, timeout_s: float | None = None) -> str | None:
+    """Rewrite the .rrd at `path` compacted, with a footer. Returns None, or one line saying
+    why the file was left as written (it is still complete and replays)."""
+    temp = f"{path}.finalizing"
+    try:
+        done = subprocess.run([rerun_binary(), "rrd", "optimize", path, "-o", temp],
+                              capture_output=True, text=True, timeout=timeout_s,
+                              stdin=subprocess.DEVNULL)
+        if done.returncode == 0:
+            os.replace(temp, path)
+            return None
+        why = next((line for line in reversed(done.stderr.splitlines()) if line.strip()),
+                   f"exit status {done.returncode}")
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+    finally:
+        if os.path.exists(temp):
+            os.remove(temp)
+    return f"{path}: left without a footer (replay reads it): {why}"
+
+
+class FooterAtCloseStream(rr.RecordingStream):
+    """A RecordingStream whose .rrd (`rrd_path`, set after construction) is finalized by
+    `finalize_rrd` when the stream is disconnected; `finalize_error` then says why not,
+    if it could not be."""
+
+    rrd_path: str | None = None
+    finalize_error: str | None = None
+
+    def disconnect(self) -> None:
+        super().disconnect()
+        path, self.rrd_path = self.rrd_path, None  # once: a second disconnect is a no-op
+        if path is not None and os.path.exists(path):
+            self.finalize_error = finalize_rrd(path)
