@@ -5,14 +5,12 @@ import sys
 import textwrap
 import warnings
 
-import rerun as rr
 from rerun.chunk import RrdReader
 
 from redimu_gcs.drivers.logs.rrd_reader import read_raw
 from redimu_gcs.sinks.rerun_sink import open_recording_stream, send_scalars
-from redimu_gcs.sinks.rrd_file import file_sink
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
-from tests.sinks.test_rrd_recorder import bits, mixed_records, verify
+from tests.sinks.test_rrd_recorder import bits, mixed_records, record_as_written, verify
 
 
 def chunk_count(path) -> int:
@@ -48,13 +46,7 @@ def test_a_recording_that_cannot_be_finalized_is_left_as_written(tmp_path):
     it was written, every record read back."""
     path = tmp_path / "full.rrd"
     records = mixed_records(1000, seed=9)
-    stream = rr.RecordingStream("redimu-gcs", default_enabled=True)
-    stream.set_sinks(file_sink(str(path)))
-    recorder = RawRecorder(stream, batch_records=100)
-    for i in range(0, len(records), 100):
-        recorder.record(records[i:i + 100])
-    recorder.close()
-    data = path.read_bytes()
+    data = record_as_written(path, records)
     script = textwrap.dedent(f"""
         import resource, signal
         from redimu_gcs.sinks.rrd_file import finalize_rrd

@@ -104,6 +104,19 @@ def record_in_batches(path, records, sizes=(1, 7, 300, 2, 64), **options):
     return recorder
 
 
+def record_as_written(path, records, batch: int = 100) -> bytes:
+    """Record in batches of `batch` to a stream that is never finalized: the file as it is
+    while recording, or as a killed writer leaves it (no footer, batches in recorded order).
+    Returns its bytes."""
+    stream = rr.RecordingStream("redimu-gcs", default_enabled=True)
+    stream.set_sinks(file_sink(str(path)))
+    recorder = RawRecorder(stream, batch_records=batch)
+    for i in range(0, len(records), batch):
+        recorder.record(records[i:i + batch])
+    recorder.close()
+    return path.read_bytes()
+
+
 def verify(*paths) -> subprocess.CompletedProcess:
     return subprocess.run([str(RERUN), "rrd", "verify", *map(str, paths)],
                           capture_output=True, text=True, timeout=120)
@@ -226,14 +239,7 @@ def test_a_message_cut_short_loses_only_its_own_records(tmp_path):
     records = mixed_records(2000, seed=3)
     # The file as written while recording (what a killed writer leaves): no footer yet,
     # the batches in recorded order (finalizing compacts them).
-    whole = tmp_path / "whole.rrd"
-    stream = rr.RecordingStream("redimu-gcs", default_enabled=True)
-    stream.set_sinks(file_sink(str(whole)))
-    recorder = RawRecorder(stream, batch_records=100)
-    for i in range(0, len(records), 100):
-        recorder.record(records[i:i + 100])
-    recorder.close()
-    data = whole.read_bytes()
+    data = record_as_written(tmp_path / "whole.rrd", records)
     gaps = []
     for cut in (len(data) * 3 // 10, len(data) // 2, len(data) * 3 // 4):
         part = tmp_path / f"cut{cut}.rrd"
