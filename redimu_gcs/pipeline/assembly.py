@@ -131,7 +131,9 @@ class LiveRun:
     files: list = field(default_factory=list)  # sinks that write a file: error, stop()
     serving: bool = False  # a --serve server shares the .rrd's stream
     rrd_path: str | None = None
-    closing_errors: list = field(default_factory=list)
+    closing_errors: list = field(default_factory=list)  # a stream that failed at stop
+    footer_errors: list[str] = field(default_factory=list)
+    """Why an .rrd was left without its footer at stop (sinks/rrd_file.py), one line each."""
 
     def add_source(self, spec: str, options: dict | None = None):
 
@@ -162,6 +164,9 @@ class LiveRun:
                 if failed and not self.recording_errors():  # not said by a recorder yet
                     self.closing_errors.append(f"{self.rrd_path}: the recording stopped: "
                                                f"{failed}; it keeps what was written before")
+                footer = getattr(getattr(stream, "main", stream), "finalize_error", None)
+                if footer:
+                    self.footer_errors.append(footer)
 
     def writers(self) -> list:
         """Everything of the run that writes a file: the sinks, each link's raw tlog."""
@@ -217,7 +222,7 @@ class LiveRun:
                 f"  dropped from estimation {h.dropped_records} records "
                 f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
                 f"epochs; queue depth max {h.queue_depth_max}",
-                *self.link_drop_lines()]
+                *self.link_drop_lines(), *(f"  {e}" for e in self.footer_errors)]
 
     def clock_lines(self) -> list[str]:
         lines = []

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 
 from redimu_gcs.drivers.logs.formats import detect_format
 from redimu_gcs.drivers.logs.rrd_reader import read_raw, read_raw_records
@@ -35,6 +36,7 @@ from redimu_gcs.records.stream import (
     ImuSample,
     LinkStatus,
 )
+from redimu_gcs.sinks.rrd_file import file_sink
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
 
 RERUN = Path(sys.executable).with_name("rerun")
@@ -100,6 +102,19 @@ def record_in_batches(path, records, sizes=(1, 7, 300, 2, 64), **options):
     recorder.close()
     recorder.close()  # idempotent
     return recorder
+
+
+def record_as_written(path, records, batch: int = 100) -> bytes:
+    """Record in batches of `batch` to a stream that is never finalized: the file as it is
+    while recording, or as a killed writer leaves it (no footer, batches in recorded order).
+    Returns its bytes."""
+    stream = rr.RecordingStream("redimu-gcs", default_enabled=True)
+    stream.set_sinks(file_sink(str(path)))
+    recorder = RawRecorder(stream, batch_records=batch)
+    for i in range(0, len(records), batch):
+        recorder.record(records[i:i + batch])
+    recorder.close()
+    return path.read_bytes()
 
 
 def verify(*paths) -> subprocess.CompletedProcess:
@@ -222,9 +237,9 @@ def test_a_recording_whose_writer_is_killed_is_read_up_to_what_was_written(tmp_p
 
 def test_a_message_cut_short_loses_only_its_own_records(tmp_path):
     records = mixed_records(2000, seed=3)
-    whole = tmp_path / "whole.rrd"
-    record_in_batches(whole, records, sizes=(100,), batch_records=100)
-    data = whole.read_bytes()
+    # The file as written while recording (what a killed writer leaves): no footer yet,
+    # the batches in recorded order (finalizing compacts them).
+    data = record_as_written(tmp_path / "whole.rrd", records)
     gaps = []
     for cut in (len(data) * 3 // 10, len(data) // 2, len(data) * 3 // 4):
         part = tmp_path / f"cut{cut}.rrd"
@@ -236,8 +251,10 @@ def test_a_message_cut_short_loses_only_its_own_records(tmp_path):
         gaps.append(got.after_gap)
     assert max(gaps) > 0  # a batch's later types survived its lost message: left out
     # A cut footer loses nothing: every data message is whole.
+    finalized = tmp_path / "finalized.rrd"
+    record_in_batches(finalized, records, sizes=(100,), batch_records=100)
     part = tmp_path / "no_footer.rrd"
-    part.write_bytes(data[:-40])
+    part.write_bytes(finalized.read_bytes()[:-40])
     got = read_raw(part)
     assert not got.footer
     assert [bits(r) for r in got.records] == [bits(r) for r in records]
