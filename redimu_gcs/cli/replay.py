@@ -80,12 +80,14 @@ def _save_run(run, config, path: str | None, viewer_args=None,
 
     primary = config.primary if config.primary in run.result.names else run.result.names[0]
     stream = open_view_stream(path and part_path(path), viewer_args)
+    ended = False
     with StopRequest() as request:
         try:
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
                     stop=lambda: request.signal is not None)
-        finally:
-            finish_saved(stream, path if request.signal is None else None)
+            ended = True
+        finally:  # ended, or cut short by a signal: a whole file of what was sent
+            finish_saved(stream, path if ended or request.signal is not None else None)
     if request.signal is not None:
         raise KeyboardInterrupt
     if path:
@@ -124,15 +126,15 @@ def replay_rrd(args, config, speed: float | None) -> int:
                 time.sleep(0.05)
         finally:
             run.stop(STOP_TIMEOUT_S if request.signal is not None else 3600.0)
+    if args.save and not run.recording_errors():  # whole, if cut short by a signal too
+        os.replace(part_path(args.save), args.save)
     if request.signal is not None:
         raise KeyboardInterrupt
     if source.error is not None:
         raise InputError(f"{args.path}: replay stopped: {source.error}")
-    if args.save:
-        if run.recording_errors():
-            raise InputError(f"{run.recording_errors()[0]} as {part_path(args.save)} "
-                             "(replay reads it)")
-        os.replace(part_path(args.save), args.save)
+    if args.save and run.recording_errors():
+        raise InputError(f"{run.recording_errors()[0]} as {part_path(args.save)} "
+                         "(replay reads it)")
     live, estimates = run.pipe.estimator, run.pipe.estimates
     pace = "as fast as possible" if speed is None else f"at {speed:g}x real time"
     print(f"{args.path}\n  {len(records)} raw records, {live.counts['imu']} IMU samples, "

@@ -119,7 +119,8 @@ def test_interrupted_paced_replay_finalizes_its_save(recordings, tmp_path):
                           str(saved), "--speed", "1"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (saved.exists() and saved.stat().st_size > 0):
+    writing = Path(f"{saved}.part")  # written under a temporary name, renamed at the end
+    while time.monotonic() < deadline and not (writing.exists() and writing.stat().st_size):
         time.sleep(0.2)
     time.sleep(3.0)
     p.send_signal(signal.SIGINT)
