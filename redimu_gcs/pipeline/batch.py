@@ -22,6 +22,30 @@ from redimu_gcs.timing.clock import fit_clock
 from redimu_gcs.timing.epochs import build_epochs
 
 
+SPARSE_EPOCHS = 30_000
+"""An epoch grid up to this long (10 min at 50 Hz) is always built."""
+SPARSE_FACTOR = 50
+"""A longer grid needs a sample in at least 1 of this many epochs (a real log with a long
+disarmed gap between two flights has 1 in 19). Else the time stamps are corrupt, or the
+log joins recordings far apart: the grid would be sized by the gap, not by the data."""
+
+
+def check_epoch_grid(samples: ImuSamples, rate_hz: float, path: str) -> None:
+    """InputError naming `path` when the epoch grid of `samples` (sorted by time) would be
+    mostly empty and long (SPARSE_EPOCHS, SPARSE_FACTOR)."""
+    t = samples.time_s
+    if len(t) == 0:
+        return
+    n_epochs = float(t[-1] - t[0]) * rate_hz + 1
+    if n_epochs <= SPARSE_EPOCHS:
+        return
+    filled = len(np.unique(np.floor((t - t[0]) * rate_hz)))
+    if n_epochs > SPARSE_FACTOR * filled:
+        raise InputError(f"{path}: IMU time stamps span {t[-1] - t[0]:.6g} s but fill only "
+                         f"{filled} of its {n_epochs:.3g} epochs at {rate_hz:g} Hz (a corrupt "
+                         "clock, or recordings far apart joined)")
+
+
 def mounting_rotations(config: Config, imu_count: int) -> dict[int, np.ndarray]:
     """{IMU index: (3, 3) rotation from its axes to the body's} for the IMUs not mounted
     straight. mounting_rpy_deg is the 3-2-1 rotation (roll, pitch, yaw, deg):
@@ -115,6 +139,7 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     available = available_imus(replace(recording, imu=samples))  # what the guard left
     origin = "--estimators" if names else f"{config.path}: estimators.run"
     specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
+    check_epoch_grid(samples, config.epoch_rate_hz, recording.path)
     epochs = build_epochs(to_body_frame(samples, config, n_imu), n_imu, config.epoch_rate_hz)
     if len(epochs) < 2:
         raise InputError(f"{recording.path}: too short to estimate (one epoch)")
