@@ -10,12 +10,18 @@ temporary copy of its complete messages. The recorder sends each batch as one me
 record type, so a cut can lose some types of the last batch and not others: the records
 come back up to the first one missing (a prefix of what was recorded, at most about one
 flush interval short), and RawRead counts the bytes cut and the records dropped after
-that gap.
+that gap. Rerun's reader runs in a child process: on some damaged files it panics and
+aborts the whole process (SIGABRT, no message), which here is one line naming the file.
+An IMU sample whose index no link can deliver is left out and counted too: it
+would size the replay's estimators (10^6 IMUs asked for gigabytes).
 """
 
 from __future__ import annotations
 
+import functools
+import multiprocessing
 import os
+import signal
 import struct
 import tempfile
 import warnings
@@ -25,23 +31,27 @@ import numpy as np
 
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.raw_schema import RAW_SCHEMA, RECORD_INDEX, column_names
-from redimu_gcs.records.stream import LiveRecord
+from redimu_gcs.records.stream import ImuSample, LiveRecord
 
 _FILE_HEADER = 12  # b"RRF2", 4 bytes of version, 4 bytes of options (rerun-sdk 0.41)
 _MESSAGE_HEADER = struct.Struct("<QQ")  # kind, payload length
 _END_OF_STREAM = 0  # the message kind that precedes the footer
+MAX_IMU_INDEX = 255
+"""The largest IMU index a link delivers (MAVLink's `id`, a compact frame's index: a byte)."""
 
 
 @dataclass(frozen=True)
 class RawRead:
     """The records of a file, in recorded order; footer: the file was finalized;
     cut_bytes: bytes of a message cut short at its end (its records are lost);
-    after_gap: records read but left out because one recorded before them is lost."""
+    after_gap: records read but left out because one recorded before them is lost;
+    bad_imu_index: IMU samples left out, their index outside 0..MAX_IMU_INDEX."""
 
     records: list[LiveRecord]
     footer: bool
     cut_bytes: int = 0
     after_gap: int = 0
+    bad_imu_index: int = 0
 
 
 def read_raw_records(path) -> list[LiveRecord]:
@@ -56,17 +66,19 @@ def read_raw(path) -> RawRead:
     path = os.fspath(path)
     complete, size, footer = _complete_length(path)
     if complete == size:
-        seq, records = _records(path)
+        seq, records = _records_apart(path)
     else:
         with tempfile.TemporaryDirectory(prefix="redimu-rrd-") as tmp:
             copy = os.path.join(tmp, "complete.rrd")
             with open(path, "rb") as src, open(copy, "wb") as dst:
                 _copy_prefix(src, dst, complete)
-            seq, records = _records(copy, shown_as=path)
+            seq, records = _records_apart(copy, shown_as=path)
     # The recorder numbers records 0, 1, 2, ...: a number missing marks a lost message.
     missing = np.flatnonzero(seq != np.arange(len(seq)))
     whole = int(missing[0]) if len(missing) else len(seq)
-    return RawRead(records[:whole], footer, size - complete, len(seq) - whole)
+    kept = [r for r in records[:whole]
+            if not isinstance(r, ImuSample) or 0 <= r.imu <= MAX_IMU_INDEX]
+    return RawRead(kept, footer, size - complete, len(seq) - whole, whole - len(kept))
 
 
 def _complete_length(path: str) -> tuple[int, int, bool]:
@@ -102,6 +114,61 @@ def _copy_prefix(src, dst, length: int, block: int = 1 << 20) -> None:
             break
         dst.write(data)
         length -= len(data)
+
+
+CHILD_TIMEOUT_S = 60.0
+"""Longest a child may take to read a recording, plus CHILD_S_PER_MB for each MB of it."""
+CHILD_S_PER_MB = 2.0
+_PRELOAD = [__name__, "rerun.chunk", "pyarrow.compute"]
+
+
+@functools.cache
+def _children():
+    """Children forked from a server process that has imported Rerun and used nothing: a
+    fresh child costs milliseconds, and none inherits another thread's locks."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(_PRELOAD)
+    return ctx
+
+
+def _records_apart(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list]:
+    """`_records` in a child process (see the module doc)."""
+    shown = shown_as or path
+    timeout = CHILD_TIMEOUT_S + CHILD_S_PER_MB * os.path.getsize(path) / 1e6
+    ours, theirs = multiprocessing.Pipe(duplex=False)
+    child = _children().Process(target=_child, args=(theirs, path, shown), daemon=True)
+    child.start()
+    theirs.close()
+    try:
+        result = ours.recv() if ours.poll(timeout) else None
+    except EOFError:  # it died without an answer
+        result = None
+    finally:
+        ours.close()
+    child.join(1.0 if result is not None else 0.0)
+    if child.is_alive():
+        child.kill()
+        child.join()
+    if result is None:
+        code = child.exitcode
+        why = (f"Rerun's reader crashed on it: {signal.Signals(-code).name}"
+               if code is not None and code < 0 else f"no answer after {timeout:.0f} s")
+        raise InputError(f"{shown}: cannot read the recording ({why})")
+    if isinstance(result, str):
+        raise InputError(result)
+    return result
+
+
+def _child(conn, path: str, shown_as: str) -> None:
+    """The child's side: sends (record numbers, records), or an InputError's text."""
+    quiet = os.open(os.devnull, os.O_WRONLY)  # a panic's backtrace: the parent says it
+    os.dup2(quiet, 2)
+    try:
+        result = _records(path, shown_as)
+    except InputError as exc:
+        result = str(exc)
+    conn.send(result)
+    conn.close()
 
 
 def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[LiveRecord]]:
