@@ -109,6 +109,8 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
 
 def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:
     imu = np.array(imu_rows, dtype=float).reshape(-1, 8)
+    finite = np.isfinite(imu).all(axis=1)  # as the tlog and .bin readers: dropped, counted
+    imu = imu[finite]
     order = np.lexsort((imu[:, 0], imu[:, 1]))
     imu = imu[order]
     samples = ImuSamples(imu[:, 0].astype(np.int16), imu[:, 1], imu[:, 2:5], imu[:, 5:8],
@@ -121,5 +123,6 @@ def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:
     a = a[np.argsort(a[:, 0], kind="stable")]
     reference = AttitudeSamples(a[:, 0], a[:, 1:4], "ATTITUDE", DOMAIN) if len(a) else None
     n = imu_count if imu_count is not None else (int(imu[:, 0].max()) + 1 if len(imu) else 0)
-    stats = ReadStats(read=Counter(imu_sample=len(imu), gps_fix=len(g), attitude=len(a)))
+    stats = ReadStats(read=Counter(imu_sample=len(finite), gps_fix=len(g), attitude=len(a)),
+                      skipped=+Counter(non_finite=int((~finite).sum())))
     return Recording(path, samples, gps, reference, stats, n)

@@ -33,3 +33,16 @@ def test_gps_from_one_receiver_only():
         recs.append(GpsVelocity(1.0, (1.0, 0.0, 0.0), 0.1, 345601.0, 2400, 0.0, 0.0, d, 1.0))
     out = align_records(recs, gps_domain="a")
     assert len(out.recording.gps) == 2 and out.dropped["b:secondary_gps"] == 1
+
+
+def test_samples_no_estimator_can_use_are_dropped_and_counted():
+    """A recorded sample with a NaN value or time (an .rrd replayed in batch) is dropped as
+    the tlog and .bin readers drop it, and counted: the Recording holds finite values only."""
+    nan = float("nan")
+    recs = [imu(0, 100.0 + 0.02 * n, "a", 5.0 + 0.02 * n) for n in range(10)]
+    recs[3] = ImuSample(0, recs[3].local_s, (0.0, nan, -9.8), (0.0, 0.0, 0.0), "a", 5.06)
+    recs[5] = ImuSample(0, nan, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), "a", 5.1)
+    recs.append(ClockBinding("a", 100.0, 345600.0, 2400, "pps", 5.3))
+    rec = align_records(recs).recording
+    assert len(rec.imu) == 8 and rec.stats.skipped["non_finite"] == 2
+    assert np.isfinite(rec.imu.time_s).all() and np.isfinite(rec.imu.accel).all()
