@@ -21,7 +21,6 @@ from redimu_gcs.records.batch import ImuSamples, InputError, Recording
 from redimu_gcs.timing.clock import fit_clock
 from redimu_gcs.timing.epochs import build_epochs
 
-
 SPARSE_EPOCHS = 30_000
 """An epoch grid up to this long (10 min at 50 Hz) is always built."""
 SPARSE_FACTOR = 50

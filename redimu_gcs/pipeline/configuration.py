@@ -6,6 +6,7 @@ An unknown key or a wrong type is an InputError naming the file and the key, e.g
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -55,18 +56,28 @@ SCHEMA = {
     "extends": str,
     "links": [dict],
     "gps_source": str,
-    "fdi": dict,
+    "fdi": {str: _NUM},  # its keys: FdiSettings.from_mapping
     "viewer": dict,
     "recording": dict,
     "pipeline": {"estimator_process": bool},
     "imu_models": {str: IMU_MODEL_SCHEMA},  # any model name
 }
-POSITIVE = {
-    "gps": ("speed_accuracy_mps", "min_speed_accuracy_mps", "course_min_speed_mps"),
-    "initialization": ("rest_window_s", "rest_gyro_dps", "rest_accel_tolerance_mps2",
-                       "sigma_velocity_mps", "sigma_roll_pitch_deg", "sigma_yaw_deg",
-                       "sigma_yaw_unknown_deg"),
+BOUNDS = {
+    "epoch_rate_hz": (0.0, 1000.0),
+    "gps": {"speed_accuracy_mps": (0.0, 100.0), "min_speed_accuracy_mps": (0.0, 100.0),
+            "course_min_speed_mps": (0.0, 1000.0), "delay_s": (None, 10.0)},
+    "initialization": {"rest_window_s": (0.0, 600.0), "rest_gyro_dps": (0.0, 1000.0),
+                       "rest_accel_tolerance_mps2": (0.0, 100.0),
+                       "sigma_velocity_mps": (0.0, 1000.0), "sigma_roll_pitch_deg": (0.0, 180.0),
+                       "sigma_yaw_deg": (0.0, 360.0), "sigma_yaw_unknown_deg": (0.0, 360.0)},
+    "imus": {"sigma": {"accel_g": (1e-7, 10.0), "gyro_dps": (1e-7, 1000.0)},
+             "range": {"accel_g": (0.1, 1000.0), "gyro_dps": (1.0, 100_000.0)},
+             "mounting_rpy_deg": (-360.0, 360.0)},
+    "fdi": (0.0, 1e6),
 }
+"""Physical bounds (low, high) of numbers: low exclusive (None: 0 inclusive), high
+inclusive. A value outside them is an error: an epoch rate of 100000 Hz ran for ever, a
+sigma of 1e-300 or 1e300 gave NaN estimates, an accuracy of 1e300 overflowed."""
 REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
 
 
@@ -149,12 +160,12 @@ def _check(value, schema, where: str, path: str) -> None:
     if schema == _NUM:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             fail(f"expected a number, got {type(value).__name__}")
-        if not np.isfinite(value):
+        if not _finite(value):
             fail("expected a finite number")
     elif schema == _VEC3:
         if (not isinstance(value, list) or len(value) != 3
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-                or not np.isfinite(value).all()):
+                or not all(map(_finite, value))):
             fail("expected a list of 3 finite numbers")
     elif schema is bool:
         if not isinstance(value, bool):
@@ -180,6 +191,38 @@ def _check(value, schema, where: str, path: str) -> None:
                 fail_key = f"{where}.{key}" if where else str(key)
                 raise InputError(f"{path}: unknown key '{fail_key}'")
             _check(item, schema[named], f"{where}.{key}" if where else key, path)
+
+
+def _finite(number: int | float) -> bool:
+    """Whether a YAML number is finite as a float (an integer past 1e308 is not)."""
+    try:
+        return math.isfinite(number)
+    except OverflowError:
+        return False
+
+
+def _check_bounds(raw: dict, bounds: dict, where: str, name: str) -> None:
+    """Every number of `raw` named in `bounds` (nested as the schema) within its bounds."""
+    for key, bound in bounds.items():
+        value = raw.get(key)
+        at = f"{where}.{key}" if where else key
+        if value is None:
+            continue
+        if isinstance(bound, dict):
+            for i, item in enumerate(value if isinstance(value, list) else [value]):
+                _check_bounds(item, bound, f"{at}[{i}]" if isinstance(value, list) else at,
+                              name)
+            continue
+        low, high = bound
+        numbers = (value.items() if isinstance(value, dict)
+                   else [(None, v) for v in (value if isinstance(value, list) else [value])])
+        for sub, v in numbers:
+            ok = (v >= 0 if low is None else v > low) and v <= high
+            if not ok:
+                shown = at if sub is None else f"{at}.{sub}"
+                side = "at least 0" if low is None else f"more than {low:g}"
+                raise InputError(f"{name}: {shown}: {v!r} is out of bounds ({side}, at most "
+                                 f"{high:g})")
 
 
 MAX_EXTENDS = 8
@@ -266,15 +309,7 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
             accel_range_mps2=float(rng.get("accel_g", 16.0)) * G0,
             gyro_range_rps=float(np.deg2rad(rng.get("gyro_dps", 2000.0))),
         ))
-    if raw["epoch_rate_hz"] <= 0:
-        raise InputError(f"{name}: epoch_rate_hz: must be positive")
-    for section, keys in POSITIVE.items():
-        for key in keys:
-            value = raw.get(section, {}).get(key)
-            if value is not None and not value > 0:
-                raise InputError(f"{name}: {section}.{key}: must be positive")
-    if raw["gps"].get("delay_s", 0.0) < 0:
-        raise InputError(f"{name}: gps.delay_s: must not be negative")
+    _check_bounds(raw, BOUNDS, "", name)
     ids = [imu.get("id", i) for i, imu in enumerate(raw["imus"])]
     if len(set(ids)) != len(ids):
         raise InputError(f"{name}: imus: two IMUs share an id")

@@ -137,3 +137,32 @@ def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
     (tmp_path / "deep.yaml").write_text("a: " + "[" * 100000)
     with pytest.raises(InputError, match="nested too deeply"):
         load_config(str(tmp_path / "deep.yaml"))
+
+
+@pytest.mark.parametrize("old,new,match", [
+    # ran for ever in the estimator
+    ("epoch_rate_hz: 50.0", "epoch_rate_hz: 100000", r"epoch_rate_hz: 100000 is out of bounds"),
+    # OverflowError in the GPS noise
+    ("min_speed_accuracy_mps: 0.05", "min_speed_accuracy_mps: 1.0e+300",
+     r"gps.min_speed_accuracy_mps: 1e\+300 is out of bounds"),
+    # NaN estimates, exit 0
+    ("gyro_dps: [0.2157, 0.2681, 0.2365]", "gyro_dps: [1.0e-300, 0.2681, 0.2365]",
+     r"imus\[0\].sigma.gyro_dps: 1e-300 is out of bounds"),
+    ("accel_g: [0.002889, 0.002899, 0.002471]", "accel_g: [1.0e+300, 0.002899, 0.002471]",
+     r"imus\[0\].sigma.accel_g: 1e\+300 is out of bounds"),
+    # accepted silently
+    ("range: {accel_g: 10", "range: {accel_g: -10", r"range.accel_g: -10.0 is out of bounds"),
+    # TypeError tracebacks: numpy cannot tell whether an integer past 2^64 is finite
+    ("epoch_rate_hz: 50.0", "epoch_rate_hz: 99999999999999999999",
+     "epoch_rate_hz: 99999999999999999999 is out of bounds"),
+    ("window_s: 0.5", "window_s: 99999999999999999999",
+     r"fdi.window_s: 99999999999999999999 is out of bounds"),
+    ("window_s: 0.5", "window_s: 1.0e+300", r"fdi.window_s: 1e\+300 is out of bounds"),
+])
+def test_values_outside_physical_bounds_are_one_line(tmp_path, old, new, match):
+    text = default_config_text()
+    assert old in text
+    path = write(tmp_path, text.replace(old, new, 1))
+    with pytest.raises(InputError, match=match) as err:
+        load_config(path)
+    assert str(err.value).startswith(path) and "\n" not in str(err.value)
