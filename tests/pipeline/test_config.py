@@ -1,7 +1,11 @@
 """Configuration loading and validation: errors name the file and the key."""
 
+import re
+
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from redimu_gcs.estimation.paper import TABLE1, TABLE2_MODELS, table2_sigma_si
 from redimu_gcs.pipeline.configuration import default_config_text, load_config
@@ -166,3 +170,45 @@ def test_values_outside_physical_bounds_are_one_line(tmp_path, old, new, match):
     with pytest.raises(InputError, match=match) as err:
         load_config(path)
     assert str(err.value).startswith(path) and "\n" not in str(err.value)
+
+
+_NUMBER = re.compile(r"(?<![\w.])-?\d+(\.\d+)?(e[-+]?\d+)?(?![\w.])")
+_VALUES = st.sampled_from(["1.0e+300", "-1", "0", ".nan", ".inf", "-.inf", "100000", "1.0e-300",
+                           "99999999999999999999", "true", "[]", "{}", "null", "0x10", "'7'",
+                           "[1, 2]", "*x", "&x 5", "2.5"])
+
+
+@settings(max_examples=40, deadline=2000, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(changes=st.lists(st.tuples(st.integers(0, 10**6), _VALUES), min_size=1, max_size=4),
+       lines=st.lists(st.tuples(st.integers(0, 10**6), st.sampled_from(["drop", "double",
+                                                                        "dedent"])),
+                      max_size=2))
+def test_any_mutated_configuration_loads_in_bounds_or_is_one_line(tmp_path, changes, lines):
+    """Numbers of the default configuration replaced by anything YAML can say, lines
+    dropped, doubled or dedented: a Config whose numbers are finite and in bounds, or one
+    line naming the file."""
+    text = default_config_text()
+    spots = list(_NUMBER.finditer(text))
+    for at, value in sorted(changes, key=lambda c: -spots[c[0] % len(spots)].start()):
+        m = spots[at % len(spots)]
+        text = text[:m.start()] + value + text[m.end():]
+    rows = text.splitlines()
+    for at, op in lines:
+        i = at % len(rows)
+        if op == "drop":
+            del rows[i]
+        elif op == "double":
+            rows.insert(i, rows[i])
+        else:
+            rows[i] = rows[i].lstrip()
+    path = write(tmp_path, "\n".join(rows) + "\n")
+    try:
+        config = load_config(path)
+    except InputError as e:
+        assert str(e).startswith(path) and "\n" not in str(e)
+        return
+    assert 0 < config.epoch_rate_hz <= 1000
+    sigma = np.array([imu.sigma for imu in config.imus])
+    assert np.isfinite(sigma).all() and (sigma > 0).all()
+    assert all(np.isfinite(v) for v in config.gps.values() if isinstance(v, float))

@@ -495,3 +495,45 @@ def test_wrong_crc_is_counted():
     frames[0] = (can_id, bytes([data[0] ^ 1, data[1] ^ 0x80]) + data[2:])
     results, decoder = decode_all(frames)
     assert results == [] and drops(decoder) == {"bad_crc": 1}
+
+
+EXTREME_F32 = st.sampled_from([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, -1e-45,
+                               0.0]) | st.floats(width=32)
+
+
+@settings(max_examples=150, deadline=2000, derandomize=True, database=None)
+@given(values=st.lists(EXTREME_F32, min_size=10, max_size=10),
+       timestamp_us=st.integers(0, 2**56 - 1), n_cov=st.sampled_from([0, 1, 6, 36]),
+       flips=st.lists(st.tuples(st.integers(0, 200), st.integers(0, 7)), max_size=3),
+       fix2=st.booleans(), status=st.integers(0, 3), standard=st.integers(0, 7))
+def test_extreme_values_with_a_good_crc_decode_finite_or_are_counted(
+        values, timestamp_us, n_cov, flips, fix2, status, standard):
+    """Any value in a RawIMU or Fix2 (an integration interval of 1e-45, NaN, 3.4e38, any
+    time stamp) and payload bits flipped before the transfer CRC is computed: the decoder
+    gives finite rates, accelerations and velocities, or counts the transfer dropped."""
+    cov = values[:1] * n_cov
+    if fix2:
+        payload = codec.encode_fix2_payload(
+            timestamp_us, timestamp_us, values[:3], gnss_time_standard=standard,
+            status=status, covariance=cov, pdop=values[3])
+        type_id, signature = codec.FIX2_ID, codec.FIX2_SIGNATURE
+    else:
+        payload = codec.encode_raw_imu_payload(timestamp_us, values[:3], values[3:6],
+                                               values[6], covariance=cov)
+        type_id, signature = codec.RAW_IMU_ID, codec.RAW_IMU_SIGNATURE
+    payload = bytearray(payload)
+    for at, bit in flips:
+        payload[at % len(payload)] ^= 1 << bit
+    frames = codec.frames_of_transfer(codec.message_can_id(type_id, 10), signature, 3,
+                                      bytes(payload))
+    decoder = DroneCanDecoder()
+    got = [decoder.push(can_id, data, 0.001 * k) for k, (can_id, data) in enumerate(frames)]
+    done = [g for g in got if g is not None]
+    assert len(done) + sum(v for k, v in decoder.counts.items() if k != "transfers") == 1
+    for t in done:
+        if isinstance(t, codec.RawImu):
+            assert all(map(math.isfinite, t.gyro + t.accel))
+        else:
+            assert all(map(math.isfinite, t.vel_ned))
+            gps_us = codec.fix2_gps_time_us(t)
+            assert gps_us is None or gps_us >= 0

@@ -9,9 +9,17 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from redimu_gcs.drivers.logs.tlog import iter_frames
 from redimu_gcs.drivers.mavlink.dialect import common
+from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.records.batch import InputError
+from tests.drivers.mavlink.test_mavlink_packets import _set_extreme
+from tests.drivers.mavlink.test_mavlink_stream import _MUTATION, _mutate
 
 LOG171 = Path(__file__).resolve().parents[4] / "shared" / "data" / "log171.bin"
 
@@ -134,3 +142,79 @@ def test_any_bytes_give_a_recording_or_an_input_error(tmp_path, prefix, body, su
         assert str(path) in str(e) and "\n" not in str(e)
     else:
         assert len(rec.imu) > 0
+
+
+# the whole replay path: decode, then estimate (bounded: about 0.1 s an example) ---------
+REPLAY_FUZZ = settings(max_examples=15, deadline=5000, derandomize=True, database=None,
+                       suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                              HealthCheck.too_slow])
+
+
+@pytest.fixture(scope="module")
+def short_flight(tmp_path_factory):
+    """The first 4 s of a simulated flight's tlog, as (receive time us, packet) records."""
+    path = tmp_path_factory.mktemp("short") / "flight.tlog"
+    write_flight_tlog(simulate_flight(seed=4, duration_s=48.0), path)
+    frames = list(iter_frames(path))
+    return [f for f in frames if f[0] - frames[0][0] < 4_000_000]
+
+
+def _replays_or_one_line(path):
+    """read_recording and estimate: an estimate whose input is finite, or one line."""
+    try:
+        rec = read_recording(path)
+        assert np.isfinite(rec.imu.time_s).all() and np.isfinite(rec.imu.accel).all()
+        run = estimate(rec, load_config())
+    except InputError as e:
+        assert str(e).startswith(str(path)) and "\n" not in str(e)
+        return None
+    return run
+
+
+@REPLAY_FUZZ
+@given(fields=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 40), st.integers(0, 40)),
+                       max_size=30),
+       jump=st.tuples(st.floats(0, 1), st.sampled_from([0, 2**32, 10**11, 2**62, -10**7])),
+       stamps=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 2**64 - 1)), max_size=3),
+       mutations=st.lists(_MUTATION, max_size=3))
+def test_a_mutated_tlog_replays_or_is_one_line(tmp_path, short_flight, fields, jump, stamps,
+                                               mutations):
+    """Fields of any packets at their extremes with good CRCs, a clock that jumps from
+    some packet on (2^32 us asked for 1.46 TiB), odd receive stamps, damaged bytes."""
+    parser = common.MAVLink(None)
+    msgs = [parser.decode(bytearray(p)) for _, p in short_flight]
+    times = [t for t, _ in short_flight]
+    for at, field, pick in fields:
+        _set_extreme(msgs[at % len(msgs)], field, pick)
+    where, step = jump
+    for m in msgs[int(where * len(msgs)):]:
+        if hasattr(m, "time_usec"):
+            m.time_usec = min(max(m.time_usec + step, 0), 2**64 - 1)
+    for at, stamp in stamps:
+        times[at % len(times)] = stamp
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    data = tlog_bytes(times, [bytes(m.pack(mav)) for m in msgs])
+    path = tmp_path / "case.tlog"
+    path.write_bytes(_mutate(data, mutations))
+    _replays_or_one_line(path)
+
+
+@REPLAY_FUZZ
+@given(values=st.lists(st.tuples(st.floats(0, 1), st.sampled_from(
+           [b"\xff" * 8, bytes(8), b"\x00\x00\xc0\x7f" * 2, b"\x00\x00\x80\x7f" * 2,
+            b"\xff\xff\x7f\x7f" * 2, b"\x00" * 7 + b"\x80"])), max_size=30),
+       formats=st.lists(st.tuples(st.integers(0, 5000), st.binary(min_size=1, max_size=8)),
+                        max_size=3),
+       mutations=st.lists(_MUTATION, max_size=3))
+def test_a_mutated_bin_replays_or_is_one_line(tmp_path, values, formats, mutations):
+    """Extreme values over any fields of a real log's head (time stamps, instances,
+    lengths: a .bin has no CRC), its format definitions damaged, bytes inserted or cut."""
+    data = bytearray(LOG171.read_bytes()[:60_000])
+    for where, blob in values:
+        at = int(where * (len(data) - 8))
+        data[at:at + 8] = blob
+    for at, blob in formats:
+        data[at:at + len(blob)] = blob
+    path = tmp_path / "case.bin"
+    path.write_bytes(_mutate(bytes(data), mutations))
+    _replays_or_one_line(path)

@@ -8,6 +8,7 @@ so a float's every bit, its type (int or float) and NaN all count.
 import functools
 import math
 import os
+import re
 from collections import Counter
 
 import numpy as np
@@ -212,3 +213,48 @@ def test_numpy_x25_is_mavlinks_crc_for_every_length():
     want = [x25crc(a[f:f + k].tobytes() + bytes([e])).crc
             for f, k, e in zip(first.tolist(), nbytes.tolist(), extra.tolist())]
     assert got.tolist() == want
+
+
+_EXTREME = {"f": [NAN, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 0.0],
+            "d": [NAN, math.inf, 1.7e308, -1e300, 0.0]}
+
+
+def _extreme_int(code: str, pick: int) -> int:
+    bits = {"b": 8, "B": 8, "h": 16, "H": 16, "i": 32, "I": 32, "q": 64, "Q": 64}[code]
+    low, high = (-2**(bits - 1), 2**(bits - 1) - 1) if code.islower() else (0, 2**bits - 1)
+    return [low, high, 0, -1 if low else 1, high // 2][pick % 5]
+
+
+def _set_extreme(msg, field: int, pick: int):
+    """msg with its field number `field` (of the plain ones) set to an extreme value."""
+    tokens = re.findall(r"(\d*)([a-zA-Z?])", type(msg).unpacker.format)
+    plain = [(name, c) for name, (n, c) in zip(msg.ordered_fieldnames, tokens, strict=True)
+             if not n and c not in "cs"]
+    name, code = plain[field % len(plain)]
+    values = _EXTREME.get(code)
+    setattr(msg, name, values[pick % len(values)] if values else _extreme_int(code, pick))
+
+
+@settings(max_examples=40, deadline=5000, derandomize=True, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 6), picks=st.lists(st.tuples(st.integers(0, 40), st.integers(0, 40)),
+                                              min_size=1, max_size=15))
+def test_fields_at_their_extremes_give_the_same_finite_records(seed, picks):
+    """Any field of any message read (time stamps, ids, fix types, flags, values) at its
+    type's extremes, with a good CRC: both mappers give the same records, every time and
+    used value finite (an out-of-range IMU index is the guard's to refuse)."""
+    rng = np.random.default_rng(seed)
+    msgs = _messages(rng)[:-2]  # the heartbeat and text are not read
+    mav = _mav(1)
+    for k, (field, pick) in enumerate(picks):
+        _set_extreme(msgs[k % len(msgs)], field, pick)
+    grams = [bytes(m.pack(mav)) for m in msgs]
+    groups = _groups(grams, [1, 3])
+    fast, records = _run(groups, {})
+    assert fast == _run(groups, {}, "numpy")[0]
+    for r in records:
+        assert math.isfinite(r.local_s) and math.isfinite(r.arrival_s)
+        if isinstance(r, ImuSample):
+            assert all(map(math.isfinite, r.accel + r.gyro)) and 0 <= r.imu <= 255
+        elif isinstance(r, GpsVelocity):
+            assert all(map(math.isfinite, r.vel_ned[:2]))

@@ -316,3 +316,31 @@ def test_flush_recovers_frames_behind_a_false_sync():
     decoder = CompactFrameDecoder(DOMAIN)
     assert samples(decoder.feed(stream, 0.0)) == []
     assert len(samples(decoder.flush(1.0))) == 1
+
+
+EXTREME_F32 = st.sampled_from([math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45,
+                               0.0]) | st.floats(width=32)
+
+
+@settings(max_examples=150, deadline=2000, database=None, derandomize=True)
+@given(imu=st.integers(0, 255), time_us=st.integers(0, 2**64 - 1),
+       values=st.lists(EXTREME_F32, min_size=6, max_size=6),
+       pps=st.tuples(st.integers(0, 2**64 - 1), st.integers(0, 2**16 - 1),
+                     st.integers(0, 2**32 - 1)),
+       heartbeat=st.tuples(st.integers(0, 2**64 - 1), st.integers(0, 2**16 - 1)),
+       seq=st.integers(0, 255), cuts=CUTS)
+def test_fields_at_their_extremes_give_finite_records_or_drops(imu, time_us, values, pps,
+                                                               heartbeat, seq, cuts):
+    """Every field of every frame type at any value, with a good CRC: records only with
+    finite values and a time of week inside the week; the rest counted."""
+    stream = (encode_imu(imu, time_us, values[:3], values[3:], seq=seq)
+              + encode_pps(*pps, seq=seq) + encode_heartbeat(*heartbeat, seq=seq))
+    records, decoder = decode(stream, cuts)
+    for r in records:
+        if isinstance(r, ImuSample):
+            assert all(map(math.isfinite, (r.local_s, *r.accel, *r.gyro)))
+            assert 0 <= r.imu <= 255
+        elif isinstance(r, ClockBinding):
+            assert math.isfinite(r.local_s) and 0 <= r.gps_s < 604_800
+    kept = sum(isinstance(r, (ImuSample, ClockBinding)) for r in records)
+    assert kept + decoder.counts["non_finite"] + decoder.counts["bad_value"] == 2
