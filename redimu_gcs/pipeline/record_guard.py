@@ -19,7 +19,10 @@ the live run did. Per record:
   falling behind is a link's backlog, and accepted): dropped (`time_jump`). CONFIRM_RECORDS
   records in a row that agree with each other on the new clock mean the sender's clock
   really jumped (an autopilot reboot restarts it from zero): a clock event, after which
-  the domain is bound to GPS time afresh (`clock_restart`).
+  the domain is bound to GPS time afresh (`clock_restart`);
+- a clock binding's GPS time (week and time of week) is checked the same way on one clock
+  shared by every link, GPS_CLOCK: a binding whose GPS time jumps is dropped
+  (`time_jump`), so that one bad week cannot move a domain's samples years on.
 """
 
 from __future__ import annotations
@@ -48,6 +51,9 @@ GUARD_REASONS = {"imu_index": "IMU index outside the configuration",
                  "imu_implausible": "IMU values beyond any IMU's range",
                  "time_jump": "time stamp off the sender's clock"}
 """What each refusal means, for the run's summary."""
+GPS_CLOCK = "<GPS time>"
+"""The clock every binding's GPS time (week and time of week) is checked on."""
+WEEK_S = 604_800
 CONFIRM_RECORDS = 3
 """Records in a row on one new clock that make a jump a clock event (else one bad stamp)."""
 ISOLATED_SAMPLES = 10
@@ -149,8 +155,17 @@ class RecordGuard:
             reason = self._imu_problem(rec)
             if reason is not None:
                 return self._drop(rec.domain, reason)
-        if isinstance(rec, (ImuSample, GpsVelocity, ClockBinding, AttitudeSample)):
-            return self._clock(rec)
+        if isinstance(rec, ClockBinding):
+            # GPS time is one clock whichever link tells it: a binding whose GPS time jumps
+            # (a week of 65535 moved a domain 10^10 s on, and the epochs after it) is off
+            # that clock, as a local time that jumps is off its domain's
+            verdict = self._clock(GPS_CLOCK, rec.week * WEEK_S + rec.gps_s, rec.arrival_s,
+                                  rec.domain)
+            if not verdict.accept:
+                return verdict
+            return self._clock(rec.domain, rec.local_s, rec.arrival_s)
+        if isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
+            return self._clock(rec.domain, rec.local_s, rec.arrival_s)
         return ACCEPT
 
     def _imu_problem(self, rec: ImuSample) -> str | None:
@@ -162,13 +177,17 @@ class RecordGuard:
                 return "imu_implausible"
         return None
 
-    def _clock(self, rec) -> Verdict:
-        local, arrival = float(rec.local_s), float(rec.arrival_s)
+    def _clock(self, key: str, local: float, arrival: float, domain: str | None = None
+               ) -> Verdict:
+        """The verdict on a record at `local` s on clock `key` (a domain, or GPS_CLOCK for
+        a binding's GPS time; `domain`: the record's, where refusals are counted)."""
+        domain = domain or key
+        local, arrival = float(local), float(arrival)
         if not (math.isfinite(local) and math.isfinite(arrival)):
             return ACCEPT  # the aligner and the builder count what is not finite
-        clock = self._clocks.get(rec.domain)
+        clock = self._clocks.get(key)
         if clock is None:
-            self._clocks[rec.domain] = _DomainClock(local, arrival)
+            self._clocks[key] = _DomainClock(local, arrival)
             return ACCEPT
         if _follows(local, arrival, (clock.local_s, clock.arrival_s)):
             clock.local_s, clock.arrival_s = max(clock.local_s, local), arrival
@@ -180,11 +199,14 @@ class RecordGuard:
             clock.candidates = 1
         clock.candidate = (local, arrival)
         if clock.candidates < CONFIRM_RECORDS:
-            return self._drop(rec.domain, "time_jump")
+            return self._drop(domain, "time_jump")
         backward = local < clock.local_s
         clock.local_s, clock.arrival_s = local, arrival
         clock.candidate, clock.candidates = None, 0
-        self.events.append((rec.domain, "restarted" if backward else "jumped forward"))
+        if key == GPS_CLOCK:  # GPS time moved for good: this domain binds afresh
+            self.events.append((domain, "GPS time jumped"))
+            return Verdict(True, restart=True)
+        self.events.append((domain, "restarted" if backward else "jumped forward"))
         return Verdict(True, restart=True)
 
     def _drop(self, domain: str, reason: str) -> Verdict:

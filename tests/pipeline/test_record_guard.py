@@ -72,6 +72,23 @@ def test_one_time_stamp_jumping_is_dropped_as_the_sample_never_sent(records, jum
     assert est.guard.counts["time_jump"] == 1 and est.guard.counts["clock_restart"] == 0
 
 
+def test_a_binding_whose_gps_time_jumps_is_dropped_as_never_sent(records):
+    """bench/fuzz.py's case: a GPS_INPUT with no time stamp (so on "<domain>:arrival") and
+    a week of 65535 after an IMU sample on that domain bound the domain 10^10 s on, and
+    the epoch builder ran for ever towards that sample. Here the week is one on, a value
+    no bound on weeks refuses: 604,800 s on, it ran past 100 s as well."""
+    k = middle_imu(records)
+    j = next(i for i in range(k, len(records)) if isinstance(records[i], ClockBinding))
+    domain = records[k].domain + ":arrival"
+    sample = dataclasses.replace(records[k], domain=domain, local_s=records[k].arrival_s)
+    b = records[j]
+    bad = dataclasses.replace(b, domain=domain, local_s=b.arrival_s,
+                              week=b.week + 1)
+    got, est = estimate(records[:k] + [sample] + records[k + 1:j + 1] + [bad] + records[j + 1:])
+    same_estimates(got, estimate(records[:k] + records[k + 1:])[0])
+    assert est.guard.counts["time_jump"] == 1 and est.guard.counts["clock_restart"] == 0
+
+
 def restarted(records, domain, at, boot_s=0.5):
     """The records with `domain`'s sender rebooted at index `at`: its clock starts again
     from `boot_s`, and the reboot itself is silent for 3 s (its records dropped)."""
