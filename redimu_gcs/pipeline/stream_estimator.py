@@ -174,7 +174,7 @@ class LiveEstimator:
         if isinstance(rec, ImuSample):
             self.counts["imu"] += 1
             origin = self.builder.origin_s
-            if origin is not None:
+            if origin is not None and math.isfinite(t):
                 k = math.ceil((t - origin - self.builder.tolerance_s) / self.dt)
                 if rec.arrival_s > self._arrival.get(k, -np.inf):
                     self._arrival[k] = rec.arrival_s

@@ -193,3 +193,14 @@ def test_a_link_that_stalls_and_then_delivers_its_backlog_keeps_its_clock():
     for i in range(1200):
         assert guard.check(sample(1.0 + 0.01 * i, 63.0 + 0.2 * i / 1200)).accept
     assert guard.refused == 0 and not guard.events
+
+
+@pytest.mark.parametrize("local_s", [float("inf"), float("nan")])
+def test_a_sample_at_a_time_that_is_not_finite_is_not_an_estimator_failure(records, local_s):
+    """A recorded sample whose time is inf or NaN (bench/fuzz.py, an .rrd): the live
+    estimator's latency bookkeeping failed on it (OverflowError, ValueError)."""
+    k = middle_imu(records)
+    bad = dataclasses.replace(records[k], local_s=local_s)
+    est = LiveEstimator(CONFIG, 4)
+    est.process(records[:k] + [bad] + records[k + 1:k + 2000])
+    assert est.failures == 0, est.last_failure
