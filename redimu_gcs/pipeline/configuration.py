@@ -6,6 +6,7 @@ An unknown key or a wrong type is an InputError naming the file and the key, e.g
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -57,7 +58,7 @@ SCHEMA = {
     "extends": str,
     "links": [dict],
     "gps_source": str,
-    "fdi": dict,
+    "fdi": {str: _NUM},  # its keys: FdiSettings.from_mapping
     "viewer": {},  # no options yet: any key is unknown
     "recording": {},
     "pipeline": {"estimator_process": bool},
@@ -205,12 +206,12 @@ def _check(value, schema, where: str, path: str) -> None:
     if schema == _NUM:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             fail(f"expected a number, got {type(value).__name__}")
-        if not np.isfinite(value):
+        if not _finite(value):
             fail("expected a finite number")
     elif schema == _VEC3:
         if (not isinstance(value, list) or len(value) != 3
                 or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
-                or not np.isfinite(value).all()):
+                or not all(map(_finite, value))):
             fail("expected a list of 3 finite numbers")
     elif schema is bool:
         if not isinstance(value, bool):
@@ -236,6 +237,14 @@ def _check(value, schema, where: str, path: str) -> None:
                 fail_key = f"{where}.{key}" if where else str(key)
                 raise InputError(f"{path}: unknown key '{fail_key}'")
             _check(item, schema[named], f"{where}.{key}" if where else key, path)
+
+
+def _finite(number: int | float) -> bool:
+    """Whether a YAML number is finite as a float (an integer past 1e308 is not)."""
+    try:
+        return math.isfinite(number)
+    except OverflowError:
+        return False
 
 
 MAX_EXTENDS = 8
