@@ -23,6 +23,7 @@ from operator import attrgetter
 
 import numpy as np
 
+from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import (
     AttitudeSamples,
@@ -177,13 +178,25 @@ def _gps_sample_time_s(m) -> float:
     return _time_s(m)
 
 
+READ_TIMEOUT_S = 10.0
+"""Longest pymavlink may take over a log, plus READ_S_PER_MB for each MB of it (log171's
+3 MB read in about 5 s here): on some damaged format definitions it runs for minutes."""
+READ_S_PER_MB = 5.0
+
+
 def read_dataflash(path: str | os.PathLike) -> Recording:
     """Read an ArduPilot DataFlash .bin into a Recording on the "dataflash" clock.
 
     A log cut at any byte reads what is there. A log whose format definitions are
-    damaged raises InputError naming the file.
+    damaged raises InputError naming the file, also when pymavlink would take longer
+    than READ_TIMEOUT_S + READ_S_PER_MB per MB over it (it reads in a child: apart.py).
     """
     path = os.fspath(path)
+    timeout = READ_TIMEOUT_S + READ_S_PER_MB * os.path.getsize(path) / 1e6
+    return read_apart(_read_here, path, path, timeout, "pymavlink's DFReader")
+
+
+def _read_here(path: str) -> Recording:
     got = _Collect()
     with _pymavlink_quiet(got.skipped):
         try:

@@ -18,10 +18,7 @@ would size the replay's estimators (10^6 IMUs asked for gigabytes).
 
 from __future__ import annotations
 
-import functools
-import multiprocessing
 import os
-import signal
 import struct
 import tempfile
 import warnings
@@ -29,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.raw_schema import RAW_SCHEMA, RECORD_INDEX, column_names
 from redimu_gcs.records.stream import ImuSample, LiveRecord
@@ -119,56 +117,13 @@ def _copy_prefix(src, dst, length: int, block: int = 1 << 20) -> None:
 CHILD_TIMEOUT_S = 60.0
 """Longest a child may take to read a recording, plus CHILD_S_PER_MB for each MB of it."""
 CHILD_S_PER_MB = 2.0
-_PRELOAD = [__name__, "rerun.chunk", "pyarrow.compute"]
-
-
-@functools.cache
-def _children():
-    """Children forked from a server process that has imported Rerun and used nothing: a
-    fresh child costs milliseconds, and none inherits another thread's locks."""
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(_PRELOAD)
-    return ctx
 
 
 def _records_apart(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list]:
-    """`_records` in a child process (see the module doc)."""
+    """`_records` in a child process (apart.py): Rerun's reader aborts on some damage."""
     shown = shown_as or path
     timeout = CHILD_TIMEOUT_S + CHILD_S_PER_MB * os.path.getsize(path) / 1e6
-    ours, theirs = multiprocessing.Pipe(duplex=False)
-    child = _children().Process(target=_child, args=(theirs, path, shown), daemon=True)
-    child.start()
-    theirs.close()
-    try:
-        result = ours.recv() if ours.poll(timeout) else None
-    except EOFError:  # it died without an answer
-        result = None
-    finally:
-        ours.close()
-    child.join(1.0 if result is not None else 0.0)
-    if child.is_alive():
-        child.kill()
-        child.join()
-    if result is None:
-        code = child.exitcode
-        why = (f"Rerun's reader crashed on it: {signal.Signals(-code).name}"
-               if code is not None and code < 0 else f"no answer after {timeout:.0f} s")
-        raise InputError(f"{shown}: cannot read the recording ({why})")
-    if isinstance(result, str):
-        raise InputError(result)
-    return result
-
-
-def _child(conn, path: str, shown_as: str) -> None:
-    """The child's side: sends (record numbers, records), or an InputError's text."""
-    quiet = os.open(os.devnull, os.O_WRONLY)  # a panic's backtrace: the parent says it
-    os.dup2(quiet, 2)
-    try:
-        result = _records(path, shown_as)
-    except InputError as exc:
-        result = str(exc)
-    conn.send(result)
-    conn.close()
+    return read_apart(_records, path, shown, timeout, "Rerun's reader", shown)
 
 
 def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[LiveRecord]]:

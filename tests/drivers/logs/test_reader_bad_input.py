@@ -218,3 +218,20 @@ def test_a_mutated_bin_replays_or_is_one_line(tmp_path, values, formats, mutatio
     path = tmp_path / "case.bin"
     path.write_bytes(_mutate(bytes(data), mutations))
     _replays_or_one_line(path)
+
+
+def test_a_bin_pymavlink_loops_on_is_one_line_in_bounded_time(tmp_path):
+    """The head of a real log with damaged format definitions (bench/fuzz.py found it:
+    the bytes set are in the fixture) kept pymavlink's DFReader busy past 150 s."""
+    import json
+    import time
+
+    fix = json.loads((Path(__file__).parent / "data" / "dfreader_loop.json").read_text())
+    data = bytearray((LOG171.parent / "fmuv5-sample.bin").read_bytes()[:fix["head_bytes"]])
+    for at, value in fix["set_bytes"]:
+        data[at] = value
+    path = tmp_path / "damaged.bin"
+    path.write_bytes(bytes(data))
+    start = time.monotonic()
+    text = _fails(path, "cannot read the recording")
+    assert "no answer after" in text and time.monotonic() - start < 30
