@@ -180,6 +180,8 @@ class ViewerStream:
         if self.main.is_enabled():
             self.main.flush(timeout_sec=timeout_sec)
 
+    bounds_its_disconnect = True  # `main` bounds its own (sinks/rrd_file.py)
+
     def disconnect(self) -> None:
         """Close `main` first (finalizing its .rrd), then stop watching and close the
         viewer's connection (rerun-sdk gives a sink still connecting up to 5 s more)."""

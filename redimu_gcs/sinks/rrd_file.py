@@ -19,6 +19,7 @@ import subprocess
 import rerun as rr
 
 from redimu_gcs.sinks.rerun_viewers import rerun_binary
+from redimu_gcs.sinks.saved_rrd import DISCONNECT_TIMEOUT_S, note_failure, within
 
 
 def file_sink(path: str) -> rr.FileSink:
@@ -64,9 +65,15 @@ class FooterAtCloseStream(rr.RecordingStream):
 
     rrd_path: str | None = None
     finalize_error: str | None = None
+    bounds_its_disconnect = True  # saved_rrd.end_stream: no bound of its own around it
 
     def disconnect(self) -> None:
-        super().disconnect()
+        if not within(super().disconnect, DISCONNECT_TIMEOUT_S):  # a writer that hung
+            note_failure(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
+            self.finalize_error = (f"{self.rrd_path}: Rerun's file writer did not finish; "
+                                   "left as written (replay reads it)")
+            self.rrd_path = None
+            return
         path, self.rrd_path = self.rrd_path, None  # once: a second disconnect is a no-op
         if path is not None and os.path.exists(path):
             self.finalize_error = finalize_rrd(path)

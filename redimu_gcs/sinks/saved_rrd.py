@@ -9,14 +9,15 @@ logs an error of its own, drops what comes after, and only `flush()` raises
 (RuntimeError "File-writer thread shut down prematurely"; rerun-sdk 0.41). When it fails
 during a flush (about 1 time in 3 under load, seen here), that flush never returns, nor
 does any later flush, set_sinks or disconnect; and under load the interpreter's exit
-hangs after any failure (12 of 12 runs at once). So every flush here has a timeout, a
-stream whose file writer failed is not flushed or disconnected again, and
+hangs after any failure (12 of 12 runs at once). So every flush and disconnect here has a
+timeout, a stream whose file writer failed is not flushed or disconnected again, and
 `writer_failed()` tells the command line to end the process without Python's finalization.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 
 from redimu_gcs.records.batch import InputError
 
@@ -36,6 +37,24 @@ def writer_failed() -> bool:
     return bool(_failed)
 
 
+DISCONNECT_TIMEOUT_S = 20.0
+"""A disconnect (the file writer's last flush) is given this long (s)."""
+
+
+def note_failure(why: str) -> None:
+    """Rerun's file writer failed or hung: touch no stream again (see the module doc)."""
+    _failed.append(why)
+
+
+def within(call, timeout_s: float) -> bool:
+    """Run call() in a thread of its own; whether it returned within timeout_s (a call
+    still running is left behind, as a daemon)."""
+    worker = threading.Thread(target=call, name="rerun-bounded", daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    return not worker.is_alive()
+
+
 def flush_stream(stream) -> str | None:
     """Flush `stream` to its sinks; why it failed (one phrase), or None."""
     try:
@@ -53,8 +72,11 @@ def end_stream(stream) -> str | None:
     if writer_failed():  # touching the stream again may hang
         return f"Rerun's file writer failed ({_failed[0]}; a full disk?)"
     failed = flush_stream(stream)
-    if failed is None:
-        stream.disconnect()
+    if failed is None and getattr(stream, "bounds_its_disconnect", False):
+        stream.disconnect()  # its file's own bound, and its finalizing (rrd_file.py)
+    elif failed is None and not within(stream.disconnect, DISCONNECT_TIMEOUT_S):
+        note_failure(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
+        failed = f"Rerun's file writer did not finish ({_failed[-1]}; a full disk?)"
     return failed
 
 

@@ -116,3 +116,34 @@ def test_the_disk_watch_says_once_when_space_runs_low():
     assert seen[:4] == [None] * 4
     assert seen[4] == "only 99 MB free under /rec (below 100 MB)"
     assert seen[5:] == [None] * 5
+
+
+def test_a_disconnect_that_never_returns_is_bounded_and_said(monkeypatch):
+    """Rerun's file writer that fails during a flush can leave disconnect() hanging for
+    good (saved_rrd.py's doc); seen once in a suite run, calibrate --save on a full disk
+    sat in it for minutes. end_stream gives it DISCONNECT_TIMEOUT_S and says so."""
+    import threading
+    import time
+
+    from redimu_gcs.sinks import saved_rrd
+
+    monkeypatch.setattr(saved_rrd, "_failed", [])
+    monkeypatch.setattr(saved_rrd, "DISCONNECT_TIMEOUT_S", 0.5)
+    release = threading.Event()
+
+    class Hanging:  # a stream whose writer hung: flush returns, disconnect never does
+        def is_enabled(self):
+            return True
+
+        def flush(self, timeout_sec=None):
+            pass
+
+        def disconnect(self):
+            release.wait()
+
+    start = time.monotonic()
+    why = saved_rrd.end_stream(Hanging())
+    release.set()
+    assert time.monotonic() - start < 3.0
+    assert why.startswith("Rerun's file writer did not finish (disconnect did not return")
+    assert saved_rrd.writer_failed()  # the command line then ends without finalization
