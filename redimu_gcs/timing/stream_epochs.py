@@ -54,6 +54,10 @@ NEXT_SAMPLE_FRACTION = 0.75
 after its newest one (complete_early with expect_next)."""
 MIN_GAPS = 4
 """Gaps an IMU must have shown before its next sample is predicted."""
+MAX_EMPTY_EPOCHS = 3000
+"""A run of empty epochs longer than this (60 s at 50 Hz: every IMU silent, or a clock
+that jumped) is skipped, counted in `skipped_epochs`, not emitted one by one: a filter on
+held inputs that long is meaningless, and a jump of 1e5 s would be millions of epochs."""
 
 
 class EpochBuilder:
@@ -103,6 +107,7 @@ class EpochBuilder:
         self._held: dict[int, list[dict[float, tuple[float, ...]]]] = {}
         self._next = 0
         self._last = -1
+        self.skipped_epochs = 0
         n = self.imu_count
         self._received = [0] * n  # a list: counted for every sample
         self._used, self._late, self._duplicate, self._invalid = (
@@ -221,6 +226,12 @@ class EpochBuilder:
     def _emit(self, finished) -> list[Epoch]:
         out = []
         while self._next <= self._last and finished(self._next):
+            if self._next not in self._held:
+                filled = min(self._held, default=self._last + 1)
+                if filled - self._next > MAX_EMPTY_EPOCHS and finished(filled - 1):
+                    self.skipped_epochs += filled - self._next
+                    self._next = filled
+                    continue
             out.append(self._finish(self._next))
             self._next += 1
         return out

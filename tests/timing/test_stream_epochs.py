@@ -263,3 +263,25 @@ def test_a_sample_sooner_than_its_stream_promised_is_counted_late():
     assert len(out) == 4 and out[-1].count[0] == 2
     b.add(0, 100.063, (9, 0, 0), (0, 0, 0))  # inside epoch 3, which is gone
     assert b.counts.late.tolist() == [1]
+
+
+def test_a_silence_longer_than_max_empty_epochs_is_skipped_not_walked():
+    """A clock that jumps 1e5 s (a corrupt first GPS binding, bench/fuzz.py serial cases)
+    walked millions of empty epochs, each estimated: minutes and gigabytes. Past
+    MAX_EMPTY_EPOCHS of silence the builder skips to the next sample and counts them."""
+    from redimu_gcs.timing.stream_epochs import MAX_EMPTY_EPOCHS
+
+    b = EpochBuilder(1, RATE_HZ, reorder_window_s=0.0)
+    out = []
+    for k in range(50):
+        out += b.add(0, k / RATE_HZ, (0.0,) * 3, (0.0,) * 3)
+    out += b.add(0, 1e5, (1.0,) * 3, (0.0,) * 3)
+    out += b.add(0, 1e5 + 1 / RATE_HZ, (2.0,) * 3, (0.0,) * 3)
+    out += b.flush()
+    assert len(out) < 100 and b.skipped_epochs > 1e5 * RATE_HZ - 100
+    assert out[-2].u[0, 0] == 1.0 and out[-2].time_s == pytest.approx(1e5, abs=1 / RATE_HZ)
+    # a silence shorter than that is still walked, epoch by epoch
+    b = EpochBuilder(1, RATE_HZ, reorder_window_s=0.0)
+    out = b.add(0, 0.0, (0.0,) * 3, (0.0,) * 3)
+    out += b.add(0, (MAX_EMPTY_EPOCHS - 1) / RATE_HZ, (1.0,) * 3, (0.0,) * 3) + b.flush()
+    assert len(out) == MAX_EMPTY_EPOCHS and b.skipped_epochs == 0
