@@ -116,6 +116,8 @@ def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:
     samples = ImuSamples(imu[:, 0].astype(np.int16), imu[:, 1], imu[:, 2:5], imu[:, 5:8],
                          DOMAIN)
     g = np.array(gps_rows, dtype=float).reshape(-1, 12)
+    usable = np.isfinite(g[:, :3]).all(axis=1)  # time and horizontal velocity; vd may be NaN
+    g = g[usable]
     g = g[np.argsort(g[:, 0], kind="stable")]
     gps = GpsVelocities(g[:, 0], g[:, 1:4], g[:, 4], g[:, 5:8], g[:, 8], g[:, 9], g[:, 10],
                         g[:, 11].astype(np.int32), DOMAIN)
@@ -124,5 +126,6 @@ def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:
     reference = AttitudeSamples(a[:, 0], a[:, 1:4], "ATTITUDE", DOMAIN) if len(a) else None
     n = imu_count if imu_count is not None else (int(imu[:, 0].max()) + 1 if len(imu) else 0)
     stats = ReadStats(read=Counter(imu_sample=len(finite), gps_fix=len(g), attitude=len(a)),
-                      skipped=+Counter(non_finite=int((~finite).sum())))
+                      skipped=+Counter(non_finite=int((~finite).sum()),
+                                       non_finite_gps=int((~usable).sum())))
     return Recording(path, samples, gps, reference, stats, n)

@@ -46,3 +46,16 @@ def test_samples_no_estimator_can_use_are_dropped_and_counted():
     rec = align_records(recs).recording
     assert len(rec.imu) == 8 and rec.stats.skipped["non_finite"] == 2
     assert np.isfinite(rec.imu.time_s).all() and np.isfinite(rec.imu.accel).all()
+
+
+def test_a_gps_fix_no_filter_can_use_is_dropped_and_counted():
+    """A fix with a NaN horizontal velocity or time (a mutated .rrd: bench/fuzz.py rrd case
+    113) is dropped and counted; the vertical velocity may be NaN (horizontal-only fixes)."""
+    nan = float("nan")
+    recs = [ClockBinding("a", 0.0, 345600.0, 2400, "pps", 0.0)]
+    for n, vel in enumerate([(1.0, 0.0, nan), (nan, 0.0, 0.0), (1.0, 0.0, 0.0)]):
+        recs.append(GpsVelocity(1.0 + n, vel, 0.1, 345601.0 + n, 2400, 0.0, 0.0, "a", 1.0 + n))
+    recs.append(GpsVelocity(nan, (1.0, 0.0, 0.0), 0.1, nan, 2400, 0.0, 0.0, "a", 4.0))
+    rec = align_records(recs).recording
+    assert len(rec.gps) == 2 and rec.stats.skipped["non_finite_gps"] == 2
+    assert np.isfinite(rec.gps.time_s).all() and np.isfinite(rec.gps.vel_ned[:, :2]).all()
