@@ -19,7 +19,7 @@ import subprocess
 import rerun as rr
 
 from redimu_gcs.sinks.rerun_viewers import rerun_binary
-from redimu_gcs.sinks.saved_rrd import DISCONNECT_TIMEOUT_S, note_failure, within
+from redimu_gcs.sinks.saved_rrd import disconnected
 
 
 def file_sink(path: str) -> rr.FileSink:
@@ -68,8 +68,7 @@ class FooterAtCloseStream(rr.RecordingStream):
     bounds_its_disconnect = True  # saved_rrd.end_stream: no bound of its own around it
 
     def disconnect(self) -> None:
-        if not within(super().disconnect, DISCONNECT_TIMEOUT_S):  # a writer that hung
-            note_failure(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
+        if not disconnected(super().disconnect):  # a writer that hung
             self.finalize_error = (f"{self.rrd_path}: Rerun's file writer did not finish; "
                                    "left as written (replay reads it)")
             self.rrd_path = None

@@ -41,18 +41,17 @@ DISCONNECT_TIMEOUT_S = 20.0
 """A disconnect (the file writer's last flush) is given this long (s)."""
 
 
-def note_failure(why: str) -> None:
-    """Rerun's file writer failed or hung: touch no stream again (see the module doc)."""
-    _failed.append(why)
-
-
-def within(call, timeout_s: float) -> bool:
-    """Run call() in a thread of its own; whether it returned within timeout_s (a call
-    still running is left behind, as a daemon)."""
-    worker = threading.Thread(target=call, name="rerun-bounded", daemon=True)
+def disconnected(disconnect) -> bool:
+    """Run a stream's disconnect() in a thread of its own for up to DISCONNECT_TIMEOUT_S;
+    whether it returned. One that did not (left behind, as a daemon) is a writer failure:
+    no stream is touched again (see the module doc)."""
+    worker = threading.Thread(target=disconnect, name="rerun-disconnect", daemon=True)
     worker.start()
-    worker.join(timeout_s)
-    return not worker.is_alive()
+    worker.join(DISCONNECT_TIMEOUT_S)
+    if worker.is_alive():
+        _failed.append(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
+        return False
+    return True
 
 
 def flush_stream(stream) -> str | None:
@@ -74,8 +73,7 @@ def end_stream(stream) -> str | None:
     failed = flush_stream(stream)
     if failed is None and getattr(stream, "bounds_its_disconnect", False):
         stream.disconnect()  # its file's own bound, and its finalizing (rrd_file.py)
-    elif failed is None and not within(stream.disconnect, DISCONNECT_TIMEOUT_S):
-        note_failure(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
+    elif failed is None and not disconnected(stream.disconnect):
         failed = f"Rerun's file writer did not finish ({_failed[-1]}; a full disk?)"
     return failed
 
