@@ -117,8 +117,11 @@ def test_live_on_a_full_disk_stops_recording_and_goes_on_estimating(tmp_path):
     assert not (tmp_path / "live.csv").exists()
     rows = (tmp_path / "live.csv.part").read_text().splitlines()
     assert rows[0].startswith("time_s,estimator") and len(rows) > 100
+    # how many records fit in `limit` bytes depends on Rerun's batching (smaller chunks on a
+    # loaded machine); what must hold is that nearly every byte written reads back
     got = read_raw(rrd)
-    assert not got.footer and len(got.records) > 1000
+    assert not got.footer and len(got.records) > 200, got
+    assert got.cut_bytes < 0.05 * rrd.stat().st_size, (got.cut_bytes, rrd.stat().st_size)
     r = cli("replay", tlog)
     assert r.returncode == 0 and "samples per IMU: IMU1" in r.stdout, r.stderr
 
