@@ -228,9 +228,10 @@ class EpochBuilder:
         while self._next <= self._last and finished(self._next):
             if self._next not in self._held:
                 filled = min(self._held, default=self._last + 1)
-                if filled - self._next > MAX_EMPTY_EPOCHS and finished(filled - 1):
-                    self.skipped_epochs += filled - self._next
-                    self._next = filled
+                if filled - self._next > MAX_EMPTY_EPOCHS:
+                    skip_to = _first_unfinished(finished, self._next, filled)
+                    self.skipped_epochs += skip_to - self._next
+                    self._next = skip_to
                     continue
             out.append(self._finish(self._next))
             self._next += 1
@@ -251,6 +252,18 @@ class EpochBuilder:
             u[imu] = [s / n for s in sums]
         self._used += count
         return Epoch(k, self._epoch_time(k), u, count)
+
+
+def _first_unfinished(finished, low: int, high: int) -> int:
+    """The first k in (low, high] with finished(k) false (high if none); finished(low) is
+    true, and finished is true up to some k and false after it."""
+    while high - low > 1:
+        mid = (low + high) // 2
+        if finished(mid):
+            low = mid
+        else:
+            high = mid
+    return high
 
 
 def _min_seen(times: list[float]) -> float:

@@ -285,3 +285,23 @@ def test_a_silence_longer_than_max_empty_epochs_is_skipped_not_walked():
     out = b.add(0, 0.0, (0.0,) * 3, (0.0,) * 3)
     out += b.add(0, (MAX_EMPTY_EPOCHS - 1) / RATE_HZ, (1.0,) * 3, (0.0,) * 3) + b.flush()
     assert len(out) == MAX_EMPTY_EPOCHS and b.skipped_epochs == 0
+
+
+def test_a_silence_is_skipped_while_the_sample_after_it_waits_in_the_reorder_window():
+    """bench/fuzz.py serial case 7151: one sample stamped 1e5 s ahead, with the default
+    reorder window. The epoch before that sample is not finished yet (it waits out the
+    window), so the skip did not apply and the builder walked every empty epoch before
+    it: 5 million, minutes and gigabytes. The finished part of a long silence is skipped."""
+    b = EpochBuilder(1, RATE_HZ, reorder_window_s=0.1)
+    out = []
+    for k in range(50):
+        out += b.add(0, k / RATE_HZ, (0.0,) * 3, (0.0,) * 3)
+    out += b.add(0, 1e5, (1.0,) * 3, (0.0,) * 3)
+    assert len(out) < 100 and b.skipped_epochs > 1e5 * RATE_HZ - 100
+    assert b.held_epochs == 1
+    # the sample after the jump, and one in the window before it, still make their epochs
+    out += b.add(0, 1e5 - 1 / RATE_HZ, (3.0,) * 3, (0.0,) * 3)
+    out += b.add(0, 1e5 + 1 / RATE_HZ, (2.0,) * 3, (0.0,) * 3) + b.flush()
+    assert [e.u[0, 0] for e in out[-3:]] == [3.0, 1.0, 2.0]
+    assert out[-2].time_s == pytest.approx(1e5, abs=1 / RATE_HZ)
+    assert sum(b.counts.used) == 53
