@@ -1,5 +1,7 @@
 """Information fusion (eq. 4), the EKF update, and the GPS noise models (eq. 8-9)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -162,3 +164,29 @@ def test_fast_row_fusion_equals_general_fusion():
         slow = fuse_estimates(x[rows[g]], p[rows[g]], present[g])
         np.testing.assert_allclose(fast.x[g], slow.x, atol=1e-12)
         np.testing.assert_allclose(fast.p[g], slow.p, atol=1e-12)
+
+
+def test_fusion_of_filters_at_gimbal_lock_stays_among_its_sources():
+    """fmuv3-3imu-crash.bin with epochs at 25 Hz: in the crash the three single filters sit
+    at the pitch clamp, roll and yaw each at the pi sigma cap and correlated by -1 (only
+    their sum is observed), conditions 3e11-5e15. Eq. 4 through those inverses gave a
+    fused velocity of 35,000 m/s, then NaN, for m3. These are the three filters as they
+    were (tests/estimation/data/gimbal_lock_fusion.npz)."""
+    from redimu_gcs.estimation.fusion import fuse_rows
+
+    case = np.load(Path(__file__).parent / "data" / "gimbal_lock_fusion.npz")
+    x, p = case["x"], case["p"]
+    assert np.linalg.cond(p[1]) > 1e15
+    for f in (fuse_estimates(x, p), fuse_rows(x, p, np.array([[0, 1, 2]]), None)):
+        fx = f.x.reshape(6)
+        assert np.isfinite(fx).all() and np.isfinite(f.p).all()
+        spread = x.max(axis=0) - x.min(axis=0)
+        assert (x.min(axis=0)[:3] - spread[:3] <= fx[:3]).all(), fx
+        assert (fx[:3] <= x.max(axis=0)[:3] + spread[:3]).all(), fx
+    # a well-conditioned fusion is untouched, bit for bit
+    rng = np.random.default_rng(3)
+    x = rng.normal(0, 1, (3, 6))
+    p = np.stack([spd(rng) for _ in range(3)])
+    info = np.linalg.inv(p)
+    p_eq = np.linalg.inv(info.sum(axis=0))
+    assert np.array_equal(fuse_estimates(x, p).p, p_eq)
