@@ -117,11 +117,12 @@ def test_live_on_a_full_disk_stops_recording_and_goes_on_estimating(tmp_path):
     assert not (tmp_path / "live.csv").exists()
     rows = (tmp_path / "live.csv.part").read_text().splitlines()
     assert rows[0].startswith("time_s,estimator") and len(rows) > 100
-    # how many records fit in `limit` bytes depends on Rerun's batching (smaller chunks on a
-    # loaded machine); what must hold is that nearly every byte written reads back
+    # how many records fit in `limit` bytes, and how long the message cut at the limit is,
+    # depend on Rerun's batching (a loaded machine sends fewer, larger chunks: 961 bytes
+    # and 104 KB were cut in two runs); what must hold is that every message before the
+    # cut reads back, nothing unreadable in between
     got = read_raw(rrd)
-    assert not got.footer and len(got.records) > 200, got
-    assert got.cut_bytes < 0.05 * rrd.stat().st_size, (got.cut_bytes, rrd.stat().st_size)
+    assert not got.footer and len(got.records) > 100 and got.after_gap == 0, got
     r = cli("replay", tlog)
     assert r.returncode == 0 and "samples per IMU: IMU1" in r.stdout, r.stderr
 
