@@ -38,6 +38,11 @@ def run_summary(run: EstimateRun) -> str:
                                            else "source clock (no GPS time in the recording)")]
     lines += [f"  refused {n} IMU samples: {GUARD_REASONS[reason]}"
               for reason, n in sorted(run.refused.items())]
+    if run.gaps:
+        shown = ", ".join(f"{b - a:.1f} s from {a:.1f} s" for a, b in run.gaps[:5])
+        more = f" and {len(run.gaps) - 5} more" if len(run.gaps) > 5 else ""
+        lines.append(f"  logging gaps: {len(run.gaps)} ({shown}{more}, source clock): no "
+                     "epochs in them; every filter started afresh after each")
     return "\n".join(lines)
 
 

@@ -38,3 +38,6 @@ class EstimateRun:
     warnings: list = field(default_factory=list)
     """(epoch, line) per configuration warning: a reading past an IMU's configured range
     (estimation/fdi/saturation.py), with the fault detection run or not."""
+    gaps: list = field(default_factory=list)
+    """(last sample before, first sample after) in s on the source clock, per logging gap
+    (pipeline/logging_gaps.py): no epochs there, the filters started afresh after it."""

@@ -4,6 +4,7 @@ This is the batch path used by `replay`, `report` and `demo`. It is pure (arrays
 arrays out), so the same recording always gives the same estimates, bit for bit.
 """
 
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -16,6 +17,16 @@ from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.logging_gaps import (
+    gaps_between,
+    join_epochs,
+    join_health,
+    join_results,
+    join_warnings,
+    logging_parts,
+    offsets_of,
+    part_recording,
+)
 from redimu_gcs.pipeline.record_guard import GUARD_REASONS, guard_samples
 from redimu_gcs.records.batch import ImuSamples, InputError, Recording
 from redimu_gcs.timing.clock import fit_clock
@@ -138,6 +149,27 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     available = available_imus(replace(recording, imu=samples))  # what the guard left
     origin = "--estimators" if names else f"{config.path}: estimators.run"
     specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
+    parts = logging_parts(samples.time_s, config.logging_gap_s, recording.path)
+    runs = [_estimate_part(*part_recording(recording, samples, a, b), config, specs, use_gps,
+                           fdi) for a, b in parts]
+    epochs = join_epochs([r.epochs for r in runs])
+    offsets = offsets_of([len(r.epochs) for r in runs])
+    health = (None if runs[0].health is None
+              else join_health([r.health for r in runs], offsets))
+    warnings = join_warnings([r.warnings for r in runs], offsets)
+    delay = float(config.gps.get("delay_s", 0.0))
+    clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
+    return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs,
+                       join_results([r.result for r in runs]), runs[0].init,
+                       sum(r.gps_used for r in runs), use_gps, health, refused, list(warnings),
+                       gaps_between(samples.time_s, parts))
+
+
+def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
+                   specs: list[EstimatorSpec], use_gps: bool, fdi: bool) -> EstimateRun:
+    """One part between logging gaps, from its own initialization (the clock, the
+    refusals and the gaps are the caller's)."""
+    n_imu = recording.imu_count
     check_epoch_grid(samples, config.epoch_rate_hz, recording.path)
     epochs = build_epochs(to_body_frame(samples, config, n_imu), n_imu, config.epoch_rate_hz)
     if len(epochs) < 2:
@@ -154,11 +186,8 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init,
                       None if health is None else health.admitted)
-    delay = float(config.gps.get("delay_s", 0.0))
-    clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
-    return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
-                       report, len(used) if use_gps else 0, use_gps, health, refused,
-                       list(warnings))
+    return EstimateRun(recording, epochs, None, epochs.time_s, specs, result, report,
+                       len(used) if use_gps else 0, use_gps, health, Counter(), list(warnings))
 
 
 def _refusals(refused) -> str:

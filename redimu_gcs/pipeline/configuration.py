@@ -21,6 +21,8 @@ from redimu_gcs.estimation.paper import G0
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.files import input_file_size
 
+DEFAULT_LOGGING_GAP_S = 1.0
+"""A logging gap, when the configuration names none: 25-50 sample periods of a logged IMU."""
 SIGMA_RATE_HZ = 50.0
 """The configured sigmas are per sample at this rate (the paper's Table 2, T_s = 0.02 s)."""
 
@@ -31,6 +33,7 @@ IMU_MODEL_SCHEMA = {"accel_random_walk_mps_per_sqrt_h": _NUM,
 """A datasheet's random walks (paper Table 1), for `calibrate`'s comparison (eq. 7)."""
 SCHEMA = {
     "epoch_rate_hz": _NUM,
+    "logging_gap_s": _NUM,
     "imus": [{
         "id": int,
         "name": str,
@@ -66,6 +69,7 @@ SCHEMA = {
 }
 LIMITS = {
     "epoch_rate_hz": (1.0, 2000.0, "Hz"),
+    "logging_gap_s": (0.05, 1e6, "s"),
     "imus.mounting_rpy_deg": (-360.0, 360.0, "deg"),
     "imus.sigma.accel_g": (1e-6, 1.0, "g"),
     "imus.sigma.gyro_dps": (1e-5, 50.0, "deg/s"),
@@ -132,6 +136,12 @@ class Config:
     links: tuple[LinkConfig, ...] = ()
     gps_source: str | None = None
     fdi: FdiSettings = FdiSettings()
+
+    @property
+    def logging_gap_s(self) -> float:
+        """No IMU sample for longer than this (s) is a logging gap: the recording is
+        estimated afresh after it (pipeline/logging_gaps.py). Default 1 s."""
+        return float(self.raw.get("logging_gap_s", DEFAULT_LOGGING_GAP_S))
 
     @property
     def estimator_process(self) -> bool:

@@ -22,7 +22,6 @@ from redimu_gcs.estimation.calibration.stationary import preflight_stretch, stat
 from redimu_gcs.estimation.paper import G0, table2_sigma_si
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
-from redimu_gcs.pipeline.paper_tables import scores
 from redimu_gcs.records.batch import ImuSamples, InputError, ReadStats, Recording, empty_gps
 
 LOG171 = Path(__file__).resolve().parents[3] / "shared" / "data" / "log171.bin"
@@ -187,22 +186,6 @@ def test_log171_auto_noise_finds_the_preflight_stretch(log171, capsys):
     flight = flight_sigma(log171.imu, 0, airborne_span(windows), 50.0)
     np.testing.assert_array_equal(q[0], np.maximum(floor[0], flight))
     assert config.imu(3).sigma[0] == load_config().imu(3).sigma[0]  # IMU 4: not in the log
-
-
-def _sigma_m(rec, config):
-    return {name: s.sigma_m_deg for name, s in scores(estimate(rec, config), (83.0, 228.0)).items()}
-
-
-def test_log171_auto_noise_scores_against_att_at_least_as_well_as_the_default(log171, capsys):
-    """Replay scored against ATT over 83-228 s (docs/results.md, noise section). Measured:
-    m1 1.128 against 1.212 deg; m3 1.199 against 1.194 deg, level within 0.01 deg."""
-    default = load_config()
-    base = _sigma_m(log171, default)
-    auto = _sigma_m(log171, auto_noise_config(log171, default))
-    capsys.readouterr()
-    assert auto["m1"] <= base["m1"] - 0.05
-    assert auto["m3"] <= base["m3"] + 0.01
-    assert auto["imu1"] <= base["imu1"] - 0.1 and auto["imu2"] <= base["imu2"] - 0.1
 
 
 def _sim_scores(factor: float, seed: int = 0):

@@ -26,16 +26,17 @@ def _jumped(rec, jump_s: float):
     return dataclasses.replace(rec, imu=dataclasses.replace(rec.imu, time_s=t))
 
 
-@pytest.mark.parametrize("jump_s", [1e9, 4.2e3])
+@pytest.mark.parametrize("jump_s", [1e9, 2e5])
 def test_a_clock_jump_on_half_the_samples_is_one_line(flight, jump_s):
     with pytest.raises(InputError) as err:
         estimate(_jumped(flight, jump_s), load_config())
     text = str(err.value)
-    assert "\n" not in text and text.startswith(flight.path) and "epochs" in text
+    assert "\n" not in text and text.startswith(flight.path) and "IMU time stamps" in text
 
 
 def test_a_gap_a_real_log_has_still_estimates(flight):
     """A disarmed gap of ten minutes between two flights (as fmuv5-sample.bin has) stays
-    a recording to estimate."""
+    a recording to estimate: two parts, nothing in the gap."""
     run = estimate(_jumped(flight, 600.0), load_config(), ["imu1"])
-    assert len(run.epochs) > 600 * 50 and np.isfinite(run.result.x["imu1"][-1]).all()
+    assert 40 * 50 < len(run.epochs) < 50 * 50 and np.isfinite(run.result.x["imu1"]).all()
+    assert len(run.gaps) == 1 and run.gaps[0][1] - run.gaps[0][0] > 600.0
