@@ -1,9 +1,12 @@
 # redimu-gcs default configuration: the reference paper's aircraft
 # (Rhudy et al. 2012: three ADIS16405 and one ADIS16355; wide-band noise from Table 2,
-# ranges from Table 1). Used by `demo`, and by `replay`/`report` unless --config is given.
+# ranges from Table 1). Used by `demo` and `sim`, and by `replay`/`report` unless --config is
+# given (an ArduPilot log gets a profile from itself: pipeline/recording_profile.py).
 # A recording with fewer IMUs uses the first entries.
 
 epoch_rate_hz: 50.0            # filter rate; faster IMU samples are averaged into epochs
+logging_gap_s: 1.0             # no IMU sample this long (a log written only while armed):
+                               # no epochs in it; the filters start afresh after it
 
 imus:
   - id: 0

@@ -24,7 +24,12 @@ from redimu_gcs.estimation.calibration.allan import (
     random_walk_per_sqrt_h,
     wideband_sigma_from_random_walk,
 )
-from redimu_gcs.estimation.calibration.flight_noise import MIN_FLIGHT_S, airborne_span, flight_sigma
+from redimu_gcs.estimation.calibration.flight_noise import (
+    MIN_FLIGHT_S,
+    WINDOW_S,
+    airborne_span,
+    flight_sigma,
+)
 from redimu_gcs.estimation.calibration.imu_noise import (
     AXES,
     ImuNoise,
@@ -329,9 +334,10 @@ def auto_noise_summary(stretch: Stretch, noises: list[ImuNoise], flight: dict,
              f"(1/sqrt(2N)); the Allan curve reaches only {longest:.1f} s (+-{100 * err_long:.0f}% "
              "there), so bias instability and rate random walk are not resolved"]
     if airborne is not None:
-        lines.append(f"    in flight ({airborne[0]:.1f} s to {airborne[1]:.1f} s): robust "
-                     "sample-to-sample noise, 1.4826 MAD(diff) / sqrt(2) per sample at "
-                     f"{SIGMA_RATE_HZ:g} Hz; Q takes the larger of it and the static floor")
+        lines.append(f"    in flight ({airborne[0]:.1f} s to {airborne[1]:.1f} s): "
+                     "sample-to-sample noise, std(diff) / sqrt(2) per sample at "
+                     f"{SIGMA_RATE_HZ:g} Hz, the median over {WINDOW_S:g} s windows; Q takes "
+                     "the larger of it and the static floor")
     ratios = []
     for x in noises:
         base = config.imu(x.imu).sigma

@@ -19,6 +19,7 @@ from redimu_gcs.pipeline.assembly import assemble, open_view_stream
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.paper_tables import scores
+from redimu_gcs.pipeline.recording_profile import profile_config
 from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.records.batch import InputError, check_writable
 from redimu_gcs.sinks.export import write_export
@@ -43,6 +44,7 @@ def cmd_replay(args) -> int:
         check_writable(events)
     rec = read_recording(args.path)
     print(recording_summary(rec))
+    config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
         config = auto_noise_config(rec, config)
     viewing = bool(getattr(args, "connect", None) or getattr(args, "serve", False)

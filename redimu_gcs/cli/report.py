@@ -7,6 +7,7 @@ from redimu_gcs.cli.calibrate import auto_noise_config
 from redimu_gcs.cli.summary import recording_summary
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.paper_tables import format_tables, paper_tables
+from redimu_gcs.pipeline.recording_profile import profile_config
 from redimu_gcs.pipeline.recordings import read_recording
 
 
@@ -15,6 +16,7 @@ def cmd_report(args) -> int:
     window = parse_window(args.window)
     rec = read_recording(args.path)
     print(recording_summary(rec))
+    config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
         config = auto_noise_config(rec, config)
     print()

@@ -103,6 +103,10 @@ class ReadStats:
         return sum(self.skipped.values())
 
 
+MAX_PARAMS = 10_000
+"""Parameters a reader keeps from a log (ArduPilot has about 1,000); more are counted."""
+
+
 @dataclass(frozen=True)
 class Recording:
     """Everything one recording holds that the estimators use."""
@@ -113,6 +117,10 @@ class Recording:
     reference: AttitudeSamples | None
     stats: ReadStats
     imu_count: int
+    params: dict = field(default_factory=dict)
+    """The autopilot's parameters as the log holds them ({name: value}: ArduPilot PARM,
+    MAVLink PARAM_VALUE), the last value of each, at most MAX_PARAMS; empty when the
+    log holds none."""
 
 
 class InputError(Exception):

@@ -26,6 +26,7 @@ import numpy as np
 from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import (
+    MAX_PARAMS,
     AttitudeSamples,
     GpsVelocities,
     ImuSamples,
@@ -40,7 +41,7 @@ DOMAIN = "dataflash"
 MAGIC = b"\xa3\x95\x80"  # HEAD1, HEAD2, then the FMT message type that opens every log
 _IMU_TYPES = ("IMU", "IMU2", "IMU3")
 _ACC_TYPES = ("GPA", "UBX3")
-_TYPES = [*_IMU_TYPES, "GPS", *_ACC_TYPES, "ATT"]
+_TYPES = [*_IMU_TYPES, "GPS", *_ACC_TYPES, "ATT", "PARM"]
 _MATCH_S = 0.3
 
 
@@ -121,6 +122,7 @@ class _Collect:
         self.gps: list[tuple] = []
         self.acc: dict[str, list[tuple[float, float]]] = {t: [] for t in _ACC_TYPES}
         self.att: list[tuple] = []
+        self.params: dict[str, float] = {}
         self.skipped: Counter = Counter()
         self._imu_getters: dict = {}
 
@@ -138,8 +140,17 @@ class _Collect:
             self._gps(m)
         elif kind == "ATT":
             self.att.append((_time_s(m), m.Roll, m.Pitch, m.Yaw))
+        elif kind == "PARM":
+            self._param(str(m.Name)[:16], float(m.Value))
         elif _field(m, "I", "Instance", default=0) == 0:
             self.acc[kind].append((_gps_sample_time_s(m), _field(m, "SAcc", "sAcc")))
+
+    def _param(self, name: str, value: float) -> None:
+        if not np.isfinite(value) or (name not in self.params
+                                      and len(self.params) >= MAX_PARAMS):
+            self.skipped["unusable_param"] += 1
+            return
+        self.params[name] = value
 
     def _imu(self, m) -> None:
         # the bulk of the log: resolve the columns once per format
@@ -217,7 +228,7 @@ def _read_here(path: str) -> Recording:
     stats = ReadStats(read=read, skipped=got.skipped)
     imu = _imu(got, stats)
     return Recording(path, imu, _gps(got, stats), _attitude(got, stats), stats,
-                     int(imu.imu.max()) + 1 if len(imu) else 0)
+                     int(imu.imu.max()) + 1 if len(imu) else 0, got.params)
 
 
 def _finite(rows: np.ndarray, stats: ReadStats, cols: slice) -> np.ndarray:

@@ -49,6 +49,7 @@ from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
 )
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.records.batch import (
+    MAX_PARAMS,
     AttitudeSamples,
     GpsVelocities,
     ImuSamples,
@@ -165,6 +166,19 @@ class _Converter:
         self.t0_us = int(frames.t_us[0]) if len(frames) else 0
         self.imu_clock: tuple[float, float, float] | None = None  # (first s, last s, offset)
 
+    def params(self) -> dict[str, float]:
+        """The PARAM_VALUEs the autopilot sent (a ground station asks for them when it
+        connects): {name: last finite value}, at most MAX_PARAMS names."""
+        _, m = self.decode("PARAM_VALUE")
+        out: dict[str, float] = {}
+        for raw, value in zip(m["param_id"].tolist(), m["param_value"].tolist()):
+            name = raw.split(b"\0", 1)[0].decode("ascii", "replace")
+            if not np.isfinite(value) or (name not in out and len(out) >= MAX_PARAMS):
+                self.stats.skipped["unusable_param"] += 1
+                continue
+            out[name] = float(value)
+        return out
+
     def decode(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         rows = self.frames.rows(name)
         return rows, self.frames.decode(name, rows)
@@ -275,4 +289,4 @@ def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Rec
     imu = conv.imu()
     gps, reference = conv.gps(), conv.attitude()
     imu_count = int(imu.imu.max()) + 1 if len(imu) else 0
-    return Recording(path, imu, gps, reference, stats, imu_count)
+    return Recording(path, imu, gps, reference, stats, imu_count, conv.params())

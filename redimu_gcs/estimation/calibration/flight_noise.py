@@ -7,19 +7,21 @@ to the next, depending on IMU and axis. Q is the variance of the input error the
 must absorb in flight, so --auto-noise takes, per IMU and axis, the larger of the static
 floor and this in-flight level.
 
-The level is a robust high-frequency sigma over the airborne part (from takeoff to the end
-of the longest run of moving windows, estimation/stationary.py):
+The level is the high-frequency sigma over the airborne part (from takeoff to the end
+of the longest run of moving windows, estimation/stationary.py), in windows of WINDOW_S:
 
-    sigma = 1.4826 median|d - median(d)| / sqrt(2) * sqrt(50 Hz / rate),  d = y[i+1] - y[i]
+    sigma = median over windows of std(d) / sqrt(2) * sqrt(50 Hz / rate),  d = y[i+1] - y[i]
 
 - Successive differences keep what changes from one sample to the next and drop what
   changes slowly: a manoeuvre counts only as far as its own change within one sample
   compares with the noise (on log171 the rates' 0.5 s average changes by a median
   0.001-0.006 rad/s per sample, against an in-flight gyro noise of 0.008-0.08 rad/s).
   For white noise of sigma s, d has spread s sqrt(2): the Allan deviation at one sample.
-- The median absolute deviation (1.4826 scales it to a Gaussian's sigma) is not moved by
-  the minority of samples where the motion itself jumps (flips, a hard landing, a crash),
-  which would dominate a standard deviation.
+- The standard deviation, not a robust spread: Q is the variance of the input error, and
+  a vibrating IMU's error is heavy-tailed (a median absolute deviation gave log171's IMUs
+  sigmas 2-4x too small for the filter: m1 1.20 deg against ATT, 0.82 with this level).
+- The median over windows: a crash, a flip or a hard landing fills a few windows, which
+  would dominate one standard deviation over the flight.
 - sqrt(50 Hz / rate) turns white noise per sample at the IMU's rate into per sample at
   50 Hz, the unit of the configured sigmas (a 50 Hz sample averages rate / 50 of them).
 Pure: ImuSamples in (s, m/s^2, rad/s, the IMU's own axes), arrays out.
@@ -32,8 +34,8 @@ import numpy as np
 from redimu_gcs.estimation.calibration.stationary import StationaryWindows, imu_rate_hz
 from redimu_gcs.records.batch import ImuSamples
 
-MAD_TO_SIGMA = 1.4826
-"""A Gaussian's sigma over its median absolute deviation."""
+WINDOW_S = 5.0
+"""The level is the median of its level over windows this long."""
 MIN_FLIGHT_S = 5.0
 """An in-flight level needs this much airborne data; below it there is none."""
 
@@ -51,11 +53,16 @@ def flight_sigma(imu: ImuSamples, k: int, span: tuple[float, float],
                  sigma_rate_hz: float) -> np.ndarray | None:
     """(6,) in-flight sigma of IMU k over span [start_s, end_s), per sample at
     sigma_rate_hz (m/s^2 x3, rad/s x3; see the module docstring); None with less than
-    MIN_FLIGHT_S of samples."""
+    MIN_FLIGHT_S of samples (or no window of 10)."""
     rows = (imu.imu == k) & (imu.time_s >= span[0]) & (imu.time_s < span[1])
     t = imu.time_s[rows]
     if len(t) < 3 or t[-1] - t[0] < MIN_FLIGHT_S:
         return None
     d = np.diff(np.hstack([imu.accel[rows], imu.gyro[rows]]), axis=0)
-    mad = np.median(np.abs(d - np.median(d, axis=0)), axis=0)
-    return MAD_TO_SIGMA * mad / np.sqrt(2.0) * np.sqrt(sigma_rate_hz / imu_rate_hz(t))
+    window = np.floor((t[1:] - t[0]) / WINDOW_S).astype(np.int64)
+    edges = np.flatnonzero(np.diff(window)) + 1
+    spans = [(a, b) for a, b in zip([0, *edges], [*edges, len(d)]) if b - a >= 10]
+    if not spans:
+        return None
+    level = np.median([np.std(d[a:b], axis=0) for a, b in spans], axis=0)
+    return level / np.sqrt(2.0) * np.sqrt(sigma_rate_hz / imu_rate_hz(t))

@@ -17,16 +17,27 @@ def _imu(t, values):
     return ImuSamples(np.zeros(len(t), np.int16), t, values[:, :3], values[:, 3:])
 
 
-def test_white_noise_under_manoeuvres_and_spikes_gives_its_sigma():
+def test_white_noise_under_manoeuvres_and_a_crash_gives_its_sigma():
     rng = np.random.default_rng(0)
     t = np.arange(30_000) / 50.0
     # 20 sigma at 0.1 Hz: large, but changing by at most 0.25 sigma from one sample to the next
     manoeuvre = 20.0 * SIGMA * np.sin(2 * np.pi * 0.1 * t)[:, None]
     y = rng.normal(0.0, SIGMA, (len(t), 6)) + manoeuvre
-    y[rng.choice(len(t), 300, replace=False)] += 50.0 * SIGMA  # a crash's jumps, 1%
+    crash = (t > 400.0) & (t < 406.0)  # 1% of the flight, jumping 50 sigma
+    y[crash] += 50.0 * SIGMA * rng.choice([-1.0, 1.0], (int(crash.sum()), 6))
     got = flight_sigma(_imu(t, y), 0, (0.0, t[-1] + 1), 50.0)
     np.testing.assert_allclose(got, SIGMA, rtol=0.05)
-    assert np.all(np.std(np.diff(y, axis=0), axis=0) / np.sqrt(2) > 3 * SIGMA)  # std is not
+    assert np.all(np.std(np.diff(y, axis=0), axis=0) / np.sqrt(2) > 3 * SIGMA)  # one std is not
+
+
+def test_heavy_tailed_vibration_counts_at_its_full_variance():
+    """Q is a variance: a vibrating IMU's rare large errors are part of it (a robust
+    spread would leave them out and make the filter trust the IMU too much)."""
+    rng = np.random.default_rng(4)
+    t = np.arange(30_000) / 50.0
+    y = rng.standard_t(3, (len(t), 6)) * SIGMA  # Student t, 3 dof: variance 3 sigma^2
+    got = flight_sigma(_imu(t, y), 0, (0.0, t[-1] + 1), 50.0)
+    np.testing.assert_allclose(got, SIGMA * np.sqrt(3.0), rtol=0.2)
 
 
 def test_faster_samples_are_scaled_to_per_sample_at_50_hz():
