@@ -322,6 +322,7 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
             raise InputError(f"{name}: missing key '{key}'")
     if not raw["imus"]:
         raise InputError(f"{name}: imus: at least one IMU is needed")
+    _check_limits(raw, name)  # first: a number past them must not reach numpy below
     imus = []
     for i, item in enumerate(raw["imus"]):
         for key in ("sigma", "range"):
@@ -344,7 +345,6 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
             accel_range_mps2=float(rng.get("accel_g", 16.0)) * G0,
             gyro_range_rps=float(np.deg2rad(rng.get("gyro_dps", 2000.0))),
         ))
-    _check_limits(raw, name)
     ids = [imu.get("id", i) for i, imu in enumerate(raw["imus"])]
     if len(set(ids)) != len(ids):
         raise InputError(f"{name}: imus: two IMUs share an id")

@@ -172,6 +172,11 @@ def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
     ("epoch_rate_hz: 50.0", "epoch_rate_hz: 99999999999999999999",
      r"epoch_rate_hz: 1e\+20 is outside"),
     ("window_s: 0.5", "window_s: 99999999999999999999", r"fdi\.window_s: 1e\+20 is outside"),
+    # bench/fuzz.py yaml 708: a range past 2^64 reached np.deg2rad before the limits
+    ("range: {accel_g: 18.0, gyro_dps: 150.0}", "range: {accel_g: 18.0, gyro_dps: 1" + "0" * 25
+     + "}", r"imus\[0\]\.range\.gyro_dps: 1e\+25 is outside"),
+    ("range: {accel_g: 18.0, gyro_dps: 150.0}", "range: {accel_g: 1" + "0" * 400
+     + ", gyro_dps: 150.0}", r"imus\[0\]\.range\.accel_g: expected a finite number"),
 ])
 def test_values_outside_physical_limits_are_one_line_errors(tmp_path, old, new, match):
     text = default_config_text()
