@@ -28,8 +28,6 @@ left out, and counted in the gap around it."""
 EDGE_S = 1.0
 """GPS fixes and reference rows this far outside a part's IMU samples still belong to it
 (the initialization takes the fix nearest the first epoch, within 1 s)."""
-
-
 MAX_GAP_S = 86400.0
 """A gap longer than a day is not a logging gap but a clock that jumped: refused."""
 

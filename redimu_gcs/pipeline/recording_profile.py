@@ -44,6 +44,10 @@ EKF_GPS_DELAY_S = 0.22
 """EK2_GPS_DELAY / EK3_GPS_DELAY's default (ms / 1000)."""
 MULTIROTOR_FDI = {"accel_tolerance_mps2": 2.0, "noise_level": 30.0}
 """A vibrating multirotor's healthy disagreement and bursts (docs/fdi.md)."""
+MAX_SIGMA = np.array([1.0 * G0] * 3 + [float(np.deg2rad(50.0))] * 3)
+"""m/s^2, rad/s: the configuration's upper limits (LIMITS), past which a level is a broken
+log. The lower bound is the base configuration's quietest IMU (the paper's ADIS16405 at
+rest): a level below that is samples that repeat (held or quantized), not a quiet IMU."""
 GENERIC_SIGMA = (0.3, float(np.deg2rad(2.0)))
 """m/s^2, rad/s per sample at 50 Hz: a multirotor's vibration, when the log has too few
 samples to measure its own."""
@@ -64,9 +68,12 @@ def recording_profile(rec: Recording, base: Config) -> Profile | None:
     n = rec.imu_count
     rates = [imu_rate_hz(rec.imu.time_s[rec.imu.imu == k]) for k in range(n)
              if np.sum(rec.imu.imu == k) > 2]
+    if not rates:
+        return None
     rate = float(min(base.epoch_rate_hz, max(1.0, round(float(np.median(rates))))))
     span, where = _airborne(rec, n)
-    sigma = _vibration_sigma(rec, n, span)
+    quietest = np.min([imu.sigma for imu in base.imus], axis=0)
+    sigma = np.clip(_vibration_sigma(rec, n, span), quietest, MAX_SIGMA)
     delay, delay_why = _gps_delay(rec.params)
     imus = [ImuConfig(k, f"IMU {k + 1}", "ArduPilot IMU", (0.0, 0.0, 0.0), sigma.copy(),
                       *ARDUPILOT_RANGE) for k in range(n)]

@@ -45,6 +45,19 @@ def test_the_profile_takes_rate_noise_delay_and_ranges_from_the_log(logged):
     assert "EK3_GPS_DELAY 150" in text and "IMU 2 unused" in text and "--config" in text
 
 
+def test_samples_that_repeat_give_the_quietest_configured_noise_not_zero(logged):
+    """A logger that holds its samples (or quantizes them coarsely) shows no differences:
+    a sigma of 0 would make the filters trust that IMU infinitely."""
+    imu = dataclasses.replace(logged.imu, accel=np.zeros_like(logged.imu.accel) - [0, 0, 9.8],
+                              gyro=np.zeros_like(logged.imu.gyro))
+    base = load_config()
+    c = recording_profile(dataclasses.replace(logged, imu=imu), base).config
+    quietest = np.min([i.sigma for i in base.imus], axis=0)
+    np.testing.assert_array_equal(c.imu(0).sigma, quietest)
+    run = estimate(dataclasses.replace(logged, imu=imu), c, ["m1"])
+    assert np.isfinite(run.result.x["m1"]).all()
+
+
 def test_a_recording_without_parameters_keeps_the_given_configuration(logged):
     plain = dataclasses.replace(logged, params={})
     base = load_config()
