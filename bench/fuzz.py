@@ -8,7 +8,8 @@ live run does next; prints cases, refusals, crashes, hangs and peak RSS per form
 One case per format (the seeds: a sim flight's first SEED_S s through the project's own
 writers, and the heads of the real ArduPilot logs in ../shared/data, read only):
 - tlog: the flight's tlog mutated, read_recording, then pipeline.batch.estimate;
-- bin: a log's head (BIN_HEAD bytes) mutated, read_recording, estimate;
+- bin: a log's head (BIN_HEAD bytes) mutated, read_recording, estimate (with the log's
+  own profile, as `replay` with no --config);
 - rrd: the flight's live records recorded by RawRecorder, the file mutated (or the records,
   then recorded), read_recording (align) and estimate, and the raw records through a
   LiveEstimator as `replay FILE.rrd` feeds them;
@@ -255,11 +256,14 @@ class Worker:
     # logs --------------------------------------------------------------------------------
     def replay(self, path: Path, config=None) -> str:
         from redimu_gcs.pipeline.batch import estimate
+        from redimu_gcs.pipeline.recording_profile import profile_config
         from redimu_gcs.pipeline.recordings import read_recording
 
         rec = read_recording(path)
         check_recording(rec)
-        estimate(rec, config or self.config)
+        if config is None:  # as `replay` with no --config: the log's own profile, if any
+            config = profile_config(rec, self.config, None, say=lambda line: None)
+        estimate(rec, config)
         return "ok"
 
     def case_tlog(self, rng: random.Random) -> str:

@@ -83,7 +83,7 @@ def cmd_calibrate(args) -> int:
     rec = _read(args.path)
     t = rec.imu.time_s
     span = window or (float(t[0]), float(t[-1]) + 1e-6)
-    windows = stationary_windows(rec.imu, rec.imu_count, stationary_test(config), span)
+    windows = _stationary_windows(rec, config, args.path, span)
     _require_static(args.path, windows)
     noises = calibrate_imus(rec, span, args.path)
     print(f"{args.path}: {len(rec.imu)} IMU samples, {len(noises)} IMUs, static from "
@@ -95,6 +95,14 @@ def cmd_calibrate(args) -> int:
     _log_to_viewer(args, noises, config)
     print(f"calibrate took {time.perf_counter() - started:.1f} s")
     return 0
+
+
+def _stationary_windows(rec: Recording, config: Config, path: str,
+                        span: tuple[float, float] | None = None) -> StationaryWindows:
+    try:
+        return stationary_windows(rec.imu, rec.imu_count, stationary_test(config), span)
+    except ValueError as exc:
+        raise InputError(f"{path}: {exc}") from None
 
 
 def _require_static(path: str, windows: StationaryWindows) -> None:
@@ -283,7 +291,7 @@ def auto_noise_config(rec: Recording, config: Config) -> Config:
     the paper's method) and the in-flight level (estimation/flight_noise.py, over the
     airborne part). Prints the stretch, what it limits, both figures and which one each
     IMU's Q got. InputError when there is no stretch of MIN_STRETCH_S."""
-    windows = stationary_windows(rec.imu, rec.imu_count, stationary_test(config))
+    windows = _stationary_windows(rec, config, rec.path)
     stretch = preflight_stretch(windows)
     if stretch is None or stretch.duration_s < MIN_STRETCH_S:
         found = "none" if stretch is None else f"only {stretch.duration_s:.1f} s"

@@ -30,12 +30,14 @@ EDGE_S = 1.0
 (the initialization takes the fix nearest the first epoch, within 1 s)."""
 MAX_GAP_S = 86400.0
 """A gap longer than a day is not a logging gap but a clock that jumped: refused."""
+MAX_PARTS = 1000
+"""More parts than this (a real log has one per arming) are a clock gone wrong: refused."""
 
 
 def logging_parts(time_s: np.ndarray, gap_s: float, path: str) -> list[tuple[int, int]]:
     """(first, end) index ranges of the samples (time_s (n,) sorted, s) between logging
     gaps longer than gap_s, each part at least MIN_PART_S long (shorter ones left out).
-    InputError naming `path` for a gap longer than MAX_GAP_S."""
+    InputError naming `path` for a gap longer than MAX_GAP_S, or MAX_PARTS parts."""
     if len(time_s) == 0:
         return []
     steps = np.diff(time_s)
@@ -46,6 +48,9 @@ def logging_parts(time_s: np.ndarray, gap_s: float, path: str) -> list[tuple[int
                          "apart joined)")
     cuts = np.flatnonzero(steps > gap_s) + 1
     bounds = zip([0, *cuts.tolist()], [*cuts.tolist(), len(time_s)])
+    if len(cuts) >= MAX_PARTS:
+        raise InputError(f"{path}: IMU time stamps break into {len(cuts) + 1} parts at gaps "
+                         f"over {gap_s:g} s (more than {MAX_PARTS}: a corrupt clock)")
     parts = [(a, b) for a, b in bounds if time_s[b - 1] - time_s[a] >= MIN_PART_S]
     return parts or [(0, len(time_s))]
 

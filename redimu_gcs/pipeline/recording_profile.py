@@ -35,6 +35,7 @@ from redimu_gcs.estimation.calibration.stationary import (
 from redimu_gcs.estimation.fdi.monitor import FdiSettings
 from redimu_gcs.estimation.paper import G0
 from redimu_gcs.pipeline.configuration import SIGMA_RATE_HZ, Config, ImuConfig
+from redimu_gcs.pipeline.logging_gaps import MAX_GAP_S
 from redimu_gcs.records.batch import Recording
 
 ARDUPILOT_RANGE = (16.0 * G0, float(np.deg2rad(2000.0)))
@@ -48,6 +49,9 @@ MAX_SIGMA = np.array([1.0 * G0] * 3 + [float(np.deg2rad(50.0))] * 3)
 """m/s^2, rad/s: the configuration's upper limits (LIMITS), past which a level is a broken
 log. The lower bound is the base configuration's quietest IMU (the paper's ADIS16405 at
 rest): a level below that is samples that repeat (held or quantized), not a quiet IMU."""
+MAX_SPAN_S = MAX_GAP_S
+"""A log whose IMU samples span more than this gets no profile (its windows would be sized
+by a corrupt clock; `estimate` refuses such a log)."""
 GENERIC_SIGMA = (0.3, float(np.deg2rad(2.0)))
 """m/s^2, rad/s per sample at 50 Hz: a multirotor's vibration, when the log has too few
 samples to measure its own."""
@@ -65,9 +69,12 @@ def recording_profile(rec: Recording, base: Config) -> Profile | None:
     """The profile of an ArduPilot log (one with parameters), or None (keep `base`)."""
     if not rec.params or len(rec.imu) < 3:
         return None
+    t = rec.imu.time_s
+    if not np.isfinite(t[[0, -1]]).all() or t[-1] - t[0] > MAX_SPAN_S:
+        return None  # a clock that jumped: `estimate` refuses it in one line
     n = rec.imu_count
-    rates = [imu_rate_hz(rec.imu.time_s[rec.imu.imu == k]) for k in range(n)
-             if np.sum(rec.imu.imu == k) > 2]
+    rates = [r for k in range(n) if np.sum(rec.imu.imu == k) > 2
+             and np.isfinite(r := imu_rate_hz(t[rec.imu.imu == k]))]
     if not rates:
         return None
     rate = float(min(base.epoch_rate_hz, max(1.0, round(float(np.median(rates))))))
@@ -122,7 +129,8 @@ def _vibration_sigma(rec: Recording, n: int, span) -> np.ndarray:
     IMU's in-flight level (flight_noise.py), the median over IMUs and axes."""
     whole = span or (float(rec.imu.time_s[0]), float(rec.imu.time_s[-1]) + 1.0)
     levels = [lv for k in range(n)
-              if (lv := flight_sigma(rec.imu, k, whole, SIGMA_RATE_HZ)) is not None]
+              if (lv := flight_sigma(rec.imu, k, whole, SIGMA_RATE_HZ)) is not None
+              and np.isfinite(lv).all()]
     if not levels:
         return np.array([GENERIC_SIGMA[0]] * 3 + [GENERIC_SIGMA[1]] * 3)
     levels = np.array(levels)

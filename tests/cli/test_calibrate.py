@@ -227,3 +227,16 @@ def test_auto_noise_is_level_where_the_default_is_right(capsys):
     assert (measured > 0.9).all() and (measured < 1.3).all()
     for name, (default, auto) in s.items():
         assert abs(auto - default) <= 0.03, (name, s[name])
+
+
+def test_a_clock_that_jumped_is_one_line_for_calibrate_and_auto_noise():
+    """A clock that jumped 1e12 s sized the stationary windows by the jump: a MemoryError
+    asking for terabytes (bench/fuzz.py .bin cases, through the no-flag profile)."""
+    t = np.arange(3000) / 50.0
+    t[1500:] += 1e12
+    z = np.zeros((len(t), 3))
+    rec = Recording("jumped.tlog", ImuSamples(np.zeros(len(t), np.int16), t, z - [0, 0, G0], z),
+                    empty_gps(), None, ReadStats(), 1)
+    with pytest.raises(InputError, match=r"^jumped\.tlog: IMU time stamps span 1e\+12 s: more "
+                                         r"than 1000000 windows"):
+        auto_noise_config(rec, load_config())

@@ -79,3 +79,11 @@ def test_logging_parts_leave_out_a_sliver_between_two_gaps():
     assert [(t[a], t[b - 1]) for a, b in parts] == [(0.0, pytest.approx(9.98)),
                                                    (50.0, pytest.approx(59.98))]
     assert logging_parts(np.arange(0, 5, 0.02), 1.0, "x.bin") == [(0, 250)]
+
+
+def test_a_clock_that_breaks_into_thousands_of_parts_is_one_line():
+    from redimu_gcs.records.batch import InputError
+
+    t = np.repeat(np.arange(2000) * 3.0, 60) + np.tile(np.arange(60) * 0.02, 2000)
+    with pytest.raises(InputError, match=r"^x\.bin: IMU time stamps break into 2000 parts"):
+        logging_parts(t, 1.0, "x.bin")

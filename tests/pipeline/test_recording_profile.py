@@ -58,6 +58,19 @@ def test_samples_that_repeat_give_the_quietest_configured_noise_not_zero(logged)
     assert np.isfinite(run.result.x["m1"]).all()
 
 
+def test_a_log_with_a_broken_clock_gets_no_profile_and_no_traceback(logged):
+    """bench/fuzz.py .bin cases 56, 168, 239: a clock that jumped sized the stationary
+    windows by the jump (MemoryError asking for 134 TiB), and time stamps that all repeat
+    divided by a zero interval."""
+    t = logged.imu.time_s.copy()
+    t[len(t) // 2:] += 1e12
+    jumped = dataclasses.replace(logged, imu=dataclasses.replace(logged.imu, time_s=t))
+    assert recording_profile(jumped, load_config()) is None
+    same = dataclasses.replace(logged, imu=dataclasses.replace(
+        logged.imu, time_s=np.full_like(t, 5.0)))
+    assert recording_profile(same, load_config()) is None
+
+
 def test_a_recording_without_parameters_keeps_the_given_configuration(logged):
     plain = dataclasses.replace(logged, params={})
     base = load_config()

@@ -23,6 +23,8 @@ import numpy as np
 from redimu_gcs.records.batch import ImuSamples
 
 QUIET_PERCENTILE = 10.0
+MAX_WINDOWS = 1_000_000
+"""Windows judged at most (11.6 days of 1 s windows): more is a clock that jumped."""
 
 
 @dataclass(frozen=True)
@@ -61,20 +63,26 @@ class StationaryWindows:
 
 
 def imu_rate_hz(time_s: np.ndarray) -> float:
-    """Sample rate (Hz) from the median sample interval; NaN with fewer than 2 samples."""
+    """Sample rate (Hz) from the median sample interval; NaN with fewer than 2 samples or
+    a median interval of 0 (most time stamps repeated)."""
     if len(time_s) < 2:
         return float("nan")
-    return 1.0 / float(np.median(np.diff(time_s)))
+    interval = float(np.median(np.diff(time_s)))
+    return 1.0 / interval if interval > 0 else float("nan")
 
 
 def stationary_windows(imu: ImuSamples, imu_count: int, test: StationaryTest = StationaryTest(),
                        span: tuple[float, float] | None = None) -> StationaryWindows:
     """Judge every window of `test.window_s` from the first sample (or span[0]) to the last
-    (or span[1]); IMUs without any sample are left out."""
+    (or span[1]); IMUs without any sample are left out. ValueError past MAX_WINDOWS."""
     t_all = imu.time_s
     t0 = float(t_all[0]) if span is None else float(span[0])
     t1 = float(t_all[-1]) if span is None else float(span[1])
-    count = max(1, int(np.ceil((t1 - t0) / test.window_s - 1e-9)))
+    windows = np.ceil((t1 - t0) / test.window_s - 1e-9)
+    if not windows <= MAX_WINDOWS:
+        raise ValueError(f"IMU time stamps span {t1 - t0:.6g} s: more than {MAX_WINDOWS} "
+                         f"windows of {test.window_s:g} s (a corrupt clock)")
+    count = max(1, int(windows))
     starts = t0 + np.arange(count) * test.window_s
     stationary = np.ones(count, dtype=bool)
     covered = np.ones(count, dtype=bool)
