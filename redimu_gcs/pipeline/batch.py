@@ -4,15 +4,14 @@ This is the batch path used by `replay`, `report` and `demo`. It is pure (arrays
 arrays out), so the same recording always gives the same estimates, bit for bit.
 """
 
-from collections import Counter
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from redimu_gcs.estimation.bank import run_bank
-from redimu_gcs.estimation.fdi.monitor import HealthMonitor, monitor_epochs
+from redimu_gcs.estimation.bank import BankResult, run_bank
+from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
-from redimu_gcs.estimation.initialization import initial_state
+from redimu_gcs.estimation.initialization import InitialReport, initial_state
 from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
 from redimu_gcs.estimation.run import EstimateRun
@@ -30,7 +29,7 @@ from redimu_gcs.pipeline.logging_gaps import (
 from redimu_gcs.pipeline.record_guard import GUARD_REASONS, guard_samples
 from redimu_gcs.records.batch import ImuSamples, InputError, Recording
 from redimu_gcs.timing.clock import fit_clock
-from redimu_gcs.timing.epochs import build_epochs
+from redimu_gcs.timing.epochs import Epochs, build_epochs
 
 SPARSE_EPOCHS = 30_000
 """An epoch grid up to this long (10 min at 50 Hz) is always built."""
@@ -165,10 +164,21 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
                        gaps_between(samples.time_s, parts))
 
 
+@dataclass(frozen=True)
+class _Part:
+    """What one part between logging gaps gives; `estimate` joins them into a run."""
+
+    epochs: Epochs
+    result: BankResult
+    init: InitialReport
+    gps_used: int
+    health: HealthHistory | None
+    warnings: list
+
+
 def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
-                   specs: list[EstimatorSpec], use_gps: bool, fdi: bool) -> EstimateRun:
-    """One part between logging gaps, from its own initialization (the clock, the
-    refusals and the gaps are the caller's)."""
+                   specs: list[EstimatorSpec], use_gps: bool, fdi: bool) -> _Part:
+    """One part between logging gaps, from its own initialization."""
     n_imu = recording.imu_count
     check_epoch_grid(samples, config.epoch_rate_hz, recording.path)
     epochs = build_epochs(to_body_frame(samples, config, n_imu), n_imu, config.epoch_rate_hz)
@@ -186,8 +196,7 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init,
                       None if health is None else health.admitted)
-    return EstimateRun(recording, epochs, None, epochs.time_s, specs, result, report,
-                       len(used) if use_gps else 0, use_gps, health, Counter(), list(warnings))
+    return _Part(epochs, result, report, len(used) if use_gps else 0, health, list(warnings))
 
 
 def _refusals(refused) -> str:
