@@ -13,13 +13,13 @@ Pure: arrays in, arrays out.
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import replace
 
 import numpy as np
 
 from redimu_gcs.estimation.bank import BankResult
 from redimu_gcs.estimation.fdi.monitor import HealthHistory
-from redimu_gcs.records.batch import ImuSamples, InputError, Recording
+from redimu_gcs.records.batch import ImuSamples, InputError, Recording, take_rows
 from redimu_gcs.timing.epochs import Epochs
 
 MIN_PART_S = 1.0
@@ -66,21 +66,13 @@ def part_recording(recording: Recording, samples: ImuSamples, first: int,
     """The recording cut to samples[first:end], with the GPS fixes and reference rows
     within EDGE_S of them; (that recording, those samples)."""
     t0, t1 = samples.time_s[first] - EDGE_S, samples.time_s[end - 1] + EDGE_S
-    part = _rows(samples, slice(first, end))
+    part = take_rows(samples, slice(first, end))
     gps = recording.gps
-    gps = _rows(gps, (gps.time_s >= t0) & (gps.time_s <= t1))
+    gps = take_rows(gps, (gps.time_s >= t0) & (gps.time_s <= t1))
     ref = recording.reference
     if ref is not None:
-        ref = _rows(ref, (ref.time_s >= t0) & (ref.time_s <= t1))
+        ref = take_rows(ref, (ref.time_s >= t0) & (ref.time_s <= t1))
     return replace(recording, imu=part, gps=gps, reference=ref), part
-
-
-def _rows(record, keep):
-    """A columnar record (a dataclass of arrays, one row per sample) with rows `keep`."""
-    n = len(record)
-    return replace(record, **{f.name: getattr(record, f.name)[keep] for f in fields(record)
-                              if isinstance(getattr(record, f.name), np.ndarray)
-                              and len(getattr(record, f.name)) == n})
 
 
 def join_epochs(parts: list[Epochs]) -> Epochs:

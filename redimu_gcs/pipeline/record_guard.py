@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from redimu_gcs.records.batch import ImuSamples
+from redimu_gcs.records.batch import ImuSamples, take_rows
 from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 
 PLAUSIBLE_FACTOR = 4.0
@@ -94,8 +94,7 @@ def guard_samples(samples: ImuSamples, imu_count: int,
     counts = Counter({reason: n for reason, n in counts.items() if n})
     if not counts:
         return samples, counts
-    return ImuSamples(samples.imu[keep], samples.time_s[keep], samples.accel[keep],
-                      samples.gyro[keep], samples.domain), counts
+    return take_rows(samples, keep), counts
 
 
 @dataclass

@@ -15,7 +15,7 @@ Frames and units, everywhere in this package:
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -128,6 +128,15 @@ class InputError(Exception):
 
     The message is one line naming the file, frame or field.
     """
+
+
+def take_rows(record, keep):
+    """A columnar record (ImuSamples, GpsVelocities, AttitudeSamples: one row per sample)
+    with only the rows `keep` (a bool mask, indices or a slice)."""
+    n = len(record)
+    return replace(record, **{f.name: getattr(record, f.name)[keep] for f in fields(record)
+                              if isinstance(getattr(record, f.name), np.ndarray)
+                              and len(getattr(record, f.name)) == n})
 
 
 def empty_imu(domain: str = "source") -> ImuSamples:

@@ -15,16 +15,10 @@ from redimu_gcs.estimation.metrics import attitude_errors
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.logging_gaps import logging_parts
+from redimu_gcs.records.batch import take_rows
 from redimu_gcs.sinks.export import write_export
 
 GAP = (40.0, 70.0)
-
-
-def _rows(record, keep):
-    n = len(record)
-    return dataclasses.replace(record, **{
-        f.name: getattr(record, f.name)[keep] for f in dataclasses.fields(record)
-        if isinstance(getattr(record, f.name), np.ndarray) and len(getattr(record, f.name)) == n})
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +29,7 @@ def gapped():
     out = {}
     for name in ("imu", "gps", "reference"):
         part = getattr(rec, name)
-        out[name] = _rows(part, (part.time_s < GAP[0]) | (part.time_s > GAP[1]))
+        out[name] = take_rows(part, (part.time_s < GAP[0]) | (part.time_s > GAP[1]))
     return dataclasses.replace(rec, **out), rec.reference
 
 
