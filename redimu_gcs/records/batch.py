@@ -130,6 +130,15 @@ class InputError(Exception):
     """
 
 
+def keep_param(params: dict, name: str, value: float, skipped: Counter) -> None:
+    """Put one logged parameter into `params` (the last value wins); a value that is not
+    finite, or a new name past MAX_PARAMS, is counted as skipped["unusable_param"]."""
+    if not np.isfinite(value) or (name not in params and len(params) >= MAX_PARAMS):
+        skipped["unusable_param"] += 1
+        return
+    params[name] = float(value)
+
+
 def take_rows(record, keep):
     """A columnar record (ImuSamples, GpsVelocities, AttitudeSamples: one row per sample)
     with only the rows `keep` (a bool mask, indices or a slice)."""

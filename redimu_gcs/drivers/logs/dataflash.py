@@ -26,7 +26,6 @@ import numpy as np
 from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import (
-    MAX_PARAMS,
     AttitudeSamples,
     GpsVelocities,
     ImuSamples,
@@ -35,6 +34,7 @@ from redimu_gcs.records.batch import (
     Recording,
     empty_gps,
     empty_imu,
+    keep_param,
 )
 
 DOMAIN = "dataflash"
@@ -141,16 +141,9 @@ class _Collect:
         elif kind == "ATT":
             self.att.append((_time_s(m), m.Roll, m.Pitch, m.Yaw))
         elif kind == "PARM":
-            self._param(str(m.Name)[:16], float(m.Value))
+            keep_param(self.params, str(m.Name)[:16], float(m.Value), self.skipped)
         elif _field(m, "I", "Instance", default=0) == 0:
             self.acc[kind].append((_gps_sample_time_s(m), _field(m, "SAcc", "sAcc")))
-
-    def _param(self, name: str, value: float) -> None:
-        if not np.isfinite(value) or (name not in self.params
-                                      and len(self.params) >= MAX_PARAMS):
-            self.skipped["unusable_param"] += 1
-            return
-        self.params[name] = value
 
     def _imu(self, m) -> None:
         # the bulk of the log: resolve the columns once per format

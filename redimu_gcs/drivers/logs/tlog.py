@@ -49,7 +49,6 @@ from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
 )
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.records.batch import (
-    MAX_PARAMS,
     AttitudeSamples,
     GpsVelocities,
     ImuSamples,
@@ -57,6 +56,7 @@ from redimu_gcs.records.batch import (
     Recording,
     empty_gps,
     empty_imu,
+    keep_param,
 )
 
 DOMAIN = "mavlink"
@@ -172,11 +172,8 @@ class _Converter:
         _, m = self.decode("PARAM_VALUE")
         out: dict[str, float] = {}
         for raw, value in zip(m["param_id"].tolist(), m["param_value"].tolist()):
-            name = raw.split(b"\0", 1)[0].decode("ascii", "replace")
-            if not np.isfinite(value) or (name not in out and len(out) >= MAX_PARAMS):
-                self.stats.skipped["unusable_param"] += 1
-                continue
-            out[name] = float(value)
+            keep_param(out, raw.split(b"\0", 1)[0].decode("ascii", "replace"), value,
+                       self.stats.skipped)
         return out
 
     def decode(self, name: str) -> tuple[np.ndarray, np.ndarray]:
