@@ -10,6 +10,7 @@ import numpy as np
 
 from redimu_gcs.estimation.bank import BankResult, run_bank
 from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
+from redimu_gcs.estimation.fdi.saturation import RangeWarnings
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
 from redimu_gcs.estimation.initialization import InitialReport, initial_state
 from redimu_gcs.estimation.model import rotation_body_to_ned
@@ -187,12 +188,12 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
     gps_meas, used = gps_on_epochs(epochs, recording.gps, config.gps)
     init, report = initial_state(epochs, recording.gps, used, recording.reference,
                                  config.initialization, config.gps, use_gps)
-    health, monitor = None, health_monitor(config, n_imu)
+    health = None
     if fdi or any(s.tolerant for s in specs):
-        health = monitor_epochs(monitor, epochs.u, epochs.count)
+        health = monitor_epochs(health_monitor(config, n_imu), epochs.u, epochs.count)
         warnings = health.warnings
-    else:
-        warnings = [(w[0], monitor.describe(w)) for w in monitor.range_warnings.check(epochs.u)]
+    else:  # the configuration's wrong ranges are said with the fault detection off too
+        warnings = RangeWarnings(config.input_ranges(n_imu)).lines(epochs.u)
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init,
                       None if health is None else health.admitted)

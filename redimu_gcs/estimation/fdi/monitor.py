@@ -198,15 +198,10 @@ class HealthMonitor:
         usable = present & self._admitted & np.array([r is None for r in raw_reason])
         self._push(u, present, usable)
         health = self.judge(present, raw_reason, usable, bad_samples, time_anomalies)
-        said = self.range_warnings.check(u[None])
+        said = self.range_warnings.lines(u[None])
         if said:
-            health = replace(health, warnings=tuple(self.describe(w) for w in said))
+            health = replace(health, warnings=tuple(line for _, line in said))
         return health
-
-    def describe(self, warning) -> str:
-        """One line for a RangeWarnings (epoch, imu, axis, value)."""
-        _, k, axis, value = warning
-        return self.range_warnings.describe(k, axis, value, f"IMU {k + 1}")
 
     def judge(self, present, raw_reason, usable, bad_samples=None,
               time_anomalies=None) -> HealthStep:
@@ -500,6 +495,6 @@ def monitor_epochs(monitor: HealthMonitor, u: np.ndarray, count: np.ndarray) -> 
 
     u = np.asarray(u, dtype=float)
     # first: the epochs run_epochs steps then find these said already
-    warnings = [(w[0], monitor.describe(w)) for w in monitor.range_warnings.check(u)]
+    warnings = monitor.range_warnings.lines(u)
     run_epochs(monitor, u, np.asarray(count), record)
     return HealthHistory(admitted, residual, statistic, noise, events, warnings)

@@ -100,6 +100,11 @@ class RangeWarnings:
             self.said[k, 3 * triad:3 * triad + 3] = True
         return sorted(out)
 
+    def lines(self, u: np.ndarray) -> list[tuple[int, str]]:
+        """(epoch, line) for each warning `check(u)` finds, the IMU named "IMU k"."""
+        return [(e, self.describe(k, axis, value, f"IMU {k + 1}"))
+                for e, k, axis, value in self.check(u)]
+
     def describe(self, imu: int, axis: int, value: float, name: str) -> str:
         """One line naming the IMU, the axis, the value, the range and the key to fix."""
         unit, scale = UNITS[axis // 3]
