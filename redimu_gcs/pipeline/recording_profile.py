@@ -8,7 +8,8 @@ that read to 2000 deg/s. So, for a recording that carries autopilot parameters:
 - epochs at the IMUs' logged rate (at most the default's);
 - every IMU's sigma from the flight: each IMU's in-flight level (the spread of successive
   differences, estimation/calibration/flight_noise.py), the median over IMUs and axes:
-  the vibration the filter must absorb, one level for the redundant set;
+  the vibration the filter must absorb, one level for the redundant set; never below a
+  generic multirotor's level (FLOOR_SIGMA);
 - ranges at ArduPilot's setting for its IMUs (16 g, 2000 deg/s);
 - the GPS delay the autopilot's own EKF assumes (GPS_DELAY_MS, else EK3/EK2_GPS_DELAY,
   else their default, 220 ms);
@@ -47,14 +48,16 @@ MULTIROTOR_FDI = {"accel_tolerance_mps2": 2.0, "noise_level": 30.0}
 """A vibrating multirotor's healthy disagreement and bursts (docs/fdi.md)."""
 MAX_SIGMA = np.array([1.0 * G0] * 3 + [float(np.deg2rad(50.0))] * 3)
 """m/s^2, rad/s: the configuration's upper limits (LIMITS), past which a level is a broken
-log. The lower bound is the base configuration's quietest IMU (the paper's ADIS16405 at
-rest): a level below that is samples that repeat (held or quantized), not a quiet IMU."""
+log."""
+FLOOR_SIGMA = np.array([0.3] * 3 + [float(np.deg2rad(2.0))] * 3)
+"""m/s^2, rad/s per sample at 50 Hz: a generic multirotor's vibration, the least noise a
+profile gives. Successive differences see only an IMU's white noise; a filter without bias
+states must also absorb its bias drift, misalignment and vibration rectification, so a
+quieter level than this over-trusts the IMU (and samples that repeat, held or quantized,
+measure none at all). It is also the level when the log has too few samples to measure."""
 MAX_SPAN_S = MAX_GAP_S
 """A log whose IMU samples span more than this gets no profile (its windows would be sized
 by a corrupt clock; `estimate` refuses such a log)."""
-GENERIC_SIGMA = (0.3, float(np.deg2rad(2.0)))
-"""m/s^2, rad/s per sample at 50 Hz: a multirotor's vibration, when the log has too few
-samples to measure its own."""
 
 
 @dataclass(frozen=True)
@@ -79,8 +82,8 @@ def recording_profile(rec: Recording, base: Config) -> Profile | None:
         return None
     rate = float(min(base.epoch_rate_hz, max(1.0, round(float(np.median(rates))))))
     span, where = _airborne(rec, n)
-    quietest = np.min([imu.sigma for imu in base.imus], axis=0)
-    sigma = np.clip(_vibration_sigma(rec, n, span), quietest, MAX_SIGMA)
+    measured = _vibration_sigma(rec, n, span)
+    sigma = np.clip(measured, FLOOR_SIGMA, MAX_SIGMA)
     delay, delay_why = _gps_delay(rec.params)
     imus = [ImuConfig(k, f"IMU {k + 1}", "ArduPilot IMU", (0.0, 0.0, 0.0), sigma.copy(),
                       *ARDUPILOT_RANGE) for k in range(n)]
@@ -91,9 +94,10 @@ def recording_profile(rec: Recording, base: Config) -> Profile | None:
     lines = [
         "profile from the log (ArduPilot parameters found; --config FILE overrides it):",
         f"  epochs at {rate:g} Hz (IMUs logged at {', '.join(f'{r:.1f}' for r in rates)} Hz)",
-        f"  noise {sigma[0]:.3g} m/s^2, {np.rad2deg(sigma[3]):.3g} deg/s per sample at "
-        f"{SIGMA_RATE_HZ:g} Hz for every IMU: the vibration {where} (successive "
-        "differences, median over IMUs and axes)",
+        f"  noise {_levels(sigma)} per sample at {SIGMA_RATE_HZ:g} Hz for every IMU: the "
+        f"vibration, at least a generic multirotor's {_levels(FLOOR_SIGMA)}",
+        f"  vibration {where}: {_levels(measured)} (successive differences, median over "
+        "IMUs and axes)",
         f"  ranges 16 g, 2000 deg/s (ArduPilot's IMU setting); GPS delay {delay:g} s "
         f"({delay_why}); fault detection with multirotor tolerances",
     ]
@@ -132,9 +136,13 @@ def _vibration_sigma(rec: Recording, n: int, span) -> np.ndarray:
               if (lv := flight_sigma(rec.imu, k, whole, SIGMA_RATE_HZ)) is not None
               and np.isfinite(lv).all()]
     if not levels:
-        return np.array([GENERIC_SIGMA[0]] * 3 + [GENERIC_SIGMA[1]] * 3)
+        return FLOOR_SIGMA.copy()
     levels = np.array(levels)
     return np.array([np.median(levels[:, :3])] * 3 + [np.median(levels[:, 3:])] * 3)
+
+
+def _levels(sigma: np.ndarray) -> str:
+    return f"{sigma[0]:.3g} m/s^2, {np.rad2deg(sigma[3]):.3g} deg/s"
 
 
 def _gps_delay(params: dict) -> tuple[float, str]:

@@ -14,7 +14,11 @@ from redimu_gcs.estimation.fdi.monitor import FAULTY
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.paper_tables import scores
-from redimu_gcs.pipeline.recording_profile import profile_config, recording_profile
+from redimu_gcs.pipeline.recording_profile import (
+    FLOOR_SIGMA,
+    profile_config,
+    recording_profile,
+)
 from redimu_gcs.pipeline.recordings import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -45,15 +49,14 @@ def test_the_profile_takes_rate_noise_delay_and_ranges_from_the_log(logged):
     assert "EK3_GPS_DELAY 150" in text and "IMU 2 unused" in text and "--config" in text
 
 
-def test_samples_that_repeat_give_the_quietest_configured_noise_not_zero(logged):
+def test_samples_that_repeat_give_the_floor_noise_not_zero(logged):
     """A logger that holds its samples (or quantizes them coarsely) shows no differences:
     a sigma of 0 would make the filters trust that IMU infinitely."""
     imu = dataclasses.replace(logged.imu, accel=np.zeros_like(logged.imu.accel) - [0, 0, 9.8],
                               gyro=np.zeros_like(logged.imu.gyro))
     base = load_config()
     c = recording_profile(dataclasses.replace(logged, imu=imu), base).config
-    quietest = np.min([i.sigma for i in base.imus], axis=0)
-    np.testing.assert_array_equal(c.imu(0).sigma, quietest)
+    np.testing.assert_array_equal(c.imu(0).sigma, FLOOR_SIGMA)
     run = estimate(dataclasses.replace(logged, imu=imu), c, ["m1"])
     assert np.isfinite(run.result.x["m1"]).all()
 
@@ -81,21 +84,36 @@ def test_a_recording_without_parameters_keeps_the_given_configuration(logged):
     assert not said
 
 
-def test_log171_with_no_flags_scores_like_the_hand_made_multirotor_config():
-    rec = read_recording(DATA / "log171.bin")
+NOMINAL = {"log171.bin": (83.0, 228.0), "fmuv5-sample.bin": None, "spark404-log.bin": None,
+           "fmuv3-3imu-crash.bin": (0.0, 143.0)}
+"""Each real log's scored span (s of boot time, None: the whole log), from its README."""
+
+
+@pytest.mark.parametrize("name", sorted(NOMINAL))
+def test_no_flags_on_every_real_log_is_no_worse_than_a_plain_paper_ekf_or_the_hand_made(name):
+    """Issue 18's rules for `replay LOG.bin` with no flags:
+    - m1 and m3 within 1.10x of a plain implementation of the paper (generic multirotor
+      noise 0.3 m/s^2 and 2 deg/s, epochs at the logged rate, no GPS delay), and within
+      1.05x of the hand-made config/pixhawk-multirotor.yaml. Was 1.09x and 1.08x of the
+      hand-made on fmuv5-sample.bin, whose measured gyro level (1.15 deg/s) over-trusted
+      the gyros before the floor (FLOOR_SIGMA);
+    - on the healthy logs, m1f and m3f within 1.10x of m1 and m3, and no IMU isolated."""
+    rec = read_recording(DATA / name)
     said = []
     config = profile_config(rec, load_config(), None, say=said.append)
-    names = ["m1", "m3", "m1f", "m3f"]
-    run = estimate(rec, config, names, fdi=True)
-    got = {k: v.sigma_m_deg for k, v in scores(run, (83.0, 228.0)).items()}
-    made = load_config(str(ROOT / "config" / "pixhawk-multirotor.yaml"))
-    hand = {k: v.sigma_m_deg for k, v in scores(estimate(rec, made, names),
-                                                (83.0, 228.0)).items()}
-    # measured: m1 0.82, m3 0.75 against 0.78 and 0.74 (the paper's default: 1.12, 1.06)
-    assert got["m1"] <= 1.06 * hand["m1"] and got["m3"] <= 1.05 * hand["m3"], (got, hand)
-    assert got["m1f"] <= 1.02 * got["m1"] and got["m3f"] <= 1.02 * got["m3"]
-    assert not any(state == FAULTY for _, _, state, _ in run.health.events)
     assert any("profile from the log" in line for line in said)
+    plain = dataclasses.replace(config, gps={**config.gps, "delay_s": 0.0}, imus=[
+        dataclasses.replace(imu, sigma=FLOOR_SIGMA) for imu in config.imus])
+    hand = load_config(str(ROOT / "config" / "pixhawk-multirotor.yaml"))
+    run = estimate(rec, config, ["m1", "m3", "m1f", "m3f"], fdi=True)
+    got = {k: v.sigma_m_deg for k, v in scores(run, NOMINAL[name]).items()}
+    for peer, bound in ((plain, 1.10), (hand, 1.05)):
+        other = scores(estimate(rec, peer, ["m1", "m3"]), NOMINAL[name])
+        for k in ("m1", "m3"):
+            assert got[k] <= bound * other[k].sigma_m_deg, (k, got, peer.path, other[k])
+    if name != "fmuv3-3imu-crash.bin":
+        assert got["m1f"] <= 1.10 * got["m1"] and got["m3f"] <= 1.10 * got["m3"], got
+        assert not any(state == FAULTY for _, _, state, _ in run.health.events)
 
 
 def test_the_faulty_imu_of_a_real_crash_is_isolated_before_it():
