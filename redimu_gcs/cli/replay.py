@@ -68,7 +68,7 @@ def cmd_replay(args) -> int:
                   f"{s.sigma_m_deg:8.2f}")
     if args.export:
         rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
-                            run.result.sigma)
+                            run.result.sigma, run.result.held)
         print(f"  wrote {rows} rows to {args.export}")
     if getattr(args, "save", None) or viewing or speed is not None:
         _save_run(run, config, getattr(args, "save", None), args if viewing else None, speed)

@@ -9,6 +9,10 @@ Fault-tolerant estimators (`m1f`, ...) are the same lanes fed, epoch by epoch, o
 IMUs the fault detection admits (an `admitted` mask per epoch); Method 3's `m3f` fuses only
 the admitted single-IMU filters, which keep running on every IMU as shadow lanes.
 
+An IMU silent for more than `silent_after` epochs (its own logging gap) is not an estimate:
+Method 3 leaves its filter out, and when it logs again its single-IMU filters restart from
+the fusion of the IMUs that stayed live (`live` mask per epoch).
+
 Dead reckoning: with no update there is no single posterior for Method 2 to share,
 so each IMU's prediction chain continues from its own previous prediction and Method 2
 reduces to Method 3, as the paper says (Section IV.B).
@@ -16,7 +20,7 @@ reduces to Method 3, as the paper says (Section IV.B).
 Pure: arrays in, arrays out; no clocks, threads or I/O.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -93,6 +97,9 @@ class BankResult:
     x: dict[str, np.ndarray]
     sigma: dict[str, np.ndarray]
     nis: dict[str, np.ndarray]
+    held: dict[str, np.ndarray] = field(default_factory=dict)
+    """Per estimator (E,) bool: every IMU it reads was silent (no sample for longer than
+    `silent_after`): its filter predicts on held inputs, not an estimate."""
 
 
 def level_attitude(mean_accel: np.ndarray) -> tuple[float, float]:
@@ -115,6 +122,7 @@ class _Layout:
     group_consistent: np.ndarray  # (G2,) bool, True for m2c
     restarts: tuple  # (lane, members (n,), their single lanes (n,)) per fault-tolerant lane
     returns: tuple  # (IMUs (n,), lanes (n,)): m3f's own single lanes, restarted on return
+    singles: tuple  # (IMUs (n,), lanes (n,)): the plain single lanes, restarted on return
 
 
 def lane_key(spec: EstimatorSpec) -> tuple:
@@ -169,8 +177,9 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
                      for li, members in enumerate(imus) if tolerant[li] and len(members) > 1)
     m3f_lanes = {key[1][0]: li for key, li in lanes.items() if key[2:] == ("f",)
                  and key[0] == "single"}
-    returns = (np.array(sorted(m3f_lanes), dtype=np.int64),
-               np.array([m3f_lanes[i] for i in sorted(m3f_lanes)], dtype=np.int64))
+    returns = _imu_lanes(m3f_lanes)
+    singles = _imu_lanes({key[1][0]: li for key, li in lanes.items()
+                          if key[0] == "single" and key[2:] == ()})
     nmax = max((len(g) for g in groups), default=0)
     group_rows = np.full((len(groups), nmax), -1, dtype=np.int64)
     for gi, rows in enumerate(groups):
@@ -180,7 +189,13 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
                           np.array(input_rows, dtype=np.int64),
                           np.array(input_lanes, dtype=np.int64),
                           group_rows, np.array(g_lanes, dtype=np.int64),
-                          np.array(g_cons, dtype=bool), restarts, returns)
+                          np.array(g_cons, dtype=bool), restarts, returns, singles)
+
+
+def _imu_lanes(by_imu: dict[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    imus = sorted(by_imu)
+    return (np.array(imus, dtype=np.int64),
+            np.array([by_imu[i] for i in imus], dtype=np.int64))
 
 
 HELD_VARIANCE_FACTOR = 1e4
@@ -194,6 +209,11 @@ REST_INPUT = np.array([0.0, 0.0, -GRAVITY, 0.0, 0.0, 0.0])
 inflated variance of a held input, so it carries almost no weight)."""
 NEVER = 1 << 30
 """Epochs since the last sample, for an IMU that has had none yet."""
+
+
+def silent_after(gap_s: float, dt: float) -> int:
+    """Epochs without a sample after which an IMU is silent: longer than gap_s (s)."""
+    return int(np.floor(gap_s / dt + 1e-9))
 
 
 def _forward_fill(u: np.ndarray, present: np.ndarray):
@@ -249,7 +269,7 @@ def _row_inputs(layout: _Layout, epochs: Epochs, input_var: np.ndarray,
         rows = rows[rows >= 0]
         none = ~valid[:, rows].any(axis=1)
         valid[np.ix_(none, rows)] = True
-    return u_rows, v_rows, valid
+    return u_rows, v_rows, valid, gap
 
 
 class RowInputs:
@@ -381,32 +401,39 @@ class BankState:
         self._has_groups, self._has_consistent = bool(len(g_rows)), bool(len(self._c_lanes))
         self.full_lanes = _m3_lanes(specs, self.lanes, dead_reckoning)
         self.admitted: np.ndarray | None = None
+        self.live: np.ndarray | None = None
         self._readout = self._readouts()
 
     def step(self, u_rows: np.ndarray, v_rows: np.ndarray, valid: np.ndarray,
              gps_z: np.ndarray | None = None, gps_r: np.ndarray | None = None,
-             yaw_reset: bool = False, admitted: np.ndarray | None = None) -> np.ndarray | None:
+             yaw_reset: bool = False, admitted: np.ndarray | None = None,
+             live: np.ndarray | None = None) -> np.ndarray | None:
         """Predict with one epoch's row inputs, then update with a GPS fix if given.
 
         u_rows, v_rows (R, 6), valid (R,) from RowInputs / _row_inputs; gps_z (3,) NED
         m/s (z[2] NaN: horizontal only), gps_r (3, 3); yaw_reset: set every filter's yaw
         to the fix's course first; admitted (N,) bool: the IMUs the fault-tolerant Method 3
-        fuses (the rows already carry it for the other methods). Returns the GPS NIS per
-        lane, or None without a fix.
+        fuses (the rows already carry it for the other methods); live (N,) bool: the IMUs
+        not silent (None: all). Returns the GPS NIS per lane, or None without a fix.
 
         When `admitted` loses an IMU, each fault-tolerant Method 1 and 2 filter that used
         it restarts from the fusion (eq. 4) of its remaining IMUs' single filters, which
         never saw the excluded IMU: what that IMU put into the state before it was
         isolated leaves with it. The filter keeps its covariance (the fused one assumes
-        independent filters, which share the GPS fixes).
+        independent filters, which share the GPS fixes). When an IMU is live again, its
+        single filters restart likewise from the fusion of those that stayed live.
         """
         previous, self.admitted = self.admitted, admitted
+        was_live, self.live = self.live, live
         if (admitted is not None and previous is not None and self.layout.restarts
                 and (previous & ~admitted).any()):
-            self._restart(previous & ~admitted, admitted)
-        if (admitted is not None and previous is not None and len(self.layout.returns[0])
-                and (admitted & ~previous).any()):
-            self._readmit(admitted & ~previous, admitted & previous)
+            self._restart(previous & ~admitted, _both(admitted, live))
+        if live is not None and was_live is not None and (live & ~was_live).any():
+            self._restart_from(self.layout.singles, live & ~was_live, live & was_live)
+        usable, was_usable = _both(admitted, live), _both(previous, was_live)
+        if (usable is not None and was_usable is not None and len(self.layout.returns[0])
+                and (usable & ~was_usable).any()):
+            self._restart_from(self.layout.returns, usable & ~was_usable, usable & was_usable)
         x, p = self.x, self.p
         lay = self.layout
         xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),
@@ -455,13 +482,13 @@ class BankState:
                 fused = fuse_estimates(self.x[singles][None], self.p[singles][None], keep[None])
                 self.x[lane] = fused.x[0]
 
-    def _readmit(self, back: np.ndarray, stayed: np.ndarray) -> None:
-        """An IMU admitted again: the single filter m3f fuses for it restarts from the
-        fusion (eq. 4) of those of the IMUs that stayed admitted. It ran on the IMU's
-        faulty samples while isolated; it keeps its covariance."""
-        imus, lanes = self.layout.returns
+    def _restart_from(self, imu_lanes: tuple, back: np.ndarray, stayed: np.ndarray) -> None:
+        """IMUs `back` (admitted again, or live after a silence): their single filters in
+        `imu_lanes` restart from the fusion (eq. 4) of those of the IMUs that `stayed`.
+        They ran on faulty or held inputs meanwhile; they keep their covariance."""
+        imus, lanes = imu_lanes
         keep = stayed[imus]
-        if keep.any():
+        if keep.any() and back[imus].any():
             fused = fuse_estimates(self.x[lanes][None], self.p[lanes][None], keep[None])
             for i, lane in zip(imus, lanes):
                 if back[i]:
@@ -479,12 +506,17 @@ class BankState:
                 out[name] = (x_all[li], sigma_all[li])
                 continue
             imus, tolerant = m3
-            mask = None
-            if tolerant and self.admitted is not None:
-                mask = _fallback_all(self.admitted[imus][None])
+            use = _both(self.admitted if tolerant else None, self.live)
+            mask = None if use is None else _fallback_all(use[imus][None])
             fused = fuse_estimates(self.x[None, li], self.p[None, li], mask)
             out[name] = (fused.x[0], np.sqrt(np.maximum(fused.p[0, _DIAG, _DIAG], 0.0)))
         return out
+
+    def held(self) -> dict[str, bool]:
+        """Per estimator: every IMU it reads is silent now (see BankResult.held)."""
+        if self.live is None or self.live.all():
+            return dict.fromkeys((s.name for s in self.specs), False)
+        return {k: bool(v) for k, v in held_by_estimator(self.specs, ~self.live).items()}
 
     def _readouts(self) -> list[tuple]:
         """Per estimator (name, its lane, None) or, for a Method 3 one, (name, the single
@@ -505,6 +537,16 @@ _H3, _H2 = measurement_matrix(3), measurement_matrix(2)
 _INV_VAR_CAP = 1.0 / _VAR_CAP
 
 
+def held_by_estimator(specs: list[EstimatorSpec], silent: np.ndarray) -> dict:
+    """silent (..., N) bool per IMU -> per estimator (...,) bool: all of its IMUs silent."""
+    return {s.name: silent[..., list(s.imus)].all(axis=-1) for s in specs}
+
+
+def _both(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+    """The IMUs in both masks (None: every IMU)."""
+    return b if a is None else a if b is None else a & b
+
+
 def _fallback_all(mask: np.ndarray) -> np.ndarray:
     """A (E, n) source mask where a row with no source at all uses every source."""
     return np.where(mask.any(axis=-1, keepdims=True), mask, True)
@@ -512,17 +554,19 @@ def _fallback_all(mask: np.ndarray) -> np.ndarray:
 
 def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | None,
              input_var: np.ndarray, init: InitialState,
-             admitted: np.ndarray | None = None) -> BankResult:
+             admitted: np.ndarray | None = None, silent_epochs: int = NEVER) -> BankResult:
     """Run every estimator of `specs` over `epochs`.
 
     input_var: (N, 6) each IMU's input variances (diag Q). gps None or empty: dead
     reckoning (prediction only). admitted (E, N) bool: the IMUs the fault detection admits
-    at each epoch, for the fault-tolerant estimators (None: every IMU).
+    at each epoch, for the fault-tolerant estimators (None: every IMU). silent_epochs: an
+    IMU with no sample for more epochs than this is silent (`silent_after`).
     """
     gps = gps if gps is not None and len(gps) else None
     state = BankState(specs, epochs.dt, init, dead_reckoning=gps is None)
     n_ep, n_lanes = len(epochs), state.n_lanes
-    u_rows, v_rows, valid = _row_inputs(state.layout, epochs, input_var, admitted)
+    u_rows, v_rows, valid, gap = _row_inputs(state.layout, epochs, input_var, admitted)
+    live = gap <= silent_epochs
     # Full covariances are kept only for the filters Method 3 fuses afterwards; every
     # other filter keeps its variances (the memory of a long replay is E x lanes x 6).
     full = state.full_lanes
@@ -538,21 +582,22 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
     reset = -1 if init.yaw_reset is None else init.yaw_reset
     if admitted is not None:
         state.admitted = admitted[0]
+    state.live = live[0]
     for k in range(1, n_ep):
         j = gps_at[k]
         now = None if admitted is None else admitted[k]
         if j >= 0:
             nis[j] = state.step(u_rows[k], v_rows[k], valid[k], gps.z[j], gps.r[j],
-                                yaw_reset=j == reset, admitted=now)
+                                yaw_reset=j == reset, admitted=now, live=live[k])
         else:
-            state.step(u_rows[k], v_rows[k], valid[k], admitted=now)
+            state.step(u_rows[k], v_rows[k], valid[k], admitted=now, live=live[k])
         hist_x[k] = state.x
         hist_var[k] = state.p.reshape(n_lanes, 36)[:, ::7]
         if full:
             hist_full[k] = state.p[full]
 
     return _collect(specs, state.lanes, hist_x, hist_var, (full, hist_full), nis,
-                    dead_reckoning=gps is None, admitted=admitted)
+                    dead_reckoning=gps is None, admitted=admitted, live=live)
 
 
 def m3_lane_key(spec: EstimatorSpec, imu: int, dead_reckoning: bool) -> tuple:
@@ -574,15 +619,14 @@ def _m3_lanes(specs, lanes, dead_reckoning) -> list[int]:
 
 
 def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning,
-             admitted=None) -> BankResult:
+             admitted=None, live=None) -> BankResult:
     out_x, out_s, out_nis = {}, {}, {}
     full_lanes, hist_full = full
     for s in specs:
         if _as_m3(s, dead_reckoning):
             idx = [full_lanes.index(lanes[m3_lane_key(s, i, dead_reckoning)]) for i in s.imus]
-            mask = None
-            if s.tolerant and admitted is not None:
-                mask = _fallback_all(admitted[:, list(s.imus)])
+            use = _both(admitted if s.tolerant else None, live)
+            mask = None if use is None else _fallback_all(use[:, list(s.imus)])
             fused = fuse_estimates(hist_x[:, [full_lanes[i] for i in idx]], hist_full[:, idx],
                                    mask)
             out_x[s.name] = fused.x
@@ -592,4 +636,5 @@ def _collect(specs, lanes, hist_x, hist_var, full, nis, dead_reckoning,
         out_x[s.name] = hist_x[:, li]
         out_s[s.name] = np.sqrt(hist_var[:, li])
         out_nis[s.name] = nis[:, li]
-    return BankResult([s.name for s in specs], out_x, out_s, out_nis)
+    return BankResult([s.name for s in specs], out_x, out_s, out_nis,
+                      held_by_estimator(specs, ~live))

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from redimu_gcs.estimation.bank import BankResult, run_bank
+from redimu_gcs.estimation.bank import BankResult, run_bank, silent_after
 from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.fdi.saturation import RangeWarnings
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
@@ -196,7 +196,8 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
         warnings = RangeWarnings(config.input_ranges(n_imu)).lines(epochs.u)
     result = run_bank(specs, epochs, gps_meas if use_gps else None,
                       config.input_variance(n_imu), init,
-                      None if health is None else health.admitted)
+                      None if health is None else health.admitted,
+                      silent_after(config.logging_gap_s, epochs.dt))
     return _Part(epochs, result, report, len(used) if use_gps else 0, health, list(warnings))
 
 

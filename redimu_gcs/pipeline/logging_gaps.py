@@ -89,7 +89,7 @@ def join_results(parts: list[BankResult]) -> BankResult:
     return BankResult(first.names,
                       {k: np.concatenate([r.x[k] for r in parts]) for k in first.x},
                       {k: np.concatenate([r.sigma[k] for r in parts]) for k in first.sigma},
-                      nis)
+                      nis, {k: np.concatenate([r.held[k] for r in parts]) for k in first.held})
 
 
 def join_health(parts: list[HealthHistory], offsets: list[int]) -> HealthHistory:

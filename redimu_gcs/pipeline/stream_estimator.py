@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from redimu_gcs.estimation.bank import BankState, RowInputs
+from redimu_gcs.estimation.bank import BankState, RowInputs, silent_after
 from redimu_gcs.estimation.fdi.monitor import HealthStep
 from redimu_gcs.estimation.gps_measurements import gps_covariances, gps_on_epochs
 from redimu_gcs.estimation.initialization import initial_state
@@ -51,7 +51,8 @@ class EpochEstimate:
     arrival_s: host time the record that completed the epoch arrived (for latency);
     gps_used: whether a GPS fix updated this epoch; initial: one of the epochs held back
     until the filters were initialized (their latency says nothing of the pipeline);
-    health: every IMU's fault-detection state at this epoch."""
+    health: every IMU's fault-detection state at this epoch; held: {name: bool}, every
+    IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held)."""
 
     index: int
     time_s: float
@@ -60,6 +61,7 @@ class EpochEstimate:
     gps_used: bool
     initial: bool = False
     health: HealthStep | None = None
+    held: dict | None = None
 
 
 class LiveEstimator:
@@ -74,6 +76,7 @@ class LiveEstimator:
         self.gps_domain = gps_domain or config.gps_source
         self.use_gps = use_gps
         self.dt = 1.0 / config.epoch_rate_hz
+        self._silent_epochs = silent_after(config.logging_gap_s, self.dt)
         self.delay_s = float(config.gps.get("delay_s", 0.0))
         self.aligner = Aligner()
         self.monitor = health_monitor(config, imu_count)
@@ -253,12 +256,12 @@ class LiveEstimator:
         health = self._monitor(held[0])
         self._rows.next(held[0].u, held[0].count, health.admitted)
         self._state.admitted = health.admitted
+        self._state.live = self._live()
         out = [EpochEstimate(held[0].index, held[0].time_s, self._state.estimates(),
-                             self._last_arrival, False, True, health)]
+                             self._last_arrival, False, True, health, self._state.held())]
         for epoch in held[1:]:
             e = self._step(epoch)
-            out.append(EpochEstimate(e.index, e.time_s, e.estimates, e.arrival_s, e.gps_used,
-                                     True, e.health))
+            out.append(replace(e, initial=True))
         return out
 
     def _gps_so_far(self) -> GpsVelocities:
@@ -309,9 +312,10 @@ class LiveEstimator:
     def _step(self, epoch) -> EpochEstimate:
         health = self._monitor(epoch)
         u, v, ok = self._rows.next(epoch.u, epoch.count, health.admitted)
+        live = self._live()
         found = self._fix_for(epoch.index) if self.use_gps else None
         if found is None:
-            self._state.step(u, v, ok, admitted=health.admitted)
+            self._state.step(u, v, ok, admitted=health.admitted, live=live)
         else:
             _, fix = found
             z = np.array(fix.vel_ned, dtype=float)
@@ -320,11 +324,16 @@ class LiveEstimator:
             if self._yaw_pending and np.hypot(z[0], z[1]) >= self.config.gps.get(
                     "course_min_speed_mps", 5.0):
                 reset, self._yaw_pending = True, False
-            self._state.step(u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted)
+            self._state.step(u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted,
+                             live=live)
             self.counts["gps_used"] += 1
         arrival = self._arrival.pop(epoch.index, self._last_arrival)
         return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(), arrival,
-                             found is not None, health=health)
+                             found is not None, health=health, held=self._state.held())
+
+    def _live(self) -> np.ndarray:
+        """The IMUs not silent at the epoch RowInputs last took (bank.silent_after)."""
+        return self._rows.gap <= self._silent_epochs
 
 
 def _gps_covariance(fix: GpsVelocity, gps_cfg: dict) -> np.ndarray:

@@ -172,10 +172,13 @@ class ExportSink(Sink):
         self.error = self.writer.stopped("the export", reason)
 
 
-def estimates_to_columns(estimates) -> tuple[np.ndarray, list[str], dict, dict]:
-    """Live epoch estimates as export columns: (time_s, names, x, sigma) per estimator."""
+def estimates_to_columns(estimates) -> tuple[np.ndarray, list[str], dict, dict, dict]:
+    """Live epoch estimates as export columns: (time_s, names, x, sigma, held) per
+    estimator."""
     names = list(estimates[0].estimates) if estimates else []
     time_s = np.array([e.time_s for e in estimates])
     x = {n: np.array([e.estimates[n][0] for e in estimates]).reshape(-1, 6) for n in names}
     sigma = {n: np.array([e.estimates[n][1] for e in estimates]).reshape(-1, 6) for n in names}
-    return time_s, names, x, sigma
+    held = {n: np.array([bool(e.held and e.held.get(n)) for e in estimates], dtype=bool)
+            for n in names}
+    return time_s, names, x, sigma, held

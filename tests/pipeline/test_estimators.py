@@ -181,7 +181,7 @@ def test_streaming_row_inputs_equal_the_batch_ones_bit_for_bit():
                                              "m2:1+2", "m3"]]
     _, layout = _layout(specs, dead_reckoning=False)
     var = CONFIG.input_variance(4)
-    u_rows, v_rows, valid = _row_inputs(layout, epochs, var)
+    u_rows, v_rows, valid, _ = _row_inputs(layout, epochs, var)
     stream = RowInputs(layout, var)
     for k in range(len(epochs)):
         u, v, ok = stream.next(epochs.u[k], epochs.count[k])
