@@ -65,9 +65,15 @@ pipeline:
   estimator_process: false       # true: a live run's estimators in a process of their own
                                  # (pays with spare cores; on 2 it did not: docs/results.md)
 
-imu_models:                      # datasheet random walks (paper Table 1), for `calibrate`
-  ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0}
-  ADIS16355: {accel_random_walk_mps_per_sqrt_h: 2.0, gyro_random_walk_deg_per_sqrt_h: 4.2}
+imu_models:   # datasheet random walks (paper Table 1), for `calibrate`; biases for the
+              # bias-state filters: 1-sigma at turn-on, and the in-run bias stability
+              # (datasheet) reached over 100 s as a walk (docs/bias_states.md)
+  ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0,
+              accel_bias_sigma_mps2: 0.05, gyro_bias_sigma_dps: 0.5,
+              accel_bias_walk_mps2_per_sqrt_s: 0.0002, gyro_bias_walk_dps_per_sqrt_s: 0.0007}
+  ADIS16355: {accel_random_walk_mps_per_sqrt_h: 2.0, gyro_random_walk_deg_per_sqrt_h: 4.2,
+              accel_bias_sigma_mps2: 0.1, gyro_bias_sigma_dps: 0.5,
+              accel_bias_walk_mps2_per_sqrt_s: 0.0007, gyro_bias_walk_dps_per_sqrt_s: 0.0015}
 
 fdi:                             # fault detection and isolation (docs/fdi.md)
   window_s: 0.5                  # residuals against the others' consensus averaged this long

@@ -78,7 +78,8 @@ class InitialState:
     levelled per filter from the IMUs it uses; yaw_rad, vel_ned: common start values;
     sigma: (6,) 1-sigma of the initial state; yaw_reset: index into the GPS fixes at
     which every filter's yaw is set to the GPS course (None: never), with
-    yaw_reset_sigma_rad as its new 1-sigma.
+    yaw_reset_sigma_rad as its new 1-sigma; mean_gyro: (N, 3) each IMU's mean rate over the
+    rest window (rad/s), the bias-state filters' gyro-bias seed (None: not at rest).
     """
 
     mean_accel: np.ndarray
@@ -87,6 +88,7 @@ class InitialState:
     sigma: np.ndarray
     yaw_reset: int | None = None
     yaw_reset_sigma_rad: float = np.deg2rad(10.0)
+    mean_gyro: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -184,7 +186,8 @@ def _layout(specs: list[EstimatorSpec], dead_reckoning: bool):
     group_rows = np.full((len(groups), nmax), -1, dtype=np.int64)
     for gi, rows in enumerate(groups):
         group_rows[gi, : len(rows)] = rows
-    return lanes, _Layout(kind, imus, np.array(row_lane), np.array(row_imu),
+    return lanes, _Layout(kind, imus, np.array(row_lane, dtype=np.int64),
+                          np.array(row_imu, dtype=np.int64),
                           np.array(row_tol, dtype=bool),
                           np.array(input_rows, dtype=np.int64),
                           np.array(input_lanes, dtype=np.int64),
@@ -434,6 +437,8 @@ class BankState:
         if (usable is not None and was_usable is not None and len(self.layout.returns[0])
                 and (usable & ~was_usable).any()):
             self._restart_from(self.layout.returns, usable & ~was_usable, usable & was_usable)
+        if not self.n_lanes:  # every estimator asked for runs elsewhere (bias_run.py)
+            return None
         x, p = self.x, self.p
         lay = self.layout
         xr, pr, ar, qr = predict(x.take(lay.row_lane, axis=0), p.take(lay.row_lane, axis=0),

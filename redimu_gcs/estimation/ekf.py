@@ -17,7 +17,7 @@ from redimu_gcs.estimation.model import (
 )
 from redimu_gcs.estimation.polynomial import linearize_poly
 
-_EYE6 = np.eye(6)
+_EYE = {6: np.eye(6), 12: np.eye(12)}
 
 
 def process_noise(b: np.ndarray, input_var: np.ndarray, dt: float) -> np.ndarray:
@@ -62,10 +62,14 @@ def update(x, p, z, r, h) -> UpdateResult:
     definite when K is not exactly optimal, as happens in float arithmetic and with
     fused, slightly inconsistent priors.
 
-    x (..., 6), P (..., 6, 6), z (m,) or (..., m), R (m, m) or (..., m, m), h (m, 6).
+    x (..., n), P (..., n, n), z (m,) or (..., m), R (m, m) or (..., m, m), h (m, n): the
+    paper's 6 states, or 12 with the bias states (bias_model.py).
     """
-    m = h.shape[0]
-    if np.array_equal(h, _EYE6[:m]):
+    m, n = h.shape
+    eye = _EYE.get(n)
+    if eye is None:
+        eye = np.eye(n)
+    if np.array_equal(h, eye[:m]):
         # H selects the leading m states (GPS velocity): slice instead of multiplying.
         ph = p[..., :, :m]
         s = p[..., :m, :m] + r
@@ -78,7 +82,7 @@ def update(x, p, z, r, h) -> UpdateResult:
     k = ph @ s_inv
     xn = x + (k @ y[..., None])[..., 0]
     xn[..., WRAPPED] = wrap_angle(xn[..., WRAPPED])
-    ikh = _EYE6 - k @ h
+    ikh = eye - k @ h
     kr = k @ r
     pn = ikh @ p @ np.swapaxes(ikh, -1, -2) + kr @ np.swapaxes(k, -1, -2)
     nis = (y[..., None, :] @ s_inv @ y[..., :, None])[..., 0, 0]

@@ -47,16 +47,16 @@ def rest_epochs(epochs: Epochs, max_s: float, gyro_dps: float, accel_tol: float)
     return int(moving[0]) if len(moving) else limit
 
 
-def _mean_accel(epochs: Epochs, n: int) -> np.ndarray:
-    """(N, 3) each IMU's mean specific force over the first n epochs; an IMU without
-    samples there gets the others' mean (or level flight if none has any)."""
+def _mean_input(epochs: Epochs, n: int, axes: slice, level: np.ndarray) -> np.ndarray:
+    """(N, 3) each IMU's mean input on `axes` over the first n epochs; an IMU without
+    samples there gets the others' mean (or `level` if none has any)."""
     present = epochs.present[:n]
     count = present.sum(axis=0)
-    total = np.where(present[..., None], epochs.u[:n, :, :3], 0.0).sum(axis=0)
+    total = np.where(present[..., None], epochs.u[:n, :, axes], 0.0).sum(axis=0)
     have = count > 0
     mean = np.empty_like(total)
     mean[have] = total[have] / count[have, None]
-    fallback = mean[have].mean(axis=0) if have.any() else np.array([0.0, 0.0, -GRAVITY])
+    fallback = mean[have].mean(axis=0) if have.any() else level
     mean[~have] = fallback
     return mean
 
@@ -90,8 +90,12 @@ def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
                          init_cfg.get("rest_accel_tolerance_mps2", 0.5))
     ref0 = _reference_at(reference, t0)
     n_imu = epochs.u.shape[1]
+    mean_gyro = None
+    if n_rest >= max(1, int(0.2 / epochs.dt)):
+        mean_gyro = _mean_input(epochs, n_rest, slice(3, 6), np.zeros(3))
     if n_rest >= max(1, int(0.2 / epochs.dt)) or ref0 is None:
-        mean_accel = _mean_accel(epochs, max(n_rest, 1))
+        mean_accel = _mean_input(epochs, max(n_rest, 1), slice(0, 3),
+                                 np.array([0.0, 0.0, -GRAVITY]))
         att_source = f"levelled from accelerometers at rest ({n_rest * epochs.dt:.1f} s)"
         if n_rest == 0:
             att_source = "levelled from accelerometers (vehicle NOT at rest at start)"
@@ -129,5 +133,6 @@ def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
             vel = np.nan_to_num(gps.vel_ned[i].astype(float))
             vel_source = "from the first GPS fix"
     state = InitialState(mean_accel=mean_accel, yaw_rad=yaw, vel_ned=vel,
-                         sigma=np.array([sv, sv, sv, sig[0], sig[1], sy]), yaw_reset=yaw_reset)
+                         sigma=np.array([sv, sv, sv, sig[0], sig[1], sy]), yaw_reset=yaw_reset,
+                         mean_gyro=mean_gyro)
     return state, InitialReport(n_rest * epochs.dt, att_source, yaw_source, vel_source)

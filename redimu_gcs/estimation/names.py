@@ -6,24 +6,31 @@
 `m1f`, `m2f`, `m2cf`, `m3f` (and `m1f:1+2+3`): the same methods fault-tolerant, fed only
 by the IMUs the fault detection admits (estimation/fdi.py), the single-IMU filters running
 on as shadow lanes.
+`imuKb`, `m1b`, `m3b` (and `m1bf`, `m3bf`, `m3b:1+2`): with IMU bias states
+(estimation/bias_bank.py): IMU K's bias-state filter; Method 1 on inputs with each IMU's
+estimated bias removed; Method 3 over the bias-state filters.
 """
 
 from dataclasses import dataclass
 from itertools import combinations
 
 METHODS = ("m1", "m2", "m2c", "m3")
+BIAS_METHODS = ("m1", "m3")
 TOLERANT_SUFFIX = "f"
+BIAS_SUFFIX = "b"
 
 
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """One estimator: its name, its kind ('single' or a method), its IMUs (0-based), and
-    whether it fuses only the IMUs the fault detection admits (tolerant)."""
+    """One estimator: its name, its kind ('single' or a method), its IMUs (0-based),
+    whether it fuses only the IMUs the fault detection admits (tolerant), and whether it
+    runs on bias-state filters (bias)."""
 
     name: str
     kind: str
     imus: tuple[int, ...]
     tolerant: bool = False
+    bias: bool = False
 
 
 class EstimatorNameError(ValueError):
@@ -31,27 +38,32 @@ class EstimatorNameError(ValueError):
 
 
 def parse_estimator(name: str, imu_count: int) -> EstimatorSpec:
-    """Parse `imu3`, `m1`, `m3:1+2+4` for a recording with `imu_count` IMUs."""
+    """Parse `imu3`, `m1`, `m3:1+2+4`, `imu2b`, `m3bf` for a recording with `imu_count`
+    IMUs."""
     text = name.strip()
     if text.startswith("imu"):
-        k = _imu_number(text[3:], name, imu_count)
-        return EstimatorSpec(f"imu{k}", "single", (k - 1,))
+        bias = text.endswith(BIAS_SUFFIX)
+        k = _imu_number(text[3:len(text) - bias], name, imu_count)
+        return EstimatorSpec(f"imu{k}" + BIAS_SUFFIX * bias, "single", (k - 1,), bias=bias)
     label, _, subset = text.partition(":")
-    tolerant = label.endswith(TOLERANT_SUFFIX) and label[:-1] in METHODS
+    tolerant = label.endswith(TOLERANT_SUFFIX) and label[:-1] != ""
     method = label[:-1] if tolerant else label
+    bias = method.endswith(BIAS_SUFFIX) and method[:-1] in BIAS_METHODS
+    method = method[:-1] if bias else method
     if method not in METHODS:
         raise EstimatorNameError(
             f"unknown estimator '{name}' (expected imuK, {', '.join(METHODS)}, a method with "
-            f"'{TOLERANT_SUFFIX}' for fault-tolerant, or METHOD:1+2+...)")
+            f"'{TOLERANT_SUFFIX}' for fault-tolerant, imuKb, m1b or m3b for bias states, "
+            "or METHOD:1+2+...)")
     if not subset:
-        return EstimatorSpec(label, method, tuple(range(imu_count)), tolerant)
+        return EstimatorSpec(label, method, tuple(range(imu_count)), tolerant, bias)
     numbers = sorted({_imu_number(part, name, imu_count) for part in subset.split("+")})
     if len(numbers) < 2:
         raise EstimatorNameError(f"estimator '{name}' must fuse two or more IMUs")
     canonical = f"{label}:" + "+".join(str(k) for k in numbers)
     if len(numbers) == imu_count:
         canonical = label
-    return EstimatorSpec(canonical, method, tuple(k - 1 for k in numbers), tolerant)
+    return EstimatorSpec(canonical, method, tuple(k - 1 for k in numbers), tolerant, bias)
 
 
 def _imu_number(text: str, name: str, imu_count: int) -> int:

@@ -9,6 +9,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from redimu_gcs.estimation.bank import BankResult, run_bank, silent_after
+from redimu_gcs.estimation.bias_bank import BiasNoise
+from redimu_gcs.estimation.bias_run import run_bias_estimators
 from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.fdi.saturation import RangeWarnings
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
@@ -194,11 +196,40 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
         warnings = health.warnings
     else:  # the configuration's wrong ranges are said with the fault detection off too
         warnings = RangeWarnings(config.input_ranges(n_imu)).lines(epochs.u)
-    result = run_bank(specs, epochs, gps_meas if use_gps else None,
-                      config.input_variance(n_imu), init,
-                      None if health is None else health.admitted,
-                      silent_after(config.logging_gap_s, epochs.dt))
+    admitted = None if health is None else health.admitted
+    silent = silent_after(config.logging_gap_s, epochs.dt)
+    var, fixes = config.input_variance(n_imu), gps_meas if use_gps else None
+    plain = [s for s in specs if not s.bias]
+    result = (run_bank(plain, epochs, fixes, var, init, admitted, silent) if plain
+              else BankResult([], {}, {}, {}))
+    if len(plain) < len(specs):
+        result = ordered(specs, result, run_bias_estimators(
+            specs, epochs, fixes, var, init, bias_noise(config, n_imu, report.rest_s, epochs.dt),
+            admitted, silent))
     return _Part(epochs, result, report, len(used) if use_gps else 0, health, list(warnings))
+
+
+EARTH_RATE_RPS = 7.292115e-5
+"""The Earth's rotation (rad/s): at rest a gyro reads it, so it bounds how well a rest
+stretch seeds a gyro bias."""
+
+
+def bias_noise(config: Config, n_imu: int, rest_s: float, dt: float) -> BiasNoise:
+    """The bias-state filters' noise: the configured walks and turn-on sigmas, and the
+    1-sigma of a gyro bias seeded by `rest_s` s at rest (the mean of its white noise over
+    the stretch, and the Earth's rate it also holds)."""
+    rate, initial = config.bias_noise(n_imu)
+    epochs = max(1.0, rest_s / dt)
+    seeded = np.sqrt(config.input_variance(n_imu)[:, 3:] / epochs + EARTH_RATE_RPS**2)
+    return BiasNoise(rate, initial, seeded)
+
+
+def ordered(specs: list[EstimatorSpec], *results: BankResult) -> BankResult:
+    """The estimators of several results as one, in `specs` order."""
+    merged = {f: {k: v for r in results for k, v in getattr(r, f).items()}
+              for f in ("x", "sigma", "nis", "held")}
+    names = [s.name for s in specs]
+    return BankResult(names, *({k: d[k] for k in names if k in d} for d in merged.values()))
 
 
 def _refusals(refused) -> str:

@@ -29,8 +29,16 @@ SIGMA_RATE_HZ = 50.0
 _NUM = "number"
 _VEC3 = "vec3"
 IMU_MODEL_SCHEMA = {"accel_random_walk_mps_per_sqrt_h": _NUM,
-                    "gyro_random_walk_deg_per_sqrt_h": _NUM}
-"""A datasheet's random walks (paper Table 1), for `calibrate`'s comparison (eq. 7)."""
+                    "gyro_random_walk_deg_per_sqrt_h": _NUM,
+                    "accel_bias_sigma_mps2": _NUM, "gyro_bias_sigma_dps": _NUM,
+                    "accel_bias_walk_mps2_per_sqrt_s": _NUM,
+                    "gyro_bias_walk_dps_per_sqrt_s": _NUM}
+"""A datasheet's random walks (paper Table 1), for `calibrate`'s comparison (eq. 7), and
+its biases for the bias-state filters: 1-sigma at turn-on and the walk of the in-run bias."""
+MEMS_BIAS = {"accel_bias_sigma_mps2": 0.1, "gyro_bias_sigma_dps": 0.5,
+             "accel_bias_walk_mps2_per_sqrt_s": 1e-3, "gyro_bias_walk_dps_per_sqrt_s": 2e-3}
+"""The biases of an IMU model not in `imu_models`: a consumer MEMS part after the
+autopilot's own calibration (docs/bias_states.md)."""
 SCHEMA = {
     "epoch_rate_hz": _NUM,
     "logging_gap_s": _NUM,
@@ -88,6 +96,10 @@ LIMITS = {
     "initialization.sigma_yaw_unknown_deg": (1e-3, 360.0, "deg"),
     "imu_models.*.accel_random_walk_mps_per_sqrt_h": (1e-4, 100.0, "m/s/sqrt(h)"),
     "imu_models.*.gyro_random_walk_deg_per_sqrt_h": (1e-4, 1000.0, "deg/sqrt(h)"),
+    "imu_models.*.accel_bias_sigma_mps2": (1e-6, 100.0, "m/s^2"),
+    "imu_models.*.gyro_bias_sigma_dps": (1e-6, 100.0, "deg/s"),
+    "imu_models.*.accel_bias_walk_mps2_per_sqrt_s": (1e-9, 1.0, "m/s^2/sqrt(s)"),
+    "imu_models.*.gyro_bias_walk_dps_per_sqrt_s": (1e-9, 10.0, "deg/s/sqrt(s)"),
     "fdi.*_s": (1e-3, 3600.0, "s"),
     "fdi.accel_tolerance_mps2": (1e-4, 100.0, "m/s^2"),
     "fdi.gyro_tolerance_dps": (1e-4, 1000.0, "deg/s"),
@@ -173,6 +185,21 @@ class Config:
                 r2 = rotation_body_to_ned(np.deg2rad(np.asarray(rpy, dtype=float))) ** 2
                 var[k] = np.concatenate([r2 @ var[k, :3], r2 @ var[k, 3:]])
         return var * (self.epoch_rate_hz / SIGMA_RATE_HZ)
+
+    def bias_noise(self, imu_count: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rate, initial), each (imu_count, 6) accel then gyro: the biases' random-walk
+        rates q_b ((m/s^2)^2/s, (rad/s)^2/s) and 1-sigma at turn-on (m/s^2, rad/s), from
+        each IMU's model in `imu_models` (MEMS_BIAS for a model not listed there)."""
+        models = self.raw.get("imu_models") or {}
+        rate, initial = np.empty((imu_count, 6)), np.empty((imu_count, 6))
+        for k in range(imu_count):
+            m = {**MEMS_BIAS, **(models.get(self.imu(k).model) or {})}
+            walk = [m["accel_bias_walk_mps2_per_sqrt_s"]] * 3 + [
+                math.radians(m["gyro_bias_walk_dps_per_sqrt_s"])] * 3
+            rate[k] = np.square(walk)
+            initial[k] = [m["accel_bias_sigma_mps2"]] * 3 + [
+                math.radians(m["gyro_bias_sigma_dps"])] * 3
+        return rate, initial
 
     def input_ranges(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""

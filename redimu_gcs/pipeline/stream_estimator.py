@@ -20,10 +20,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from redimu_gcs.estimation.bank import BankState, RowInputs, silent_after
+from redimu_gcs.estimation.bias_run import BiasEstimators
 from redimu_gcs.estimation.fdi.monitor import HealthStep
 from redimu_gcs.estimation.gps_measurements import gps_covariances, gps_on_epochs
 from redimu_gcs.estimation.initialization import initial_state
 from redimu_gcs.pipeline.batch import (
+    bias_noise,
     health_monitor,
     mounting_rotations,
     resolve_estimators,
@@ -98,6 +100,7 @@ class LiveEstimator:
         self._held: list = []  # epochs before initialization
         self._state: BankState | None = None
         self._rows: RowInputs | None = None
+        self._bias: BiasEstimators | None = None
         self._origin: float | None = None
         self._last_arrival = 0.0
         self._arrival: dict[int, float] = {}  # epoch -> newest sample arrival (host s)
@@ -251,14 +254,23 @@ class LiveEstimator:
         # Without a reference, yaw comes from the first fast GPS fix, which may come later.
         self._yaw_pending = init.yaw_reset is not None or (
             reference is None and self.use_gps)
-        self._state = BankState(self.specs, self.dt, init, dead_reckoning=not self.use_gps)
-        self._rows = RowInputs(self._state.layout, self.config.input_variance(self.imu_count))
+        var = self.config.input_variance(self.imu_count)
+        self._state = BankState([s for s in self.specs if not s.bias], self.dt, init,
+                                dead_reckoning=not self.use_gps)
+        self._rows = RowInputs(self._state.layout, var)
+        if any(s.bias for s in self.specs):
+            noise = bias_noise(self.config, self.imu_count, self.init_report.rest_s, self.dt)
+            self._bias = BiasEstimators(self.specs, self.dt, init, noise, var,
+                                        self._silent_epochs, not self.use_gps)
         health = self._monitor(held[0])
         self._rows.next(held[0].u, held[0].count, health.admitted)
         self._state.admitted = health.admitted
         self._state.live = self._live()
-        out = [EpochEstimate(held[0].index, held[0].time_s, self._state.estimates(),
-                             self._last_arrival, False, True, health, self._state.held())]
+        if self._bias is not None:
+            self._bias.start(held[0].u, held[0].count, health.admitted)
+        estimates, silent = self._estimates()
+        out = [EpochEstimate(held[0].index, held[0].time_s, estimates, self._last_arrival,
+                             False, True, health, silent)]
         for epoch in held[1:]:
             e = self._step(epoch)
             out.append(replace(e, initial=True))
@@ -316,6 +328,8 @@ class LiveEstimator:
         found = self._fix_for(epoch.index) if self.use_gps else None
         if found is None:
             self._state.step(u, v, ok, admitted=health.admitted, live=live)
+            if self._bias is not None:
+                self._bias.step(epoch.u, epoch.count, health.admitted)
         else:
             _, fix = found
             z = np.array(fix.vel_ned, dtype=float)
@@ -326,10 +340,22 @@ class LiveEstimator:
                 reset, self._yaw_pending = True, False
             self._state.step(u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted,
                              live=live)
+            if self._bias is not None:
+                self._bias.step(epoch.u, epoch.count, health.admitted, z, r, reset)
             self.counts["gps_used"] += 1
         arrival = self._arrival.pop(epoch.index, self._last_arrival)
-        return EpochEstimate(epoch.index, epoch.time_s, self._state.estimates(), arrival,
-                             found is not None, health=health, held=self._state.held())
+        estimates, held = self._estimates()
+        return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival,
+                             found is not None, health=health, held=held)
+
+    def _estimates(self) -> tuple[dict, dict]:
+        """Every estimator now, in the specs' order, and which are held."""
+        estimates, held = self._state.estimates(), self._state.held()
+        if self._bias is not None:
+            estimates.update(self._bias.estimates())
+            held.update(self._bias.held())
+            estimates = {s.name: estimates[s.name] for s in self.specs}
+        return estimates, held
 
     def _live(self) -> np.ndarray:
         """The IMUs not silent at the epoch RowInputs last took (bank.silent_after)."""

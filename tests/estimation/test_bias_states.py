@@ -1,0 +1,135 @@
+"""The bias-state filters (estimation/bias_model.py, bias_bank.py, bias_run.py): the model's
+closed-form Jacobian, the rest stretch's gyro-bias seed, and the estimators on simulated
+flights with realistic IMU errors, batch and live."""
+
+import numpy as np
+import pytest
+
+from redimu_gcs.drivers.sim.flight import simulate_flight
+from redimu_gcs.drivers.sim.imu_errors import ImuErrorModel
+from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
+from redimu_gcs.drivers.source import open_source
+from redimu_gcs.estimation.bias_bank import BiasFilters
+from redimu_gcs.estimation.bias_model import predict, predict_state, state_jacobian_biased
+from redimu_gcs.estimation.gps_measurements import gps_on_epochs
+from redimu_gcs.estimation.initialization import initial_state
+from redimu_gcs.estimation.model import wrap_angle
+from redimu_gcs.estimation.names import EstimatorNameError, parse_estimator
+from redimu_gcs.pipeline.aligned_recording import align_records
+from redimu_gcs.pipeline.batch import bias_noise, estimate, to_body_frame
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.paper_tables import scores
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+from redimu_gcs.timing.epochs import build_epochs
+
+CONFIG = load_config()
+
+
+def _states(rng, n):
+    x = np.zeros((n, 12))
+    x[:, :3] = rng.normal(0, 20, (n, 3))
+    x[:, 3] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 4] = rng.uniform(-1.2, 1.2, n)
+    x[:, 5] = rng.uniform(-np.pi, np.pi, n)
+    x[:, 6:9] = rng.normal(0, 0.3, (n, 3))
+    x[:, 9:] = rng.normal(0, 0.02, (n, 3))
+    return x
+
+
+def test_the_bias_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(7)
+    n, dt, h = 300, 0.02, 1e-6
+    x = _states(rng, n)
+    u = np.hstack([rng.normal(0, 5, (n, 3)) + [0, 0, -9.8], rng.normal(0, 1, (n, 3))])
+    a = state_jacobian_biased(x, u, dt)
+    for j in range(12):
+        dx = np.zeros(12)
+        dx[j] = h
+        diff = predict_state(x + dx, u, dt) - predict_state(x - dx, u, dt)
+        diff[:, [3, 5]] = wrap_angle(diff[:, [3, 5]])
+        np.testing.assert_allclose(a[:, :, j], diff / (2 * h), rtol=1e-5, atol=1e-7)
+
+
+def test_the_biases_walk_and_correct_the_input():
+    """A filter that knows the bias predicts as the paper's model on the true input; the
+    bias variances grow by q dt per step."""
+    x = np.zeros((1, 12))
+    x[0, 9:] = [0.01, -0.02, 0.03]
+    u = np.array([[0.0, 0.0, -9.80665, 0.01, -0.02, 0.03]])
+    p = np.zeros((1, 12, 12))
+    q = np.full((1, 6), 1e-8)
+    xn, pn = predict(x, p, u, np.full((1, 6), 1e-6), q, 0.02)
+    np.testing.assert_allclose(xn[0, :6], 0.0, atol=1e-15)
+    np.testing.assert_allclose(np.diag(pn[0])[6:], 1e-8 * 0.02)
+
+
+@pytest.mark.parametrize("name, bias, tolerant, kind", [
+    ("imu2b", True, False, "single"), ("m1b", True, False, "m1"), ("m3bf", True, True, "m3"),
+    ("m3b:1+2", True, False, "m3"), ("m1f", False, True, "m1"), ("m2cf", False, True, "m2c")])
+def test_bias_estimator_names(name, bias, tolerant, kind):
+    spec = parse_estimator(name, 3)
+    assert (spec.name, spec.bias, spec.tolerant, spec.kind) == (name, bias, tolerant, kind)
+
+
+@pytest.mark.parametrize("name", ["m2b", "m2cb", "m3fb", "imub", "mf"])
+def test_bias_names_that_mean_nothing_are_refused(name):
+    with pytest.raises(EstimatorNameError):
+        parse_estimator(name, 3)
+
+
+def test_the_rest_stretch_seeds_the_gyro_biases():
+    """A 1 deg/s turn-on gyro bias is read from the first 2 s at rest."""
+    errors = ImuErrorModel(turn_on_bias_sigma=(0.0,) * 3 + (float(np.deg2rad(1.0)),) * 3)
+    f = simulate_flight(seed=4, duration_s=60.0, imu_count=2, imu_errors=errors)
+    rec, n = f.recording, 2
+    epochs = build_epochs(to_body_frame(rec.imu, CONFIG, n), n, CONFIG.epoch_rate_hz)
+    _, used = gps_on_epochs(epochs, rec.gps, CONFIG.gps)
+    init, report = initial_state(epochs, rec.gps, used, rec.reference, CONFIG.initialization,
+                                 CONFIG.gps, True)
+    assert report.rest_s >= 1.5
+    filters = BiasFilters(epochs.dt, init, bias_noise(CONFIG, n, report.rest_s, epochs.dt),
+                          CONFIG.input_variance(n))
+    for k in range(n):
+        truth = f.imu_draws[k].turn_on_bias[3:]
+        assert np.abs(truth).max() > np.deg2rad(0.3)
+        np.testing.assert_allclose(filters.biases()[k, 3:], truth, atol=np.deg2rad(0.06))
+    s = scores(estimate(rec, CONFIG, ["imu1", "imu1b"]), None)
+    assert s["imu1b"].sigma_m_deg < 0.5 * s["imu1"].sigma_m_deg, s
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bias_states_beat_the_papers_estimators_on_simulated_flights(seed):
+    """Four IMUs with the simulator's realistic errors (bench/bias_states.py runs 20 seeds):
+    - through a 60 s GPS outage the best bias-state estimator's sigma_m is at most half the
+      best paper estimator's (over the outage and 30 s after; 20 seeds: median 0.18x);
+    - with GPS, m1b and m3b take the biases' offset out: RMS error below m1's and m3's."""
+    f = simulate_flight(seed=seed, duration_s=150.0, imu_count=4, gps_outages=[(60.0, 60.0)])
+    paper, bias = ["imu1", "m1", "m2c", "m3"], ["m1b", "m3b"]
+    run = estimate(f.recording, CONFIG, paper + bias)
+    t0 = float(run.epochs.time_s[0])
+    s = {k: v.sigma_m_deg for k, v in scores(run, (t0 + 60.0, t0 + 150.0)).items()}
+    assert min(s[k] for k in bias) <= 0.5 * min(s[k] for k in paper), s
+    g = simulate_flight(seed=seed, duration_s=150.0, imu_count=4)
+    rms = {k: np.hypot(v.rms_roll_deg, v.rms_pitch_deg)
+           for k, v in scores(estimate(g.recording, CONFIG, ["m1", "m3"] + bias), None).items()}
+    assert rms["m1b"] < rms["m1"] and rms["m3b"] < rms["m3"], rms
+
+
+@pytest.mark.parametrize("names", [["imu1", "imu2b", "m1", "m1b", "m3b", "m3bf", "m1bf"],
+                                   ["imu2b", "m3b"]])
+def test_bias_estimators_live_equal_replay_bit_for_bit(tmp_path, names):
+    path = tmp_path / "f.tlog"
+    write_flight_tlog(simulate_flight(seed=3, duration_s=60.0), path)
+    records = []
+    src = open_source(f"replay:{path}", records.extend)
+    src.start()
+    src.wait(60)
+    src.close()
+    live = LiveEstimator(CONFIG, 4, names)
+    _, got, x, _, held = estimates_to_columns(live.process(records) + live.finish())
+    run = estimate(align_records(records, imu_count=4).recording, CONFIG, names)
+    assert got == run.result.names == names
+    for name in names:
+        np.testing.assert_array_equal(x[name], run.result.x[name])
+        np.testing.assert_array_equal(held[name], run.result.held[name])
