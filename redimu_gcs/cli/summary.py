@@ -38,6 +38,11 @@ def run_summary(run: EstimateRun) -> str:
                                            else "source clock (no GPS time in the recording)")]
     lines += [f"  refused {n} IMU samples: {GUARD_REASONS[reason]}"
               for reason, n in sorted(run.refused.items())]
+    delay = run.gps_delay
+    if delay is not None:
+        lines.append(f"  GPS delay measured from the flight: {delay.delay_s:.3f} s, 1-sigma "
+                     f"{delay.sigma_s:.3f} s ({delay.pairs} fix pairs); the filters used "
+                     f"{run.configured_delay_s:g} s (gps.delay_s)")
     if run.gaps:
         shown = ", ".join(f"{b - a:.1f} s from {a:.1f} s" for a, b in run.gaps[:5])
         more = f" and {len(run.gaps) - 5} more" if len(run.gaps) > 5 else ""

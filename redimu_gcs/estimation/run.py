@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from redimu_gcs.estimation.bank import BankResult
+from redimu_gcs.estimation.calibration.gps_delay import DelayEstimate
 from redimu_gcs.estimation.fdi.monitor import HealthHistory
 from redimu_gcs.estimation.initialization import InitialReport
 from redimu_gcs.estimation.names import EstimatorSpec
@@ -41,3 +42,8 @@ class EstimateRun:
     gaps: list = field(default_factory=list)
     """(last sample before, first sample after) in s on the source clock, per logging gap
     (pipeline/logging_gaps.py): no epochs there, the filters started afresh after it."""
+    gps_delay: DelayEstimate | None = None
+    """The GPS delay measured from the flight (estimation/calibration/gps_delay.py), or
+    None when it does not resolve one."""
+    configured_delay_s: float = 0.0
+    """The GPS delay the filters used (gps.delay_s), s."""

@@ -4,6 +4,7 @@ This is the batch path used by `replay`, `report` and `demo`. It is pure (arrays
 arrays out), so the same recording always gives the same estimates, bit for bit.
 """
 
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -11,11 +12,12 @@ import numpy as np
 from redimu_gcs.estimation.bank import BankResult, run_bank, silent_after
 from redimu_gcs.estimation.bias_bank import BiasNoise
 from redimu_gcs.estimation.bias_run import run_bias_estimators
+from redimu_gcs.estimation.calibration.gps_delay import DelayEstimate, gps_delay
 from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.fdi.saturation import RangeWarnings
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
 from redimu_gcs.estimation.initialization import InitialReport, initial_state
-from redimu_gcs.estimation.model import rotation_body_to_ned
+from redimu_gcs.estimation.model import GRAVITY, rotation_body_to_ned
 from redimu_gcs.estimation.names import EstimatorSpec, parse_estimator, subset_name
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.configuration import Config
@@ -161,10 +163,12 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     warnings = join_warnings([r.warnings for r in runs], offsets)
     delay = float(config.gps.get("delay_s", 0.0))
     clock = fit_clock(recording.gps.time_s - delay, recording.gps.tow_s)
-    return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs,
-                       join_results([r.result for r in runs]), runs[0].init,
-                       sum(r.gps_used for r in runs), use_gps, health, refused, list(warnings),
-                       gaps_between(samples.time_s, parts))
+    result = join_results([r.result for r in runs])
+    return EstimateRun(recording, epochs, clock, clock.to_gps(epochs.time_s), specs, result,
+                       runs[0].init, sum(r.gps_used for r in runs), use_gps, health, refused,
+                       list(warnings), gaps_between(samples.time_s, parts),
+                       measured_gps_delay(epochs, result, specs, recording.gps)
+                       if use_gps else None, delay)
 
 
 @dataclass(frozen=True)
@@ -207,6 +211,25 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
             specs, epochs, fixes, var, init, bias_noise(config, n_imu, report.rest_s, epochs.dt),
             admitted, silent))
     return _Part(epochs, result, report, len(used) if use_gps else 0, health, list(warnings))
+
+
+def measured_gps_delay(epochs: Epochs, result: BankResult, specs: list[EstimatorSpec],
+                       gps) -> DelayEstimate | None:
+    """The GPS delay the flight shows (calibration/gps_delay.py): the IMUs' median specific
+    force (robust to one wild IMU) rotated to NED by the first fused estimator's attitude
+    (else the first), against the fixes' time stamps. The fixes' time of validity moved
+    by the configured delay is not used: this measures the raw stamps' delay."""
+    if len(gps) == 0 or not specs:
+        return None
+    fused = [s.name for s in specs if len(s.imus) > 1] or [specs[0].name]
+    x = result.x[fused[0]]
+    present = epochs.present[..., None]
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an epoch with no IMU: NaN
+        force = np.nanmedian(np.where(present, epochs.u[..., :3], np.nan), axis=1)
+    accel = np.einsum("eij,ej->ei", rotation_body_to_ned(x[:, 3:6]), force)
+    accel[:, 2] += GRAVITY
+    return gps_delay(epochs.time_s, accel, gps.time_s, gps.vel_ned)
 
 
 EARTH_RATE_RPS = 7.292115e-5

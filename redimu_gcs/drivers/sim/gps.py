@@ -24,7 +24,9 @@ class GpsModel:
     speed_accuracy_mps: what the receiver reports; None means the RMS of the three NED axis
     sigmas. ecef_sigma_mps: None reports NaN ECEF sigmas and draws noise in NED.
     outages: (start_s, duration_s) windows with no fixes. Fix k is at phase_s + k / rate_hz;
-    its GPS time is week `week`, time of week tow_start_s + t.
+    its GPS time is week `week`, time of week tow_start_s + t. delay_s: a fix stamped t
+    reports the velocity at t - delay_s (a receiver's latency; fixes before delay_s are
+    not sent).
     """
 
     rate_hz: float = 10.0
@@ -37,6 +39,7 @@ class GpsModel:
     week: int = 2400
     tow_start_s: float = 345600.0
     noiseless: bool = False
+    delay_s: float = 0.0
 
     def reported_speed_accuracy(self) -> float:
         if self.speed_accuracy_mps is not None:
@@ -61,7 +64,8 @@ def fix_times(model: GpsModel, duration_s: float) -> np.ndarray:
 def simulate_gps(truth: Truth, model: GpsModel, rng: np.random.Generator,
                  domain: str = "sim") -> GpsVelocities:
     t = fix_times(model, truth.duration_s)
-    at = truth.sample(t)
+    t = t[t >= model.delay_s]
+    at = truth.sample(t - model.delay_s)
     n = len(t)
     unit = rng.standard_normal((n, 3)) * (not model.noiseless)
     if model.ecef_sigma_mps is None:
