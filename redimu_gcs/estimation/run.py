@@ -47,3 +47,8 @@ class EstimateRun:
     None when it does not resolve one."""
     configured_delay_s: float = 0.0
     """The GPS delay the filters used (gps.delay_s), s."""
+    imu_offsets: dict = field(default_factory=dict)
+    """{IMU k: OffsetEstimate} each IMU's clock against IMU 1's, measured from the rates
+    (estimation/calibration/imu_offsets.py)."""
+    offsets_applied: bool = False
+    """Whether the measured offsets were taken out of the time stamps."""

@@ -13,6 +13,7 @@ from redimu_gcs.estimation.bank import BankResult, run_bank, silent_after
 from redimu_gcs.estimation.bias_bank import BiasNoise
 from redimu_gcs.estimation.bias_run import run_bias_estimators
 from redimu_gcs.estimation.calibration.gps_delay import DelayEstimate, gps_delay
+from redimu_gcs.estimation.calibration.imu_offsets import imu_offset
 from redimu_gcs.estimation.fdi.monitor import HealthHistory, HealthMonitor, monitor_epochs
 from redimu_gcs.estimation.fdi.saturation import RangeWarnings
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
@@ -32,7 +33,7 @@ from redimu_gcs.pipeline.logging_gaps import (
     part_recording,
 )
 from redimu_gcs.pipeline.record_guard import GUARD_REASONS, guard_samples
-from redimu_gcs.records.batch import ImuSamples, InputError, Recording
+from redimu_gcs.records.batch import ImuSamples, InputError, Recording, take_rows
 from redimu_gcs.timing.clock import fit_clock
 from redimu_gcs.timing.epochs import Epochs, build_epochs
 
@@ -153,6 +154,9 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     available = available_imus(replace(recording, imu=samples))  # what the guard left
     origin = "--estimators" if names else f"{config.path}: estimators.run"
     specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
+    clock_offsets = measured_imu_offsets(samples, n_imu)
+    if config.measure_imu_offsets:
+        samples = without_offsets(samples, clock_offsets)
     parts = logging_parts(samples.time_s, config.logging_gap_s, recording.path)
     runs = [_estimate_part(*part_recording(recording, samples, a, b), config, specs, use_gps,
                            fdi) for a, b in parts]
@@ -168,7 +172,7 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
                        runs[0].init, sum(r.gps_used for r in runs), use_gps, health, refused,
                        list(warnings), gaps_between(samples.time_s, parts),
                        measured_gps_delay(epochs, result, specs, recording.gps)
-                       if use_gps else None, delay)
+                       if use_gps else None, delay, clock_offsets, config.measure_imu_offsets)
 
 
 @dataclass(frozen=True)
@@ -230,6 +234,32 @@ def measured_gps_delay(epochs: Epochs, result: BankResult, specs: list[Estimator
     accel = np.einsum("eij,ej->ei", rotation_body_to_ned(x[:, 3:6]), force)
     accel[:, 2] += GRAVITY
     return gps_delay(epochs.time_s, accel, gps.time_s, gps.vel_ned)
+
+
+def measured_imu_offsets(samples: ImuSamples, n_imu: int) -> dict:
+    """{k: OffsetEstimate} for every IMU after the first whose rates resolve its clock's
+    offset against IMU 1's (calibration/imu_offsets.py)."""
+    ref = samples.imu == 0
+    out = {}
+    for k in range(1, n_imu):
+        mine = samples.imu == k
+        if ref.sum() and mine.sum():
+            got = imu_offset(samples.time_s[ref], samples.gyro[ref], samples.time_s[mine],
+                             samples.gyro[mine])
+            if got is not None:
+                out[k] = got
+    return out
+
+
+def without_offsets(samples: ImuSamples, offsets: dict) -> ImuSamples:
+    """The samples with each IMU's measured clock offset taken out, in time order again."""
+    if not offsets:
+        return samples
+    t = samples.time_s.copy()
+    for k, got in offsets.items():
+        t[samples.imu == k] -= got.offset_s
+    order = np.argsort(t, kind="stable")
+    return replace(take_rows(samples, order), time_s=t[order])
 
 
 EARTH_RATE_RPS = 7.292115e-5

@@ -42,6 +42,7 @@ autopilot's own calibration (docs/bias_states.md)."""
 SCHEMA = {
     "epoch_rate_hz": _NUM,
     "logging_gap_s": _NUM,
+    "imu_time_offsets": str,
     "imus": [{
         "id": int,
         "name": str,
@@ -112,6 +113,7 @@ mistake (a sigma of 1e-300, an epoch rate of 100 kHz) that would hang or overflo
 `imus`: every entry; `*`: any key (a model's name, or a key name ending so)."""
 _ANY_ESTIMATOR_IMUS = 255  # the grammar of estimator names is checked for any IMU count
 REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
+IMU_TIME_OFFSETS = ("shared", "measure")
 
 
 @dataclass(frozen=True)
@@ -148,6 +150,13 @@ class Config:
     links: tuple[LinkConfig, ...] = ()
     gps_source: str | None = None
     fdi: FdiSettings = FdiSettings()
+
+    @property
+    def measure_imu_offsets(self) -> bool:
+        """`imu_time_offsets: measure`: each IMU's clock offset against the first is
+        measured from the rates and taken out (calibration/imu_offsets.py), for IMUs
+        stamped by clocks of their own. Default `shared`: one clock, only reported."""
+        return self.raw.get("imu_time_offsets", "shared") == "measure"
 
     @property
     def logging_gap_s(self) -> float:
@@ -350,6 +359,9 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
     if not raw["imus"]:
         raise InputError(f"{name}: imus: at least one IMU is needed")
     _check_limits(raw, name)  # first: a number past them must not reach numpy below
+    if raw.get("imu_time_offsets", "shared") not in IMU_TIME_OFFSETS:
+        raise InputError(f"{name}: imu_time_offsets: '{raw['imu_time_offsets']}' is not one "
+                         f"of {', '.join(IMU_TIME_OFFSETS)}")
     imus = []
     for i, item in enumerate(raw["imus"]):
         for key in ("sigma", "range"):
