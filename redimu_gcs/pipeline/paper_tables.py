@@ -1,6 +1,7 @@
-"""The paper's Tables 4, 5 and 6 for a recording with an attitude reference."""
+"""The paper's Tables 4, 5 and 6 for a recording with an attitude reference, and Table 7:
+the bias-state estimators (ours) and every filter's GPS NIS."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -12,6 +13,10 @@ from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.records.batch import InputError, Recording
 
 TABLE5_METHODS = ("m1", "m2", "m3", "m2c")
+NIS_BAND = {2: (0.0506, 7.378), 3: (0.2158, 9.348)}
+"""The two-sided 95% band of chi-square with 2 and 3 degrees of freedom: a consistent
+filter's NIS for one horizontal-only or full GPS velocity fix falls outside it 5% of the
+time."""
 
 
 @dataclass(frozen=True)
@@ -22,6 +27,11 @@ class PaperTables:
     window: tuple[float, float] | None
     reference: str
     imu_count: int
+    bias: dict[str, AttitudeScore] = field(default_factory=dict)
+    """Table 7's rows: the stateful filters of all the IMUs and the bias-state ones."""
+    consistency: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    """Per filter with a GPS update: (median NIS per degree of freedom, the fractions of
+    fixes below and above NIS_BAND), over the whole recording."""
 
 
 def scores(run: EstimateRun, window) -> dict[str, AttitudeScore]:
@@ -41,14 +51,35 @@ def paper_tables(recording: Recording, config: Config, window=None) -> PaperTabl
     names = [f"imu{k + 1}" for k in range(n)]
     subsets = all_subsets(n)
     names += [subset_name(m, s, n) for s in subsets for m in TABLE5_METHODS]
-    with_gps = scores(estimate(recording, config,
-                               specs=resolve_estimators(names, n)), window)
+    bias = [f"imu{k + 1}b" for k in range(n)] + (["m1b", "m3b"] if n > 1 else [])
+    run = estimate(recording, config, specs=resolve_estimators(names + bias, n))
+    with_gps = scores(run, window)
     dr_names = [f"imu{k + 1}" for k in range(n)] + (["m1", "m2", "m3"] if n > 1 else [])
     dr = scores(estimate(recording, config, specs=resolve_estimators(dr_names, n),
                          use_gps=False), window)
     table5 = [(s, {m: with_gps[subset_name(m, s, n)] for m in TABLE5_METHODS}) for s in subsets]
+    rows = names[:n] + [m for m in ("m1", "m2", "m2c") if n > 1] + bias
     return PaperTables({k: with_gps[k] for k in names[:n]}, table5, dr, window,
-                       recording.reference.name, n)
+                       recording.reference.name, n, {k: with_gps[k] for k in rows},
+                       consistency(run, rows))
+
+
+def consistency(run: EstimateRun, names: list[str]) -> dict[str, tuple[float, float, float]]:
+    """(median NIS per degree of freedom, fractions below and above NIS_BAND) per estimator
+    of `names` that has a GPS NIS (a Method 3 fusion has none). The median, not the mean:
+    a few fixes in a manoeuvre or a glitch reach NIS of thousands. A recording whose fixes carry no
+    vertical velocity has 2 degrees of freedom, else 3."""
+    dof = 2 if np.isnan(run.recording.gps.vel_ned[:, 2]).all() else 3
+    low, high = NIS_BAND[dof]
+    out = {}
+    for name in names:
+        nis = run.result.nis.get(name)
+        if nis is None or not np.isfinite(nis).any():
+            continue
+        nis = nis[np.isfinite(nis)]
+        out[name] = (float(np.median(nis)) / dof, float(np.mean(nis < low)),
+                     float(np.mean(nis > high)))
+    return out
 
 
 def _f(v: float) -> str:
@@ -81,4 +112,17 @@ def format_tables(t: PaperTables) -> str:
                  "m3": "Method 3 (all IMUs)"}.get(name, f"{name} only")
         lines.append(f"{label:<22}{_f(s.sigma_roll_deg):>9}{_f(s.sigma_pitch_deg):>10}"
                      f"{_f(s.sigma_m_deg):>8}")
+    if t.bias or t.consistency:
+        lines += ["", "Table 7. Bias-state estimators (ours) and consistency, whole recording: "
+                  "median GPS NIS per degree of freedom (0.79, or 0.69 for horizontal fixes, "
+                  "when consistent), and the fixes below and above its 95% band (2.5% each "
+                  "when consistent)",
+                  f"{'estimator':<10}{'s(roll)':>9}{'s(pitch)':>10}{'s_m':>8}"
+                  f"{'NIS/dof':>10}{'below':>8}{'above':>8}"]
+        for name, s in t.bias.items():
+            nis, below, above = t.consistency.get(name, (np.nan, np.nan, np.nan))
+            tails = (f"{100 * below:7.1f}%{100 * above:7.1f}%" if np.isfinite(below)
+                     else f"{'n/a':>8}{'n/a':>8}")
+            lines.append(f"{name:<10}{_f(s.sigma_roll_deg):>9}{_f(s.sigma_pitch_deg):>10}"
+                         f"{_f(s.sigma_m_deg):>8}{_f(nis):>10}{tails}")
     return "\n".join(lines)

@@ -63,6 +63,11 @@ def test_report_prints_the_three_tables(sim_tlog, capsys):
     assert "Table 4" in out and "Table 5" in out and "Table 6" in out
     table5 = out.split("Table 5")[1].split("Table 6")[0].strip().splitlines()[2:]
     assert len(table5) == 11  # every subset of two or more of four IMUs
+    table7 = out.split("Table 7")[1].strip().splitlines()[2:]
+    rows = {line.split()[0]: line.split()[1:] for line in table7}
+    assert {"imu1", "m1", "m2", "m2c", "imu4b", "m1b", "m3b"} <= set(rows)
+    assert rows["m3b"][-3:] == ["n/a", "n/a", "n/a"]  # a Method 3 fusion has no NIS
+    assert float(rows["m2"][3]) > 100 * float(rows["m2c"][3])  # Method 2's collapse
 
 
 @pytest.mark.parametrize("args,needle", [

@@ -18,7 +18,7 @@ from redimu_gcs.estimation.names import EstimatorNameError, parse_estimator
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import bias_noise, estimate, to_body_frame
 from redimu_gcs.pipeline.configuration import load_config
-from redimu_gcs.pipeline.paper_tables import scores
+from redimu_gcs.pipeline.paper_tables import consistency, scores
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 from redimu_gcs.timing.epochs import build_epochs
@@ -133,3 +133,17 @@ def test_bias_estimators_live_equal_replay_bit_for_bit(tmp_path, names):
     for name in names:
         np.testing.assert_array_equal(x[name], run.result.x[name])
         np.testing.assert_array_equal(held[name], run.result.held[name])
+
+
+def test_bias_states_are_consistent_where_the_papers_filters_are_not():
+    """Table 7 of `report`: the median GPS NIS per degree of freedom of a consistent filter
+    is 0.79 (three components), with 2.5% of the fixes above the 95% band. Measured on this
+    flight: the bias-state filters 0.68-0.72 with 4-5% above; imu1 5.3 with 74% above; the
+    paper's Method 2, the cautionary example, 7,800."""
+    rec = simulate_flight(seed=0, duration_s=150.0, imu_count=4).recording
+    names = ["imu1", "m1", "m2", "m2c", "imu1b", "imu2b", "m1b"]
+    nis = consistency(estimate(rec, CONFIG, names), names)
+    for name in ("imu1b", "imu2b", "m1b", "m2c"):
+        median, below, above = nis[name]
+        assert 0.5 < median < 1.2 and above < 0.10 and below < 0.10, (name, nis[name])
+    assert nis["m2"][0] > 100 and nis["imu1"][0] > 2 * nis["imu1b"][0], nis
