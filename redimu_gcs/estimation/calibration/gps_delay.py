@@ -30,6 +30,8 @@ BASELINE_S = 1.0
 ends (the signal), short enough that an accelerometer bias or an attitude error adds
 little to the integrated velocity (a 0.1 deg tilt error: 0.02 m/s over 1 s)."""
 MIN_PAIRS = 50
+MAX_PAIRS = 20_000
+"""At most this many pairs, evenly spread over the flight: a long log costs no more."""
 MIN_SIGNAL = 5.0
 """Least sum of squared acceleration changes ((m/s)^2 over the pairs) that resolves a
 delay: a vehicle at rest or in steady flight has none to line up."""
@@ -69,6 +71,8 @@ def gps_delay(time_s: np.ndarray, accel_ned: np.ndarray, gps_time_s: np.ndarray,
     t1, t2, dv = gt[keep], gt[j][keep], (gv[j] - gv)[keep]
     if len(t1) < MIN_PAIRS:
         return None
+    pick = np.linspace(0, len(t1) - 1, min(len(t1), MAX_PAIRS)).astype(np.int64)
+    t1, t2, dv = t1[pick], t2[pick], dv[pick]
     coarse = np.arange(-MIN_DELAY_S, max_delay_s + COARSE_S / 2, COARSE_S)
     k = int(np.argmin([_cost(t, v, t1, t2, dv, tau) for tau in coarse]))
     if not 0 < k < len(coarse) - 1:

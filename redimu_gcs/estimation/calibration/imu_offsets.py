@@ -23,8 +23,9 @@ MAX_OFFSET_S = 0.5
 COARSE_S, STEP_S = 0.01, 0.001
 MIN_SAMPLES = 200
 MAX_SAMPLES = 20_000
-"""At most this many of the IMU's samples (evenly spaced) are compared: plenty to resolve a
-millisecond, and a long log costs no more."""
+"""At most this many of the IMU's samples are compared, a block from the middle of the
+recording (and the reference's over the same span): plenty to resolve a millisecond, and a
+long log costs no more time or memory."""
 SMOOTH_S = 0.1
 """Each signal's centred moving average (s): well above the noise, below a manoeuvre."""
 MIN_SIGNAL = 1.0
@@ -52,12 +53,16 @@ def imu_offset(ref_time_s: np.ndarray, ref_gyro: np.ndarray, time_s: np.ndarray,
     inside = (t - max_offset_s - COARSE_S >= ref_time_s[0]) & (
         t + max_offset_s + COARSE_S <= ref_time_s[-1])
     t, g = t[inside], g[inside]
+    if len(t) > MAX_SAMPLES:
+        first = (len(t) - MAX_SAMPLES) // 2
+        t, g = t[first:first + MAX_SAMPLES], g[first:first + MAX_SAMPLES]
+        near = slice(*np.searchsorted(ref_time_s, [t[0] - max_offset_s - COARSE_S,
+                                                   t[-1] + max_offset_s + COARSE_S]))
+        ref_time_s, ref_gyro = ref_time_s[near], ref_gyro[near]
     if len(t) < MIN_SAMPLES or len(ref_time_s) < MIN_SAMPLES:
         return None
     width = _width(t)
     g, ref_gyro = _smooth(g, width), _smooth(ref_gyro, _width(ref_time_s))
-    pick = np.linspace(0, len(t) - 1, min(len(t), MAX_SAMPLES)).astype(np.int64)
-    t, g = t[pick], g[pick]
     coarse = np.arange(-max_offset_s, max_offset_s + COARSE_S / 2, COARSE_S)
     k = int(np.argmin([_cost(ref_time_s, ref_gyro, t, g, tau) for tau in coarse]))
     if not 0 < k < len(coarse) - 1:
