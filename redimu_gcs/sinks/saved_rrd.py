@@ -9,9 +9,12 @@ logs an error of its own, drops what comes after, and only `flush()` raises
 (RuntimeError "File-writer thread shut down prematurely"; rerun-sdk 0.41). When it fails
 during a flush (about 1 time in 3 under load, seen here), that flush never returns, nor
 does any later flush, set_sinks or disconnect; and under load the interpreter's exit
-hangs after any failure (12 of 12 runs at once). So every flush and disconnect here has a
-timeout, a stream whose file writer failed is not flushed or disconnected again, and
-`writer_failed()` tells the command line to end the process without Python's finalization.
+hangs after any failure (12 of 12 runs at once), as does freeing the stream (its
+`__del__` sweeps orphaned recordings, whose set_sink waits on the hung flush: 3 of 48 runs
+of calibrate --save, 8 at once). So every flush and disconnect here has a timeout, a
+stream whose file writer failed is not flushed or disconnected again, nor freed (kept
+referenced), and `writer_failed()` tells the command line to end the process without
+Python's finalization.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ FLUSH_TIMEOUT_S = 10.0
 """A flush is given this long (s); a healthy one takes milliseconds."""
 
 _failed: list[str] = []
+_kept: list = []
+"""Streams (or their disconnect) whose file writer failed: never freed (see the module doc)."""
 
 
 def writer_failed() -> bool:
@@ -49,6 +54,7 @@ def disconnected(disconnect) -> bool:
     worker.start()
     worker.join(DISCONNECT_TIMEOUT_S)
     if worker.is_alive():
+        _kept.append(disconnect)
         _failed.append(f"disconnect did not return within {DISCONNECT_TIMEOUT_S:g} s")
         return False
     return True
@@ -59,6 +65,7 @@ def flush_stream(stream) -> str | None:
     try:
         stream.flush(timeout_sec=FLUSH_TIMEOUT_S)
     except RuntimeError as exc:
+        _kept.append(stream)
         _failed.append(str(exc))
         return f"Rerun's file writer failed ({exc}; a full disk?)"
     return None
