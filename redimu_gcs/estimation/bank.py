@@ -24,14 +24,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redimu_gcs.estimation.ekf import predict, update
+from redimu_gcs.estimation.ekf import gps_update, predict
 from redimu_gcs.estimation.fusion import (
     PITCH_LIMIT_RAD,
     fuse_estimates,
     fuse_inputs,
     fuse_rows,
 )
-from redimu_gcs.estimation.model import GRAVITY, measurement_matrix
+from redimu_gcs.estimation.model import GRAVITY
 from redimu_gcs.estimation.names import EstimatorSpec
 from redimu_gcs.timing.epochs import Epochs
 
@@ -465,15 +465,8 @@ class BankState:
             x, p = condition(x, p)
         nis = None
         if gps_z is not None:
-            if yaw_reset:
-                x[:, 5] = np.arctan2(gps_z[1], gps_z[0])
-                p[:, 5, :] = 0.0
-                p[:, :, 5] = 0.0
-                p[:, 5, 5] = self.init.yaw_reset_sigma_rad**2
-            if np.isnan(gps_z[2]):
-                res = update(x, p, gps_z[:2], gps_r[:2, :2], _H2)
-            else:
-                res = update(x, p, gps_z, gps_r, _H3)
+            res = gps_update(x, p, gps_z, gps_r,
+                             self.init.yaw_reset_sigma_rad if yaw_reset else None)
             x, p, nis = res.x, res.p, res.nis
             if (np.abs(x[:, 4]) > PITCH_LIMIT_RAD).any():
                 x, p = condition(x, p)
@@ -538,7 +531,6 @@ class BankState:
         return out
 
 
-_H3, _H2 = measurement_matrix(3), measurement_matrix(2)
 _INV_VAR_CAP = 1.0 / _VAR_CAP
 
 

@@ -27,10 +27,9 @@ from redimu_gcs.estimation.bank import (
     InitialState,
     level_attitude,
 )
-from redimu_gcs.estimation.ekf import update
+from redimu_gcs.estimation.ekf import gps_update
 from redimu_gcs.estimation.fusion import PITCH_LIMIT_RAD, fuse_estimates
 
-_H3, _H2 = np.eye(12)[:3], np.eye(12)[:2]
 _CAP = np.concatenate([SIGMA_CAP, np.full(6, np.inf)])
 _DIAG12, _DIAG6 = np.arange(12), np.arange(6)
 
@@ -93,15 +92,8 @@ class BiasFilters:
         x, p = bias_model.predict(self.x, self.p, self.held, var, self.noise.rate, self.dt)
         nis = None
         if gps_z is not None:
-            if yaw_reset:
-                x[:, 5] = np.arctan2(gps_z[1], gps_z[0])
-                p[:, 5, :] = 0.0
-                p[:, :, 5] = 0.0
-                p[:, 5, 5] = self.init.yaw_reset_sigma_rad**2
-            if np.isnan(gps_z[2]):
-                res = update(x, p, gps_z[:2], gps_r[:2, :2], _H2)
-            else:
-                res = update(x, p, gps_z, gps_r, _H3)
+            res = gps_update(x, p, gps_z, gps_r,
+                             self.init.yaw_reset_sigma_rad if yaw_reset else None)
             x, p, nis = res.x, res.p, res.nis
         self.x, self.p = _condition(x, p)
         return nis

@@ -55,6 +55,23 @@ class UpdateResult:
     """Normalised innovation squared, y^T S^-1 y (chi-square with len(z) dof when consistent)."""
 
 
+def gps_update(x, p, z, r, yaw_reset_sigma: float | None = None) -> UpdateResult:
+    """The GPS velocity update of every filter x (L, n), P (L, n, n) with one fix: z (3,)
+    NED m/s (z[2] NaN: horizontal only), R (3, 3). yaw_reset_sigma (rad): first set every
+    filter's yaw to the fix's course, with this 1-sigma (in place)."""
+    if yaw_reset_sigma is not None:
+        x[:, 5] = np.arctan2(z[1], z[0])
+        p[:, 5, :] = 0.0
+        p[:, :, 5] = 0.0
+        p[:, 5, 5] = yaw_reset_sigma**2
+    eye = _EYE.get(x.shape[-1])
+    if eye is None:
+        eye = np.eye(x.shape[-1])
+    if np.isnan(z[2]):
+        return update(x, p, z[:2], r[:2, :2], eye[:2])
+    return update(x, p, z, r, eye[:3])
+
+
 def update(x, p, z, r, h) -> UpdateResult:
     """GPS velocity update with the Joseph form.
 
