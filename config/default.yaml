@@ -69,10 +69,10 @@ imu_models:   # datasheet random walks (paper Table 1), for `calibrate`; biases 
               # bias-state filters: 1-sigma at turn-on, and the in-run bias stability
               # (datasheet) reached over 100 s as a walk (docs/bias_states.md)
   ADIS16405: {accel_random_walk_mps_per_sqrt_h: 0.2, gyro_random_walk_deg_per_sqrt_h: 2.0,
-              accel_bias_sigma_mps2: 0.05, gyro_bias_sigma_dps: 0.5,
+              accel_bias_sigma_mps2: 0.03, gyro_bias_sigma_dps: 0.5,
               accel_bias_walk_mps2_per_sqrt_s: 0.0002, gyro_bias_walk_dps_per_sqrt_s: 0.0007}
   ADIS16355: {accel_random_walk_mps_per_sqrt_h: 2.0, gyro_random_walk_deg_per_sqrt_h: 4.2,
-              accel_bias_sigma_mps2: 0.1, gyro_bias_sigma_dps: 0.5,
+              accel_bias_sigma_mps2: 0.05, gyro_bias_sigma_dps: 0.5,
               accel_bias_walk_mps2_per_sqrt_s: 0.0007, gyro_bias_walk_dps_per_sqrt_s: 0.0015}
 
 fdi:                             # fault detection and isolation (docs/fdi.md)

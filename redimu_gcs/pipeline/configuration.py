@@ -35,7 +35,7 @@ IMU_MODEL_SCHEMA = {"accel_random_walk_mps_per_sqrt_h": _NUM,
                     "gyro_bias_walk_dps_per_sqrt_s": _NUM}
 """A datasheet's random walks (paper Table 1), for `calibrate`'s comparison (eq. 7), and
 its biases for the bias-state filters: 1-sigma at turn-on and the walk of the in-run bias."""
-MEMS_BIAS = {"accel_bias_sigma_mps2": 0.1, "gyro_bias_sigma_dps": 0.5,
+MEMS_BIAS = {"accel_bias_sigma_mps2": 0.03, "gyro_bias_sigma_dps": 0.5,
              "accel_bias_walk_mps2_per_sqrt_s": 1e-3, "gyro_bias_walk_dps_per_sqrt_s": 2e-3}
 """The biases of an IMU model not in `imu_models`: a consumer MEMS part after the
 autopilot's own calibration (docs/bias_states.md)."""

@@ -147,3 +147,21 @@ def test_bias_states_are_consistent_where_the_papers_filters_are_not():
         median, below, above = nis[name]
         assert 0.5 < median < 1.2 and above < 0.10 and below < 0.10, (name, nis[name])
     assert nis["m2"][0] > 100 and nis["imu1"][0] > 2 * nis["imu1b"][0], nis
+
+
+def test_on_log171_a_bias_state_estimator_beats_the_papers_methods():
+    """Issue 19's real-data check, replay with no flags over the flying part (83-228 s),
+    against ATT. Measured: m1b 0.67, m3b 0.70 against m1 0.76, m3 0.72 (AHR2, ArduPilot's
+    own second estimator: 0.735). It was m1b 0.99 with a turn-on accelerometer bias of
+    0.1 m/s^2 in MEMS_BIAS."""
+    from pathlib import Path
+
+    from redimu_gcs.pipeline.recording_profile import profile_config
+    from redimu_gcs.pipeline.recordings import read_recording
+
+    rec = read_recording(Path(__file__).resolve().parents[2].parent / "shared" / "data"
+                         / "log171.bin")
+    config = profile_config(rec, CONFIG, None, say=lambda line: None)
+    s = {k: v.sigma_m_deg for k, v in scores(estimate(rec, config, ["m1", "m3", "m1b", "m3b"]),
+                                             (83.0, 228.0)).items()}
+    assert min(s["m1b"], s["m3b"]) < min(s["m1"], s["m3"]), s
