@@ -79,7 +79,9 @@ class InitialState:
     sigma: (6,) 1-sigma of the initial state; yaw_reset: index into the GPS fixes at
     which every filter's yaw is set to the GPS course (None: never), with
     yaw_reset_sigma_rad as its new 1-sigma; mean_gyro: (N, 3) each IMU's mean rate over the
-    rest window (rad/s), the bias-state filters' gyro-bias seed (None: not at rest).
+    rest window (rad/s), the bias-state filters' gyro-bias seed (None: not at rest);
+    rest_sway_rad: (N,) how far each IMU's gyros say it swayed in roll and pitch over the
+    rest window (RMS of the integrated rate about its mean, rad).
     """
 
     mean_accel: np.ndarray
@@ -89,6 +91,7 @@ class InitialState:
     yaw_reset: int | None = None
     yaw_reset_sigma_rad: float = np.deg2rad(10.0)
     mean_gyro: np.ndarray | None = None
+    rest_sway_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

@@ -38,11 +38,13 @@ _DIAG12, _DIAG6 = np.arange(12), np.arange(6)
 class BiasNoise:
     """Per IMU (N, 6), accel then gyro: the biases' random-walk rates q_b ((m/s^2)^2/s,
     (rad/s)^2/s) and their 1-sigma at the start (m/s^2, rad/s); seeded_gyro (N, 3): the
-    gyro biases' 1-sigma when the rest stretch seeds them."""
+    gyro biases' 1-sigma when the rest stretch seeds them; seeded_tilt (N,): the noise of
+    the levelled roll and pitch when levelled at rest (rad), the accel bias aside."""
 
     rate: np.ndarray
     initial: np.ndarray
     seeded_gyro: np.ndarray
+    seeded_tilt: np.ndarray
 
 
 class BiasFilters:
@@ -57,9 +59,11 @@ class BiasFilters:
         for i in range(n):
             roll, pitch = level_attitude(init.mean_accel[i])
             self.x[i, :6] = [*init.vel_ned, roll, pitch, init.yaw_rad]
-        if init.mean_gyro is not None:
-            self.x[:, 9:] = init.mean_gyro
+        if init.mean_gyro is not None:  # levelled at rest: the tilt is wrong by the
+            self.x[:, 9:] = init.mean_gyro  # accel bias (below), the mean's noise, the sway
             sigma[:, 9:] = noise.seeded_gyro
+            sway = 0.0 if init.rest_sway_rad is None else init.rest_sway_rad
+            sigma[:, 3:5] = np.hypot(noise.seeded_tilt, sway)[:, None]
         self.p = np.zeros((n, 12, 12))
         self.p[:, _DIAG12, _DIAG12] = sigma**2
         for i in range(n):  # the levelled tilt holds the accel bias: tilt error = J b

@@ -61,6 +61,14 @@ def _mean_input(epochs: Epochs, n: int, axes: slice, level: np.ndarray) -> np.nd
     return mean
 
 
+def _rest_sway(epochs: Epochs, n: int, mean_gyro: np.ndarray) -> np.ndarray:
+    """(N,) RMS about its mean of each IMU's roll and pitch rate, bias removed, integrated
+    over the first n epochs (rad): how far the vehicle moved while it counted as at rest."""
+    rate = np.where(epochs.present[:n, :, None], epochs.u[:n, :, 3:5] - mean_gyro[:, :2], 0.0)
+    angle = np.cumsum(rate, axis=0) * epochs.dt
+    return np.sqrt(np.mean((angle - angle.mean(axis=0)) ** 2, axis=0).max(axis=-1))
+
+
 def _reference_at(ref: AttitudeSamples | None, t: float, max_gap_s: float = 1.0):
     if ref is None or len(ref) == 0:
         return None
@@ -90,9 +98,10 @@ def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
                          init_cfg.get("rest_accel_tolerance_mps2", 0.5))
     ref0 = _reference_at(reference, t0)
     n_imu = epochs.u.shape[1]
-    mean_gyro = None
+    mean_gyro = sway = None
     if n_rest >= max(1, int(0.2 / epochs.dt)):
         mean_gyro = _mean_input(epochs, n_rest, slice(3, 6), np.zeros(3))
+        sway = _rest_sway(epochs, n_rest, mean_gyro)
     if n_rest >= max(1, int(0.2 / epochs.dt)) or ref0 is None:
         mean_accel = _mean_input(epochs, max(n_rest, 1), slice(0, 3),
                                  np.array([0.0, 0.0, -GRAVITY]))
@@ -134,5 +143,5 @@ def initial_state(epochs: Epochs, gps: GpsVelocities, gps_fix_index_of_epoch,
             vel_source = "from the first GPS fix"
     state = InitialState(mean_accel=mean_accel, yaw_rad=yaw, vel_ned=vel,
                          sigma=np.array([sv, sv, sv, sig[0], sig[1], sy]), yaw_reset=yaw_reset,
-                         mean_gyro=mean_gyro)
+                         mean_gyro=mean_gyro, rest_sway_rad=sway)
     return state, InitialReport(n_rest * epochs.dt, att_source, yaw_source, vel_source)

@@ -268,13 +268,16 @@ stretch seeds a gyro bias."""
 
 
 def bias_noise(config: Config, n_imu: int, rest_s: float, dt: float) -> BiasNoise:
-    """The bias-state filters' noise: the configured walks and turn-on sigmas, and the
-    1-sigma of a gyro bias seeded by `rest_s` s at rest (the mean of its white noise over
-    the stretch, and the Earth's rate it also holds)."""
+    """The bias-state filters' noise: the configured walks and turn-on sigmas, and what
+    `rest_s` s at rest leave of a seeded gyro bias (the mean of its white noise over the
+    stretch, and the Earth's rate it also holds) and of the levelled tilt (the mean of the
+    horizontal accelerometers' white noise, over g)."""
     rate, initial = config.bias_noise(n_imu)
     epochs = max(1.0, rest_s / dt)
-    seeded = np.sqrt(config.input_variance(n_imu)[:, 3:] / epochs + EARTH_RATE_RPS**2)
-    return BiasNoise(rate, initial, seeded)
+    var = config.input_variance(n_imu)
+    seeded = np.sqrt(var[:, 3:] / epochs + EARTH_RATE_RPS**2)
+    tilt = np.sqrt(var[:, :2].max(axis=1) / epochs) / GRAVITY
+    return BiasNoise(rate, initial, seeded, tilt)
 
 
 def ordered(specs: list[EstimatorSpec], *results: BankResult) -> BankResult:

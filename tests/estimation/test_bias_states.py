@@ -20,8 +20,9 @@ from redimu_gcs.pipeline.batch import bias_noise, estimate, to_body_frame
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.paper_tables import consistency, scores
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
+from redimu_gcs.records.batch import GpsVelocities
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
-from redimu_gcs.timing.epochs import build_epochs
+from redimu_gcs.timing.epochs import Epochs, build_epochs
 
 CONFIG = load_config()
 
@@ -98,11 +99,48 @@ def test_the_rest_stretch_seeds_the_gyro_biases():
     assert s["imu1b"].sigma_m_deg < 0.5 * s["imu1"].sigma_m_deg, s
 
 
+def test_a_vehicle_that_sways_at_rest_widens_the_levelled_tilt():
+    """Levelled at rest, a bias-state filter's tilt is wrong by its accel bias (held in P
+    by the correlation), the mean's noise and how far the vehicle swayed: a 0.5 deg roll
+    sway at 0.5 Hz (RMS 0.35 deg) is read from the gyros; a still IMU shows none."""
+    dt, n = 0.02, 100
+    t = np.arange(n) * dt
+    u = np.tile([0.0, 0.0, -9.80665, 0.0, 0.0, 0.0], (n, 2, 1))
+    u[:, 1, 3] = np.deg2rad(0.5) * np.pi * np.cos(np.pi * t)  # roll = 0.5 deg sin(pi t)
+    epochs = Epochs(t, dt, u, np.ones((n, 2), dtype=np.int64))
+    e = np.zeros(0)
+    empty = GpsVelocities(e, np.zeros((0, 3)), e, np.zeros((0, 3)), e, e, e, e.astype(int))
+    init, report = initial_state(epochs, empty, np.zeros(0, dtype=np.int64), None,
+                                 CONFIG.initialization, CONFIG.gps, False)
+    assert report.rest_s == pytest.approx(2.0)
+    np.testing.assert_allclose(np.rad2deg(init.rest_sway_rad), [0.0, 0.354], atol=0.02)
+    filters = BiasFilters(dt, init, bias_noise(CONFIG, 2, report.rest_s, dt),
+                          CONFIG.input_variance(2))
+    p = filters.p  # the roll's variance given the accel biases: what the sway adds
+    gain = np.linalg.solve(p[:, 6:9, 6:9], p[:, 6:9, 3][..., None])[..., 0]
+    tilt = np.rad2deg(np.sqrt(p[:, 3, 3] - np.einsum("ij,ij->i", p[:, 3, 6:9], gain)))
+    assert tilt[0] < 0.05 and 0.33 < tilt[1] < 0.4, tilt
+
+
+def test_with_gps_the_bias_states_reach_07x_the_best_paper_estimator():
+    """Issue 19's target on 10 simulated flights (four IMUs, realistic errors, 150 s): the
+    median over seeds of m3b's sigma_m over the best paper estimator's is at most 0.7
+    (measured 0.58; 0.9 when the levelled tilt took the configured 2 deg)."""
+    paper = ["imu1", "imu2", "imu3", "imu4", "m1", "m2c", "m3"]
+    ratios = []
+    for seed in range(10):
+        rec = simulate_flight(seed=seed, duration_s=150.0, imu_count=4).recording
+        s = {k: v.sigma_m_deg for k, v in scores(estimate(rec, CONFIG, paper + ["m3b"]),
+                                                  None).items()}
+        ratios.append(s["m3b"] / min(s[k] for k in paper))
+    assert np.median(ratios) <= 0.7, np.round(ratios, 2)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_bias_states_beat_the_papers_estimators_on_simulated_flights(seed):
     """Four IMUs with the simulator's realistic errors (bench/bias_states.py runs 20 seeds):
     - through a 60 s GPS outage the best bias-state estimator's sigma_m is at most half the
-      best paper estimator's (over the outage and 30 s after; 20 seeds: median 0.18x);
+      best paper estimator's (over the outage and 30 s after; 20 seeds: median 0.17x);
     - with GPS, m1b and m3b take the biases' offset out: RMS error below m1's and m3's."""
     f = simulate_flight(seed=seed, duration_s=150.0, imu_count=4, gps_outages=[(60.0, 60.0)])
     paper, bias = ["imu1", "m1", "m2c", "m3"], ["m1b", "m3b"]
