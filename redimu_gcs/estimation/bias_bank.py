@@ -9,7 +9,8 @@ inputs and GPS fixes as its single-IMU filter. From them:
 - the biases (prior, before each epoch's step) that Method 1 subtracts from each IMU's
   input before fusing (`m1b`, run as a plain Method 1 bank on the corrected inputs).
 An IMU with no sample predicts on its last input with inflated variance, as in bank.py, and
-leaves Method 3 once silent. Pure: arrays in, arrays out.
+leaves Method 3 once silent; usable again, its filter restarts from the others'
+(`restart_returning`). Pure: arrays in, arrays out.
 """
 
 from __future__ import annotations
@@ -74,6 +75,8 @@ class BiasFilters:
             self.p[i, 3:5, 3:5] += jb @ j.T
         self.held = np.tile(REST_INPUT, (n, 1))
         self.gap = np.full(n, NEVER, dtype=np.int64)
+        self._bias0, self._bias_var0 = self.x[:, 6:].copy(), sigma[:, 6:] ** 2
+        self._usable: np.ndarray | None = None
 
     def biases(self) -> np.ndarray:
         """(N, 6) the current bias estimates (m/s^2, rad/s), a copy."""
@@ -101,6 +104,25 @@ class BiasFilters:
             x, p, nis = res.x, res.p, res.nis
         self.x, self.p = _condition(x, p)
         return nis
+
+    def restart_returning(self, usable: np.ndarray) -> None:
+        """Note the IMUs usable now (N,) bool: live, and admitted where the fault
+        detection decides. Those usable again restart from the fusion (eq. 4) of the
+        six-state marginals of those that stayed usable, with the biases they started
+        with and no correlation: they ran on held or faulty inputs meanwhile, and their
+        biases took it in. Their six states keep their covariance."""
+        before, self._usable = self._usable, usable.copy()
+        if before is None:
+            return
+        back, stayed = usable & ~before, usable & before
+        if not (back.any() and stayed.any()):
+            return
+        fused = fuse_estimates(self.x[None, :, :6], self.p[None, :, :6, :6], stayed[None])
+        self.x, self.p = self.x.copy(), self.p.copy()
+        for i in np.flatnonzero(back):
+            self.x[i, :6], self.x[i, 6:] = fused.x[0], self._bias0[i]
+            self.p[i, 6:, :], self.p[i, :6, 6:] = 0.0, 0.0
+            self.p[i, _DIAG12[6:], _DIAG12[6:]] = self._bias_var0[i]
 
     def estimates(self, names: dict, live: np.ndarray | None,
                   admitted: np.ndarray | None) -> dict:

@@ -23,7 +23,7 @@ from redimu_gcs.sinks.export import write_export
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 
 SILENT = (40.0, 60.0)
-NAMES = ["imu1", "imu3", "m1", "m3", "m3:1+2", "m1f", "m3f"]
+NAMES = ["imu1", "imu3", "m1", "m3", "m3:1+2", "m1f", "m3f", "imu3b", "m3b"]
 
 
 @pytest.fixture(scope="module", params=[7, 8])
@@ -52,6 +52,18 @@ def test_the_silent_imu_restarts_from_the_others_when_it_logs_again(silent_run):
                                rtol=0, atol=1e-6)
 
 
+def test_the_silent_imus_bias_state_filter_restarts_too(silent_run):
+    """Its bias-state filter walked the silence on held inputs with its biases; it
+    restarts from the live IMUs' filters with its turn-on biases. Measured over the 10 s
+    after: imu3b 0.53 and 0.27 deg (1.8 before the restart); m3b 0.09 and 0.05."""
+    rec, run = silent_run
+    after = (SILENT[1], SILENT[1] + 10.0)
+    back = _rms_deg(run, rec.reference, "imu3b", after)
+    others = _rms_deg(run, rec.reference, "m3:1+2", after)
+    assert back < 0.6 and back < 3.0 * others, (back, others)
+    assert _rms_deg(run, rec.reference, "m3b", after) < 0.6
+
+
 def test_the_export_flags_the_silent_imus_own_rows(silent_run, tmp_path):
     _, run = silent_run
     path = tmp_path / "x.csv"
@@ -62,7 +74,7 @@ def test_the_export_flags_the_silent_imus_own_rows(silent_run, tmp_path):
     assert list(rows[0])[:5] == ["time_s", "estimator", "roll_deg", "pitch_deg", "yaw_deg"]
     src = np.repeat(run.epochs.time_s, len(NAMES))
     held = np.array([r["held"] == "1" for r in rows])
-    imu3 = np.array([r["estimator"] == "imu3" for r in rows])
+    imu3 = np.array([r["estimator"] in ("imu3", "imu3b") for r in rows])
     assert not held[~imu3].any()
     # flagged from one logging_gap_s (1 s) into the silence to its end, and nowhere else
     assert held[imu3 & (src > SILENT[0] + 1.1) & (src < SILENT[1] - 0.1)].all()
@@ -80,7 +92,7 @@ def test_live_gives_the_replay_estimates_and_flags_through_a_silence(tmp_path):
     src.wait(60)
     src.close()
     config = load_config()
-    names = ["imu3", "m1", "m3", "m3f"]
+    names = ["imu3", "m1", "m3", "m3f", "imu3b", "m3bf", "m1bf"]
     live = LiveEstimator(config, 3, names)
     out = live.process(records) + live.finish()
     _, _, x, _, held = estimates_to_columns(out)

@@ -206,3 +206,21 @@ def test_an_imu_admitted_again_after_a_stuck_stretch_brings_back_no_diverged_fil
     s = {n: v.sigma_m_deg for n, v in scores(run, after).items()}
     assert s["m3f"] <= 1.15 * s["m3:1+3+4"], s
     assert s["imu2"] > 3 * s["m3:1+3+4"], s  # its plain filter is the diverged one
+
+
+def test_a_bias_state_filter_admitted_again_restarts_from_the_others():
+    """The same stretch for the bias-state estimators: IMU 2's bias-state filter took the
+    stuck samples in, biases and all. Admitted again, it restarts for m3bf and m1bf from
+    the others' fusion with its turn-on biases; imu2b and m3b, which never read the fault
+    detection, keep theirs (before: m3bf fused the diverged filter)."""
+    rec = flight([F.Stuck(imu=1, start_s=START, duration_s=60.0)], seed=2, duration=200.0)
+    names = ["m3bf", "m1bf", "m3b", "imu2b", "m3:1+3+4"]
+    run = estimate(rec, CONFIG, names)
+    t = run.epochs.time_s - run.epochs.time_s[0]
+    back = [t[e] for e, k, s, _ in run.health.events if k == 1 and s == HEALTHY
+            and t[e] > START + 60.0]
+    assert back, run.health.events
+    after = (run.epochs.time_s[0] + back[0] + 0.5, run.epochs.time_s[-1])
+    s = {n: v.sigma_m_deg for n, v in scores(run, after).items()}
+    assert s["m3bf"] <= 1.15 * s["m3:1+3+4"] and s["m1bf"] <= 1.15 * s["m3:1+3+4"], s
+    assert s["imu2b"] > 3 * s["m3:1+3+4"], s
