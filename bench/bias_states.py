@@ -9,7 +9,8 @@ Scored over the whole flight; the outage rows over the outage (60 s from 60 s) a
 30 s after it. The ratio is the best bias-state estimator over the best paper estimator of
 the same seed (imu1-4, m1, m2c, m3; m2 collapses, docs/method2.md). sigma_m is the
 paper's statistic, a standard deviation: a constant offset does not count in it, so the
-RMS error (offset included) is printed beside it."""
+RMS error (offset included) is printed beside it, and after each table the share of the
+span each estimator's roll-pitch NEES is inside its 95% band (0.95 when consistent)."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import numpy as np
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
-from redimu_gcs.pipeline.paper_tables import scores
+from redimu_gcs.pipeline.paper_tables import nees, scores
 
 PAPER = ["imu1", "imu2", "imu3", "imu4", "m1", "m2c", "m3"]
 BIAS = ["imu1b", "imu2b", "imu3b", "imu4b", "m1b", "m3b"]
@@ -38,7 +39,8 @@ def _row(seed: int, duration: float, outage: bool) -> dict:
     span = (t0 + OUTAGE[0], t0 + OUTAGE[0] + OUTAGE[1] + 30.0) if outage else None
     got = scores(run, span)
     return ({k: v.sigma_m_deg for k, v in got.items()},
-            {k: float(np.hypot(v.rms_roll_deg, v.rms_pitch_deg)) for k, v in got.items()})
+            {k: float(np.hypot(v.rms_roll_deg, v.rms_pitch_deg)) for k, v in got.items()},
+            {k: inside for k, (_, inside) in nees(run, BIAS + ["m1", "m3"], span).items()})
 
 
 def main() -> None:
@@ -52,9 +54,10 @@ def main() -> None:
         print("| seed | best paper | its sigma_m | best bias | its sigma_m | ratio "
               "| RMS m1b / m1 | RMS m3b / m3 |")
         print("|---|---|---|---|---|---|---|---|")
-        ratios, best_paper, best_bias, rms_ratios = [], [], [], []
+        ratios, best_paper, best_bias, rms_ratios, inside = [], [], [], [], []
         for seed in range(args.seeds):
-            s, rms = _row(seed, args.duration, outage)
+            s, rms, share = _row(seed, args.duration, outage)
+            inside.append(share)
             bp = min(PAPER, key=s.get)
             bb = min(BIAS, key=s.get)
             ratios.append(s[bb] / s[bp])
@@ -67,7 +70,10 @@ def main() -> None:
               f"{max(ratios):.2f}); ratio of medians "
               f"{np.median(best_bias) / np.median(best_paper):.2f}; median RMS ratio m1b/m1 "
               f"{np.median([r[0] for r in rms_ratios]):.2f}, m3b/m3 "
-              f"{np.median([r[1] for r in rms_ratios]):.2f}\n")
+              f"{np.median([r[1] for r in rms_ratios]):.2f}")
+        print("share of the span with the roll-pitch NEES inside its 95% band (median over "
+              "seeds): " + ", ".join(f"{k} {np.median([d[k] for d in inside]):.2f}"
+                                     for k in inside[0]) + "\n")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,18 @@ def attitude_errors(time_s: np.ndarray, euler_rad: np.ndarray, reference: Attitu
     return t, wrap_angle(est - reference.euler_rad[keep])
 
 
+def attitude_nees(time_s: np.ndarray, euler_rad: np.ndarray, sigma_rad: np.ndarray,
+                  reference: AttitudeSamples, window: tuple[float, float] | None = None):
+    """The normalised estimation error squared of roll and pitch (2 degrees of freedom) at
+    the reference's times, as attitude_errors: (e_roll / s_roll)^2 + (e_pitch / s_pitch)^2,
+    the estimate's 1-sigma sigma_rad (E, 2) interpolated alike. The diagonal of P only: the
+    run keeps no roll-pitch correlation. Returns (times (n,), NEES (n,))."""
+    t, err = attitude_errors(time_s, euler_rad, reference, window)
+    sigma = np.stack([np.interp(t, time_s, sigma_rad[:, j]) for j in range(2)], axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return t, np.sum((err[:, :2] / sigma) ** 2, axis=1)
+
+
 def score(errors_rad: np.ndarray) -> AttitudeScore:
     """The paper's statistics of roll and pitch errors (rad in, deg out)."""
     e = np.rad2deg(errors_rad)

@@ -1,11 +1,12 @@
 """The paper's Tables 4, 5 and 6 for a recording with an attitude reference, and Table 7:
-the bias-state estimators (ours) and every filter's GPS NIS."""
+the bias-state estimators (ours), every filter's GPS NIS and every estimator's attitude
+NEES against the reference."""
 
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from redimu_gcs.estimation.metrics import AttitudeScore, attitude_errors, score
+from redimu_gcs.estimation.metrics import AttitudeScore, attitude_errors, attitude_nees, score
 from redimu_gcs.estimation.names import all_subsets, subset_name
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.batch import estimate, resolve_estimators
@@ -32,6 +33,11 @@ class PaperTables:
     consistency: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     """Per filter with a GPS update: (median NIS per degree of freedom, the fractions of
     fixes below and above NIS_BAND), over the whole recording."""
+    nees: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Per Table 7 row: (median roll-pitch NEES per degree of freedom, the fraction of the
+    reference's samples inside NIS_BAND[2]), over the window. A true NEES where the
+    reference is the truth (a simulated flight); against an autopilot's own estimate it
+    also holds that estimate's error."""
 
 
 def scores(run: EstimateRun, window) -> dict[str, AttitudeScore]:
@@ -58,10 +64,10 @@ def paper_tables(recording: Recording, config: Config, window=None) -> PaperTabl
     dr = scores(estimate(recording, config, specs=resolve_estimators(dr_names, n),
                          use_gps=False), window)
     table5 = [(s, {m: with_gps[subset_name(m, s, n)] for m in TABLE5_METHODS}) for s in subsets]
-    rows = names[:n] + [m for m in ("m1", "m2", "m2c") if n > 1] + bias
+    rows = names[:n] + [m for m in ("m1", "m2", "m2c", "m3") if n > 1] + bias
     return PaperTables({k: with_gps[k] for k in names[:n]}, table5, dr, window,
                        recording.reference.name, n, {k: with_gps[k] for k in rows},
-                       consistency(run, rows))
+                       consistency(run, rows), nees(run, rows, window))
 
 
 def consistency(run: EstimateRun, names: list[str]) -> dict[str, tuple[float, float, float]]:
@@ -79,6 +85,21 @@ def consistency(run: EstimateRun, names: list[str]) -> dict[str, tuple[float, fl
         nis = nis[np.isfinite(nis)]
         out[name] = (float(np.median(nis)) / dof, float(np.mean(nis < low)),
                      float(np.mean(nis > high)))
+    return out
+
+
+def nees(run: EstimateRun, names: list[str], window=None) -> dict[str, tuple[float, float]]:
+    """(median roll-pitch NEES per degree of freedom, fraction inside the 95% band of
+    chi-square with 2) per estimator of `names`, against the recording's reference. A
+    consistent filter: 0.69, and 95% inside."""
+    low, high = NIS_BAND[2]
+    out = {}
+    for name in names:
+        _, e = attitude_nees(run.epochs.time_s, run.result.x[name][:, 3:],
+                             run.result.sigma[name][:, 3:5], run.recording.reference, window)
+        e = e[np.isfinite(e)]
+        if len(e):
+            out[name] = (float(np.median(e)) / 2, float(np.mean((e >= low) & (e <= high))))
     return out
 
 
@@ -113,16 +134,21 @@ def format_tables(t: PaperTables) -> str:
         lines.append(f"{label:<22}{_f(s.sigma_roll_deg):>9}{_f(s.sigma_pitch_deg):>10}"
                      f"{_f(s.sigma_m_deg):>8}")
     if t.bias or t.consistency:
-        lines += ["", "Table 7. Bias-state estimators (ours) and consistency, whole recording: "
-                  "median GPS NIS per degree of freedom (0.79, or 0.69 for horizontal fixes, "
-                  "when consistent), and the fixes below and above its 95% band (2.5% each "
-                  "when consistent)",
+        lines += ["", "Table 7. Bias-state estimators (ours) and consistency: median GPS NIS "
+                  "per degree of freedom over the whole recording (0.79, or 0.69 for "
+                  "horizontal fixes, when consistent) and the fixes below and above its 95% "
+                  "band (2.5% each when consistent); median roll-pitch NEES per degree of "
+                  f"freedom against {t.reference} (0.69 when consistent) and the share of the "
+                  "span inside its 95% band (95% when consistent; a true NEES only against "
+                  "the truth of a simulated flight)",
                   f"{'estimator':<10}{'s(roll)':>9}{'s(pitch)':>10}{'s_m':>8}"
-                  f"{'NIS/dof':>10}{'below':>8}{'above':>8}"]
+                  f"{'NIS/dof':>10}{'below':>8}{'above':>8}{'NEES/dof':>10}{'inside':>8}"]
         for name, s in t.bias.items():
             nis, below, above = t.consistency.get(name, (np.nan, np.nan, np.nan))
             tails = (f"{100 * below:7.1f}%{100 * above:7.1f}%" if np.isfinite(below)
                      else f"{'n/a':>8}{'n/a':>8}")
+            err, inside = t.nees.get(name, (np.nan, np.nan))
+            share = f"{100 * inside:7.1f}%" if np.isfinite(inside) else f"{'n/a':>8}"
             lines.append(f"{name:<10}{_f(s.sigma_roll_deg):>9}{_f(s.sigma_pitch_deg):>10}"
-                         f"{_f(s.sigma_m_deg):>8}{_f(nis):>10}{tails}")
+                         f"{_f(s.sigma_m_deg):>8}{_f(nis):>10}{tails}{_f(err):>10}{share}")
     return "\n".join(lines)

@@ -65,9 +65,16 @@ def test_report_prints_the_three_tables(sim_tlog, capsys):
     assert len(table5) == 11  # every subset of two or more of four IMUs
     table7 = out.split("Table 7")[1].strip().splitlines()[2:]
     rows = {line.split()[0]: line.split()[1:] for line in table7}
-    assert {"imu1", "m1", "m2", "m2c", "imu4b", "m1b", "m3b"} <= set(rows)
-    assert rows["m3b"][-3:] == ["n/a", "n/a", "n/a"]  # a Method 3 fusion has no NIS
+    assert {"imu1", "m1", "m2", "m2c", "m3", "imu4b", "m1b", "m3b"} <= set(rows)
+    # columns: s(roll) s(pitch) s_m, NIS/dof below above, NEES/dof inside
+    assert rows["m3b"][3:6] == ["n/a", "n/a", "n/a"]  # a Method 3 fusion has no NIS
     assert float(rows["m2"][3]) > 100 * float(rows["m2c"][3])  # Method 2's collapse
+    assert float(rows["m2"][6]) > 100 * float(rows["m2c"][6])  # in its NEES too
+    # NEES against the truth: the bias-state filters are nearer consistent (95% inside);
+    # measured on this 70 s flight: imuKb 26-93% (median 42%), imuK 3-14% (median 8%)
+    inside = {k: float(v[7].rstrip("%")) for k, v in rows.items()}
+    bias = np.median([inside[f"imu{k}b"] for k in range(1, 5)])
+    assert bias > 30 and bias > 3 * np.median([inside[f"imu{k}"] for k in range(1, 5)]), inside
 
 
 @pytest.mark.parametrize("args,needle", [
