@@ -54,6 +54,8 @@ initialization:
   rest_accel_tolerance_mps2: 0.5 # at rest: | |accel| - g | below this
   sigma_velocity_mps: 0.5
   sigma_roll_pitch_deg: 2.0
+  sigma_levelled_deg: 0.2        # bias-state filters levelled at rest: the tilt beside the
+                                 # accel bias (triads' misalignment; docs/bias_states.md)
   sigma_yaw_deg: 5.0             # with yaw from an attitude reference
   sigma_yaw_unknown_deg: 90.0    # before yaw comes from the GPS course
 

@@ -267,16 +267,24 @@ EARTH_RATE_RPS = 7.292115e-5
 stretch seeds a gyro bias."""
 
 
+LEVELLED_DEG = 0.2
+"""What levelling at rest leaves of a tilt beside the accelerometer bias (deg, 1-sigma) when
+the configuration does not say: the accelerometer triad's misalignment to the gyros', which
+acts as a bias in level flight but not in manoeuvres (docs/bias_states.md)."""
+
+
 def bias_noise(config: Config, n_imu: int, rest_s: float, dt: float) -> BiasNoise:
     """The bias-state filters' noise: the configured walks and turn-on sigmas, and what
     `rest_s` s at rest leave of a seeded gyro bias (the mean of its white noise over the
-    stretch, and the Earth's rate it also holds) and of the levelled tilt (the mean of the
-    horizontal accelerometers' white noise, over g)."""
+    stretch, and the Earth's rate it also holds) and of the levelled tilt beside the accel
+    bias (the mean of the horizontal accelerometers' white noise over g, and at least
+    `initialization.sigma_levelled_deg`)."""
     rate, initial = config.bias_noise(n_imu)
     epochs = max(1.0, rest_s / dt)
     var = config.input_variance(n_imu)
     seeded = np.sqrt(var[:, 3:] / epochs + EARTH_RATE_RPS**2)
-    tilt = np.sqrt(var[:, :2].max(axis=1) / epochs) / GRAVITY
+    floor = np.deg2rad(config.initialization.get("sigma_levelled_deg", LEVELLED_DEG))
+    tilt = np.hypot(np.sqrt(var[:, :2].max(axis=1) / epochs) / GRAVITY, floor)
     return BiasNoise(rate, initial, seeded, tilt)
 
 

@@ -18,7 +18,7 @@ from redimu_gcs.estimation.names import EstimatorNameError, parse_estimator
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import bias_noise, estimate, to_body_frame
 from redimu_gcs.pipeline.configuration import load_config
-from redimu_gcs.pipeline.paper_tables import consistency, scores
+from redimu_gcs.pipeline.paper_tables import consistency, nees, scores
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.records.batch import GpsVelocities
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
@@ -101,8 +101,9 @@ def test_the_rest_stretch_seeds_the_gyro_biases():
 
 def test_a_vehicle_that_sways_at_rest_widens_the_levelled_tilt():
     """Levelled at rest, a bias-state filter's tilt is wrong by its accel bias (held in P
-    by the correlation), the mean's noise and how far the vehicle swayed: a 0.5 deg roll
-    sway at 0.5 Hz (RMS 0.35 deg) is read from the gyros; a still IMU shows none."""
+    by the correlation), by what levelling leaves beside it (the mean's noise, at least
+    `sigma_levelled_deg`, 0.2 deg) and by how far the vehicle swayed: a 0.5 deg roll sway
+    at 0.5 Hz (RMS 0.35 deg) is read from the gyros; a still IMU shows none."""
     dt, n = 0.02, 100
     t = np.arange(n) * dt
     u = np.tile([0.0, 0.0, -9.80665, 0.0, 0.0, 0.0], (n, 2, 1))
@@ -119,21 +120,27 @@ def test_a_vehicle_that_sways_at_rest_widens_the_levelled_tilt():
     p = filters.p  # the roll's variance given the accel biases: what the sway adds
     gain = np.linalg.solve(p[:, 6:9, 6:9], p[:, 6:9, 3][..., None])[..., 0]
     tilt = np.rad2deg(np.sqrt(p[:, 3, 3] - np.einsum("ij,ij->i", p[:, 3, 6:9], gain)))
-    assert tilt[0] < 0.05 and 0.33 < tilt[1] < 0.4, tilt
+    np.testing.assert_allclose(tilt, [0.2, np.hypot(0.2, 0.354)], atol=0.02)
 
 
-def test_with_gps_the_bias_states_reach_07x_the_best_paper_estimator():
+def test_with_gps_the_bias_states_reach_07x_the_best_paper_estimator_and_are_consistent():
     """Issue 19's target on 10 simulated flights (four IMUs, realistic errors, 150 s): the
     median over seeds of m3b's sigma_m over the best paper estimator's is at most 0.7
-    (measured 0.58; 0.9 when the levelled tilt took the configured 2 deg)."""
+    (measured 0.58; 0.9 when the levelled tilt took the configured 2 deg). Its roll-pitch
+    NEES against the truth is inside the 95% band for most of the flight (median 0.78 of
+    it over 20 seeds, bench/bias_states.py), the paper's Method 3 hardly ever (0.04)."""
     paper = ["imu1", "imu2", "imu3", "imu4", "m1", "m2c", "m3"]
-    ratios = []
+    ratios, inside = [], []
     for seed in range(10):
         rec = simulate_flight(seed=seed, duration_s=150.0, imu_count=4).recording
-        s = {k: v.sigma_m_deg for k, v in scores(estimate(rec, CONFIG, paper + ["m3b"]),
-                                                  None).items()}
+        run = estimate(rec, CONFIG, paper + ["m3b"])
+        s = {k: v.sigma_m_deg for k, v in scores(run, None).items()}
         ratios.append(s["m3b"] / min(s[k] for k in paper))
+        share = nees(run, ["m3", "m3b"])
+        inside.append((share["m3b"][1], share["m3"][1]))
     assert np.median(ratios) <= 0.7, np.round(ratios, 2)
+    m3b, m3 = np.median(inside, axis=0)
+    assert m3b > 0.6 and m3 < 0.2, inside
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
