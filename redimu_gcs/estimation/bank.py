@@ -519,6 +519,13 @@ class BankState:
             return dict.fromkeys((s.name for s in self.specs), False)
         return {k: bool(v) for k, v in held_by_estimator(self.specs, ~self.live).items()}
 
+    def named_nis(self, nis: np.ndarray | None) -> dict[str, float]:
+        """step's per-lane GPS NIS as {name: NIS} of the estimators with a filter of their
+        own (not Method 3); empty without a fix."""
+        if nis is None:
+            return {}
+        return {name: float(nis[lane]) for name, lane, m3 in self._readout if m3 is None}
+
     def _readouts(self) -> list[tuple]:
         """Per estimator (name, its lane, None) or, for a Method 3 one, (name, the single
         lanes it fuses, (its IMUs, whether it is fault-tolerant))."""

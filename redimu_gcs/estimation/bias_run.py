@@ -120,9 +120,13 @@ class BiasEstimators:
             one.start(u, count, admitted)
 
     def step(self, u: np.ndarray, count: np.ndarray, admitted: np.ndarray | None,
-             gps_z=None, gps_r=None, yaw_reset: bool = False) -> None:
+             gps_z=None, gps_r=None, yaw_reset: bool = False) -> dict[str, float]:
+        """Step every set; returns {name: GPS NIS} of the filters updated (empty without a
+        fix)."""
+        nis = {}
         for one in self._sets:
-            one.step(u, count, admitted, gps_z, gps_r, yaw_reset)
+            nis.update(one.step(u, count, admitted, gps_z, gps_r, yaw_reset))
+        return nis
 
     def estimates(self) -> dict:
         return {k: v for one in self._sets for k, v in one.estimates().items()}
@@ -162,16 +166,19 @@ class _StreamSet:
             self.bank.live = self.rows.gap <= self.silent_epochs
 
     def step(self, u: np.ndarray, count: np.ndarray, admitted: np.ndarray | None,
-             gps_z=None, gps_r=None, yaw_reset: bool = False) -> None:
+             gps_z=None, gps_r=None, yaw_reset: bool = False) -> dict[str, float]:
         prior = self.filters.biases()
-        self.filters.step(u, count, gps_z, gps_r, yaw_reset)
+        nis = self.filters.step(u, count, gps_z, gps_r, yaw_reset)
         self._admitted = admitted
         self._restart(admitted)
+        out = {} if nis is None else {name: float(nis[imus[0]]) for name, (imus, m3, _)
+                                      in self.readouts.items() if not m3}
         if self.bank is not None:
             rows = self.rows.next(u - prior, count, admitted)
             live = self.rows.gap <= self.silent_epochs
-            self.bank.step(*rows, gps_z, gps_r, yaw_reset=yaw_reset, admitted=admitted,
-                           live=live)
+            out.update(self.bank.named_nis(self.bank.step(
+                *rows, gps_z, gps_r, yaw_reset=yaw_reset, admitted=admitted, live=live)))
+        return out
 
     def estimates(self) -> dict:
         live = self.filters.gap <= self.silent_epochs

@@ -42,6 +42,12 @@ def attitude_errors(time_s: np.ndarray, euler_rad: np.ndarray, reference: Attitu
     return t, wrap_angle(est - reference.euler_rad[keep])
 
 
+NIS_BAND = {2: (0.0506, 7.378), 3: (0.2158, 9.348)}
+"""The two-sided 95% band of chi-square with 2 and 3 degrees of freedom: a consistent
+filter's NIS for one horizontal-only or full GPS velocity fix (or its roll-pitch NEES, 2)
+falls outside it 5% of the time."""
+
+
 def attitude_nees(time_s: np.ndarray, euler_rad: np.ndarray, sigma_rad: np.ndarray,
                   reference: AttitudeSamples, window: tuple[float, float] | None = None):
     """The normalised estimation error squared of roll and pitch (2 degrees of freedom) at

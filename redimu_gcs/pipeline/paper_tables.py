@@ -6,7 +6,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from redimu_gcs.estimation.metrics import AttitudeScore, attitude_errors, attitude_nees, score
+from redimu_gcs.estimation.metrics import (
+    NIS_BAND,
+    AttitudeScore,
+    attitude_errors,
+    attitude_nees,
+    score,
+)
 from redimu_gcs.estimation.names import all_subsets, subset_name
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.batch import estimate, resolve_estimators
@@ -14,12 +20,6 @@ from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.records.batch import InputError, Recording
 
 TABLE5_METHODS = ("m1", "m2", "m3", "m2c")
-NIS_BAND = {2: (0.0506, 7.378), 3: (0.2158, 9.348)}
-"""The two-sided 95% band of chi-square with 2 and 3 degrees of freedom: a consistent
-filter's NIS for one horizontal-only or full GPS velocity fix falls outside it 5% of the
-time."""
-
-
 @dataclass(frozen=True)
 class PaperTables:
     singles: dict[str, AttitudeScore]  # Table 4

@@ -54,7 +54,9 @@ class EpochEstimate:
     gps_used: whether a GPS fix updated this epoch; initial: one of the epochs held back
     until the filters were initialized (their latency says nothing of the pipeline);
     health: every IMU's fault-detection state at this epoch; held: {name: bool}, every
-    IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held)."""
+    IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held);
+    nis: {name: GPS NIS} of the filters a fix updated at this epoch, with nis_dof degrees
+    of freedom (2: a horizontal-only fix)."""
 
     index: int
     time_s: float
@@ -64,6 +66,8 @@ class EpochEstimate:
     initial: bool = False
     health: HealthStep | None = None
     held: dict | None = None
+    nis: dict | None = None
+    nis_dof: int = 3
 
 
 class LiveEstimator:
@@ -338,15 +342,20 @@ class LiveEstimator:
             if self._yaw_pending and np.hypot(z[0], z[1]) >= self.config.gps.get(
                     "course_min_speed_mps", 5.0):
                 reset, self._yaw_pending = True, False
-            self._state.step(u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted,
-                             live=live)
+            nis = self._state.named_nis(self._state.step(
+                u, v, ok, z, r, yaw_reset=reset, admitted=health.admitted, live=live))
             if self._bias is not None:
-                self._bias.step(epoch.u, epoch.count, health.admitted, z, r, reset)
+                nis.update(self._bias.step(epoch.u, epoch.count, health.admitted, z, r,
+                                           reset))
             self.counts["gps_used"] += 1
         arrival = self._arrival.pop(epoch.index, self._last_arrival)
         estimates, held = self._estimates()
-        return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival,
-                             found is not None, health=health, held=held)
+        if found is None:
+            return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, False,
+                                 health=health, held=held)
+        return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, True,
+                             health=health, held=held, nis=nis,
+                             nis_dof=2 if np.isnan(z[2]) else 3)
 
     def _estimates(self) -> tuple[dict, dict]:
         """Every estimator now, in the specs' order, and which are held."""

@@ -23,7 +23,8 @@ class RerunViewSink(Sink):
 
     def on_estimates(self, estimates) -> None:
         for e in estimates:
-            self.live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()})
+            self.live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()},
+                                e.nis, e.nis_dof)
             if e.health is not None:
                 self.live.log_health(e.time_s, e.health)
 

@@ -13,6 +13,8 @@ Entity paths (one function or constant each, so no other module spells a path):
     /residuals/<k>/noise                     its residual spread over its usual level,
                                              Scalars accel,gyro (estimation/fdi.py)
     /residuals/gps_nis/<estimator>           GPS normalised innovation squared per filter
+    /residuals/gps_nis_band/{low,high}       its two-sided 95% chi-square band at each fix
+                                             (2 or 3 degrees of freedom)
     /faults/<k>                              StateChange (healthy, suspect, faulty, stale,
                                              missing), logged only when it changes
     /gps/velocity/{n,e,d}                    Scalars, m/s NED
@@ -93,6 +95,23 @@ def residual_noise_path(imu: int) -> str:
 
 def gps_nis_path(estimator: str) -> str:
     return f"/residuals/gps_nis/{part(estimator)}"
+
+
+def gps_nis_band_path(side: str) -> str:
+    """side: "low" or "high"."""
+    return f"/residuals/gps_nis_band/{side}"
+
+
+NIS_VIEW_MAX = 30.0
+"""Top of the GPS NIS pane: about three times the 95% band's top for a full fix, so a
+consistent filter's NIS is readable; Method 2's, whose covariance collapses to NIS of
+thousands (docs/method2.md), gets a pane of its own."""
+
+
+def collapses(name: str) -> bool:
+    """The paper's Method 2 as it describes it (`m2`, `m2f`, `m2:1+2`, not `m2c`)."""
+    label = name.partition(":")[0]
+    return label in ("m2", "m2f")
 
 
 def fault_path(imu: int) -> str:
@@ -221,11 +240,22 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
             overrides={imu_path(k, sensor, a): _line(AXIS_COLORS[a], a) for a in BODY_AXES},
             time_ranges=scroll)
 
-    residuals = [rrb.TimeSeriesView(
-        name="GPS NIS", origin="/residuals/gps_nis",
-        overrides={gps_nis_path(n): _line(estimator_color(list(estimators), n), n)
-                   for n in estimators},
-        time_ranges=scroll)]
+    colors = list(estimators)
+    band = {gps_nis_band_path(side): _line((150, 150, 150), f"95% band {side}")
+            for side in ("low", "high")}
+
+    def nis_view(title: str, members: list[str], axis=None) -> rrb.TimeSeriesView:
+        lines = {gps_nis_path(n): _line(estimator_color(colors, n), n) for n in members}
+        return rrb.TimeSeriesView(name=title, origin="/residuals",
+                                  contents=[*lines, *band], overrides={**lines, **band},
+                                  axis_y=axis, time_ranges=scroll)
+
+    steady = [n for n in estimators if not collapses(n)]
+    residuals = [nis_view("GPS NIS and its 95% band", steady,
+                          rrb.ScalarAxis(range=(0.0, NIS_VIEW_MAX)))]
+    if len(steady) < len(estimators):
+        residuals.append(nis_view("GPS NIS, Method 2 (collapses: docs/method2.md)",
+                                  [n for n in estimators if collapses(n)]))
     residuals += [rrb.TimeSeriesView(name=f"IMU {k + 1} residuals", origin=f"/residuals/{k + 1}",
                                      time_ranges=scroll) for k in range(imu_count)]
     gps = [

@@ -17,6 +17,7 @@ import rerun as rr
 
 from redimu_gcs.estimation.fdi.monitor import HEALTHY, MISSING, HealthStep, state_series
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
+from redimu_gcs.estimation.metrics import NIS_BAND
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import LinkStatus
@@ -256,6 +257,10 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
         t_nis = t_epoch[meas.epoch]
         nis_series = [(name, np.asarray(nis)) for name, nis in run.result.nis.items()
                       if len(nis) == len(t_nis) and len(nis)]
+        if nis_series:  # the band at each fix, for its degrees of freedom
+            dof = np.where(np.isnan(meas.z[:, 2]), 2, 3)
+            nis_series += [(layout.gps_nis_band_path(side), np.array(
+                [NIS_BAND[d][i] for d in dof])) for i, side in enumerate(("low", "high"))]
     present = run.epochs.present
     health = run.health
     if health is not None:
@@ -292,7 +297,8 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
         for name, nis in nis_series:
             n = (t_nis >= lo) & (t_nis < hi)
             if n.any():
-                send_scalars(rec, layout.gps_nis_path(name), t_nis[n], nis[n])
+                path = name if name.startswith("/") else layout.gps_nis_path(name)
+                send_scalars(rec, path, t_nis[n], nis[n])
 
     if speed is None or len(t_epoch) == 0:
         span(-np.inf, np.inf)
@@ -374,9 +380,10 @@ class RerunLiveSink:
 
     # estimates ---------------------------------------------------------------------------
     def log_epoch(self, time_s: float, estimates: Mapping[str, np.ndarray],
-                  nis: Mapping[str, float] | None = None) -> None:
+                  nis: Mapping[str, float] | None = None, nis_dof: int = 3) -> None:
         """One epoch: per estimator its (6,) state [vn, ve, vd, roll, pitch, yaw] (m/s, rad);
-        nis: the GPS NIS of the filters updated at this epoch."""
+        nis: the GPS NIS of the filters updated at this epoch, with nis_dof degrees of
+        freedom (its 95% band is logged beside it)."""
         if self._names is None:
             self._start(list(estimates))
         t = float(time_s)
@@ -387,6 +394,9 @@ class RerunLiveSink:
             ts, vs = self._nis.setdefault(name, ([], []))
             ts.append(t)
             vs.append(float(value))
+        if nis:
+            for side, value in zip(("low", "high"), NIS_BAND[nis_dof]):
+                self._scalar(layout.gps_nis_band_path(side), value, t)
         if self._now is None:
             self._now = t
             for path, value in self._early_scalars.items():

@@ -172,12 +172,19 @@ def test_bias_estimators_live_equal_replay_bit_for_bit(tmp_path, names):
     src.wait(60)
     src.close()
     live = LiveEstimator(CONFIG, 4, names)
-    _, got, x, _, held = estimates_to_columns(live.process(records) + live.finish())
+    out = live.process(records) + live.finish()
+    _, got, x, _, held = estimates_to_columns(out)
     run = estimate(align_records(records, imu_count=4).recording, CONFIG, names)
     assert got == run.result.names == names
     for name in names:
         np.testing.assert_array_equal(x[name], run.result.x[name])
         np.testing.assert_array_equal(held[name], run.result.held[name])
+    # the GPS NIS the view shows live is the replay's, fix for fix
+    fixed = [e for e in out if e.gps_used]
+    assert len(fixed) > 500 and all(e.nis_dof == 3 for e in fixed)
+    assert set(fixed[0].nis) == set(run.result.nis) and "m3b" not in fixed[0].nis
+    for name, nis in run.result.nis.items():
+        np.testing.assert_array_equal([e.nis[name] for e in fixed], nis)
 
 
 def test_bias_states_are_consistent_where_the_papers_filters_are_not():

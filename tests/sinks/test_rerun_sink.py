@@ -146,6 +146,10 @@ def test_replay_entities_rows_and_values(run, run_file):
         p = layout.gps_nis_path(name)
         assert entities[p]["time"] == ns(est.time_s[meas.epoch]).tolist()
         assert np.array_equal(column(entities, p, "Scalars:scalars"), nis, equal_nan=True)
+    for side, value in (("low", 0.2158), ("high", 9.348)):  # chi-square 3, full fixes
+        p = layout.gps_nis_band_path(side)
+        assert entities[p]["time"] == ns(est.time_s[meas.epoch]).tolist()
+        assert set(column(entities, p, "Scalars:scalars")) == {value}
     for k in range(est.recording.imu_count):  # IMU presence, logged on change only
         states = [row[0] for row in entities[layout.fault_path(k)]["StateChange:state"]]
         assert states[0] == "healthy" and all(a != b for a, b in zip(states, states[1:]))
@@ -189,7 +193,9 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     states = rng.normal(size=(25, len(names), 6))
     times = 300_000.0 + 0.02 * np.arange(25)
     for k in range(25):
-        sink.log_epoch(times[k], dict(zip(names, states[k])), nis={"imu1": 1.5} if k == 3 else None)
+        sink.log_epoch(times[k], dict(zip(names, states[k])),
+                       nis={"imu1": 1.5} if k == 3 else {"imu2": 0.5} if k == 7 else None,
+                       nis_dof=2 if k == 7 else 3)
         attitude_sends = sum(p == layout.attitude_path("imu1", "roll") for p in sent)
         assert attitude_sends == (k + 1) // 10, k
         if k == 12:
@@ -216,6 +222,10 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     assert column(entities, layout.PIPELINE_REFUSED, "Scalars:scalars").tolist() == [0, 4]
     assert column(entities, layout.PIPELINE_FAILED, "Scalars:scalars").tolist() == [0, 1]
     assert len(entities[layout.gps_nis_path("imu1")]["time"]) == 1
+    band = entities[layout.gps_nis_band_path("high")]  # chi-square 3, then 2 (horizontal)
+    assert band["time"] == ns([times[3], times[7]]).tolist()
+    assert column(entities, layout.gps_nis_band_path("high"), "Scalars:scalars").tolist() == [
+        9.348, 7.378]
     assert layout.body_path("m3:1+2+4") in static
     assert verify(path).returncode == 0
 
@@ -231,7 +241,8 @@ def test_live_sink_switches_primary(tmp_path):
 
 
 def test_blueprint_covers_the_layout():
-    bp = layout.default_blueprint(["imu1", "imu2", "m3:1+2+4"], 2, "m3:1+2+4", reference=True)
+    bp = layout.default_blueprint(["imu1", "imu2", "m2", "m3:1+2+4"], 2, "m3:1+2+4",
+                                  reference=True)
     rec = rr.RecordingStream("redimu-gcs-test")
     rec.send_blueprint(bp)  # builds every view: a bad view or override raises here
 
