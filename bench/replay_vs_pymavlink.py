@@ -2,6 +2,8 @@
 against pymavlink's own `recv_match` loop merely parsing the same file, in the same run.
 
     .venv/bin/python bench/replay_vs_pymavlink.py [--repeats 5] [--duration 300]
+        [--estimators LIST]   (default: the seven default estimators; `bias` adds the
+                               bias-state ones, imu1b..imu4b, m1b, m3b, m1bf, m3bf)
 
 Prints the median time of each and the ratio pymavlink / replay (above 1: the whole replay
 is faster than pymavlink's bare parse). The machine is noisy: runs alternate between the
@@ -39,9 +41,12 @@ def pymavlink_parse(path: str) -> int:
     return n
 
 
-def replay(path: str, csv: str) -> int:
+BIAS = ["imu1b", "imu2b", "imu3b", "imu4b", "m1b", "m3b", "m1bf", "m3bf"]
+
+
+def replay(path: str, csv: str, names: list[str] | None) -> int:
     rec = read_recording(path)
-    run = estimate(rec, load_config())
+    run = estimate(rec, load_config(), names)
     return write_export(csv, run.time_s, run.result.names, run.result.x, run.result.sigma)
 
 
@@ -69,7 +74,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--duration", type=float, default=300.0)
     ap.add_argument("--parts", action="store_true", help="the reader's steps instead")
+    ap.add_argument("--estimators", help="comma-separated names; 'bias': the defaults and "
+                    "the bias-state ones")
     args = ap.parse_args()
+    defaults = ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3"]
+    names = (None if not args.estimators else defaults + BIAS if args.estimators == "bias"
+             else args.estimators.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         tlog = str(Path(tmp) / "flight.tlog")
         csv = str(Path(tmp) / "out.csv")
@@ -85,13 +95,14 @@ def main() -> None:
             parsed = pymavlink_parse(tlog)
             peer.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            rows = replay(tlog, csv)
+            rows = replay(tlog, csv, names)
             ours.append(time.perf_counter() - t0)
     p, o = statistics.median(peer), statistics.median(ours)
     print(f"tlog: {count} messages, {size / 1e6:.1f} MB, {args.duration:g} s flight, 4 IMUs")
     print(f"pymavlink recv_match parse: median {p:.3f} s over {args.repeats} "
           f"({parsed / p / 1e3:.0f} k msg/s)")
-    print(f"replay (read, 7 estimators, export {rows} rows): median {o:.3f} s "
+    print(f"replay (read, {len(names or defaults)} estimators, export {rows} rows): "
+          f"median {o:.3f} s "
           f"({parsed / o / 1e3:.0f} k msg/s)")
     print(f"ratio pymavlink / replay: {p / o:.2f}")
 

@@ -7,6 +7,9 @@
 epoch_rate_hz: 50.0            # filter rate; faster IMU samples are averaged into epochs
 logging_gap_s: 1.0             # no IMU sample this long (a log written only while armed):
                                # no epochs in it; the filters start afresh after it
+imu_time_offsets: auto         # an IMU's clock offset, measured from the rates: auto takes
+                               # out one of 20 ms and 3 sigma or more (a clock of its own);
+                               # shared only reports; measure takes out every one
 
 imus:
   - id: 0

@@ -29,11 +29,6 @@ def recording_summary(rec: Recording) -> str:
     ])
 
 
-OFFSET_NEWS_S = 0.005
-"""An IMU clock offset smaller than this (s) is not reported: a shared clock's stamps agree
-to about a millisecond, the measurement's own systematic error."""
-
-
 def run_summary(run: EstimateRun) -> str:
     lines = [f"  epochs: {len(run.epochs)} at {1 / run.epochs.dt:g} Hz; GPS updates: "
              f"{run.gps_used}{'' if run.use_gps else ' (dead reckoning)'}",
@@ -49,10 +44,11 @@ def run_summary(run: EstimateRun) -> str:
                      f"{delay.sigma_s:.3f} s ({delay.pairs} fix pairs); the filters used "
                      f"{run.configured_delay_s:g} s (gps.delay_s)")
     for k, got in sorted(run.imu_offsets.items()):
-        if abs(got.offset_s) < max(OFFSET_NEWS_S, 3 * got.sigma_s):
+        if not got.significant:
             continue
-        how = ("taken out (imu_time_offsets: measure)" if run.offsets_applied else
-               "not applied: if its clock is its own, set imu_time_offsets: measure")
+        how = ("taken out: a clock of its own (imu_time_offsets)" if k in run.offsets_applied
+               else "not taken out (imu_time_offsets: auto takes out 20 ms or more, measure "
+               "every offset)")
         lines.append(f"  IMU {k + 1}'s time stamps are {1000 * got.offset_s:+.1f} ms (1-sigma "
                      f"{1000 * got.sigma_s:.1f} ms) off IMU 1's, measured from the rates; {how}")
     if run.gaps:

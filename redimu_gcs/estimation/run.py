@@ -50,5 +50,5 @@ class EstimateRun:
     imu_offsets: dict = field(default_factory=dict)
     """{IMU k: OffsetEstimate} each IMU's clock against IMU 1's, measured from the rates
     (estimation/calibration/imu_offsets.py)."""
-    offsets_applied: bool = False
-    """Whether the measured offsets were taken out of the time stamps."""
+    offsets_applied: tuple = ()
+    """The IMUs (from 0) whose measured offsets were taken out of their time stamps."""

@@ -155,8 +155,10 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     origin = "--estimators" if names else f"{config.path}: estimators.run"
     specs = specs or resolve_estimators(names or config.estimators, n_imu, available, origin)
     clock_offsets = measured_imu_offsets(samples, n_imu)
-    if config.measure_imu_offsets:
-        samples = without_offsets(samples, clock_offsets)
+    mode = config.imu_time_offsets
+    applied = {k: got for k, got in clock_offsets.items()
+               if mode == "measure" or (mode == "auto" and got.own_clock)}
+    samples = without_offsets(samples, applied)
     parts = logging_parts(samples.time_s, config.logging_gap_s, recording.path)
     runs = [_estimate_part(*part_recording(recording, samples, a, b), config, specs, use_gps,
                            fdi) for a, b in parts]
@@ -172,7 +174,7 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
                        runs[0].init, sum(r.gps_used for r in runs), use_gps, health, refused,
                        list(warnings), gaps_between(samples.time_s, parts),
                        measured_gps_delay(epochs, result, specs, recording.gps)
-                       if use_gps else None, delay, clock_offsets, config.measure_imu_offsets)
+                       if use_gps else None, delay, clock_offsets, tuple(sorted(applied)))
 
 
 @dataclass(frozen=True)

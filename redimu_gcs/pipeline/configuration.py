@@ -115,7 +115,7 @@ mistake (a sigma of 1e-300, an epoch rate of 100 kHz) that would hang or overflo
 `imus`: every entry; `*`: any key (a model's name, or a key name ending so)."""
 _ANY_ESTIMATOR_IMUS = 255  # the grammar of estimator names is checked for any IMU count
 REQUIRED = ("epoch_rate_hz", "imus", "gps", "initialization")
-IMU_TIME_OFFSETS = ("shared", "measure")
+IMU_TIME_OFFSETS = ("auto", "shared", "measure")
 
 
 @dataclass(frozen=True)
@@ -154,11 +154,12 @@ class Config:
     fdi: FdiSettings = FdiSettings()
 
     @property
-    def measure_imu_offsets(self) -> bool:
-        """`imu_time_offsets: measure`: each IMU's clock offset against the first is
-        measured from the rates and taken out (calibration/imu_offsets.py), for IMUs
-        stamped by clocks of their own. Default `shared`: one clock, only reported."""
-        return self.raw.get("imu_time_offsets", "shared") == "measure"
+    def imu_time_offsets(self) -> str:
+        """How each IMU's clock offset against the first, measured from the rates
+        (calibration/imu_offsets.py), is used: `auto` (default) takes out those of an IMU
+        on a clock of its own (OffsetEstimate.own_clock); `measure` takes out every one;
+        `shared` (one clock) only reports them."""
+        return self.raw.get("imu_time_offsets", "auto")
 
     @property
     def logging_gap_s(self) -> float:
@@ -361,7 +362,7 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
     if not raw["imus"]:
         raise InputError(f"{name}: imus: at least one IMU is needed")
     _check_limits(raw, name)  # first: a number past them must not reach numpy below
-    if raw.get("imu_time_offsets", "shared") not in IMU_TIME_OFFSETS:
+    if raw.get("imu_time_offsets", "auto") not in IMU_TIME_OFFSETS:
         raise InputError(f"{name}: imu_time_offsets: '{raw['imu_time_offsets']}' is not one "
                          f"of {', '.join(IMU_TIME_OFFSETS)}")
     imus = []

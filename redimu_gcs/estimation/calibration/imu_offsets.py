@@ -28,9 +28,23 @@ recording (and the reference's over the same span): plenty to resolve a millisec
 long log costs no more time or memory."""
 SMOOTH_S = 0.1
 """Each signal's centred moving average (s): well above the noise, below a manoeuvre."""
+GAP_FACTOR = 3.0
+"""A spacing over this many times the median is a break in an IMU's samples (a dropout, a
+logging gap): the moving average and the interpolation across it are not the signal, so
+samples near one are left out."""
 MIN_SIGNAL = 1.0
 """Least sum of squared rate derivatives ((rad/s)^2/s^2 over the samples, times s^2) that
 resolves an offset: a vehicle that does not turn has nothing to line up."""
+
+
+SIGNIFICANT_S = 0.005
+"""An offset smaller than this (s) is no news: a shared clock's stamps agree to about a
+millisecond, the measurement's own systematic error (scale factors, filtering)."""
+OWN_CLOCK_S = 0.02
+"""An offset this large (s) is a clock of the IMU's own. IMUs on one clock were measured
+up to 9 ms apart on a simulated flight whose IMU dropped out through its manoeuvres (the
+rest left less signal than scale-factor differences); separately clocked IMUs of a public
+dataset were 67-92 ms apart."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +55,16 @@ class OffsetEstimate:
     offset_s: float
     sigma_s: float
     samples: int
+
+    @property
+    def significant(self) -> bool:
+        """At least SIGNIFICANT_S and three sigma: worth reporting."""
+        return abs(self.offset_s) >= max(SIGNIFICANT_S, 3 * self.sigma_s)
+
+    @property
+    def own_clock(self) -> bool:
+        """At least OWN_CLOCK_S and three sigma: a clock of the IMU's own."""
+        return abs(self.offset_s) >= max(OWN_CLOCK_S, 3 * self.sigma_s)
 
 
 def imu_offset(ref_time_s: np.ndarray, ref_gyro: np.ndarray, time_s: np.ndarray,
@@ -63,6 +87,11 @@ def imu_offset(ref_time_s: np.ndarray, ref_gyro: np.ndarray, time_s: np.ndarray,
         return None
     width = _width(t)
     g, ref_gyro = _smooth(g, width), _smooth(ref_gyro, _width(ref_time_s))
+    reach = max_offset_s + COARSE_S + SMOOTH_S  # the reference read at t - tau, smoothed
+    clean = ~(_near_breaks(t, t, SMOOTH_S) | _near_breaks(ref_time_s, t, reach))
+    t, g = t[clean], g[clean]
+    if len(t) < MIN_SAMPLES:
+        return None
     coarse = np.arange(-max_offset_s, max_offset_s + COARSE_S / 2, COARSE_S)
     k = int(np.argmin([_cost(ref_time_s, ref_gyro, t, g, tau) for tau in coarse]))
     if not 0 < k < len(coarse) - 1:
@@ -82,6 +111,19 @@ def imu_offset(ref_time_s: np.ndarray, ref_gyro: np.ndarray, time_s: np.ndarray,
     s2 = _cost(ref_time_s, ref_gyro, t, g, tau) / max(1, 3 * len(t) - 4)
     # the moving average makes `width` neighbouring residuals one independent one
     return OffsetEstimate(float(tau), float(np.sqrt(width * s2 / signal)), int(len(t)))
+
+
+def _near_breaks(t: np.ndarray, at: np.ndarray, reach_s: float) -> np.ndarray:
+    """(len(at),) bool: within reach_s (s) of a break in the sampling t (increasing)."""
+    d = np.diff(t)
+    if len(d) == 0:
+        return np.zeros(len(at), dtype=bool)
+    i = np.flatnonzero(d > GAP_FACTOR * np.median(d))
+    if len(i) == 0:
+        return np.zeros(len(at), dtype=bool)
+    starts, ends = t[i] - reach_s, np.maximum.accumulate(t[i + 1] + reach_s)
+    k = np.searchsorted(starts, at, side="right") - 1
+    return (k >= 0) & (at < ends[np.maximum(k, 0)])
 
 
 def _width(t: np.ndarray) -> int:
