@@ -116,9 +116,9 @@ def imu_offset(ref_time_s: np.ndarray, ref_gyro: np.ndarray, time_s: np.ndarray,
 def _near_breaks(t: np.ndarray, at: np.ndarray, reach_s: float) -> np.ndarray:
     """(len(at),) bool: within reach_s (s) of a break in the sampling t (increasing)."""
     d = np.diff(t)
-    if len(d) == 0:
+    if not (d > 0).any():
         return np.zeros(len(at), dtype=bool)
-    i = np.flatnonzero(d > GAP_FACTOR * np.median(d))
+    i = np.flatnonzero(d > GAP_FACTOR * np.median(d[d > 0]))  # stamps may repeat
     if len(i) == 0:
         return np.zeros(len(at), dtype=bool)
     starts, ends = t[i] - reach_s, np.maximum.accumulate(t[i + 1] + reach_s)
