@@ -17,6 +17,7 @@ from pathlib import Path
 
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.live_delay import WINDOW_S
 from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
@@ -199,10 +200,16 @@ class LiveRun:
         link_drops = sum(self.monitor.dropped.values())
         return (f"{now - self.started_s:6.1f} s  {self.monitor.link_text(now)}; "
                 f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
-                f"{h.queue_depth}; dropped {h.dropped_records} records, viewer skipped "
+                f"{h.queue_depth}{self._delay_text()}; dropped {h.dropped_records} records, "
+                f"viewer skipped "
                 f"{self.viewer_skipped} epochs, links dropped {link_drops}, refused "
                 f"{h.refused_records}{self._failure_text()}"
                 + ("; RECORDING STOPPED" if self.recording_errors() else ""))
+
+    def _delay_text(self) -> str:
+        live = self.pipe.estimator.gps_delay
+        got = None if live is None else live.latest
+        return "" if got is None else f"; GPS delay {1000 * got.delay_s:.0f} ms measured"
 
     def _failure_text(self) -> str:
         """What the operator must see at once: records the estimator failed on, or the
@@ -218,7 +225,7 @@ class LiveRun:
     def summary_lines(self) -> list[str]:
         """Clock domains (bound or not) and every drop, after the run."""
         h = self.pipe.health
-        return [*self.clock_lines(), *self.shortfall_lines(),
+        return [*self.clock_lines(), *self.delay_lines(), *self.shortfall_lines(),
                 f"  dropped from estimation {h.dropped_records} records "
                 f"({h.dropped_batches} batches); viewer skipped {self.viewer_skipped} "
                 f"epochs; queue depth max {h.queue_depth_max}",
@@ -233,6 +240,16 @@ class LiveRun:
             else:
                 lines.append(f"  clock {name}: NOT bound to GPS time")
         return lines
+
+    def delay_lines(self) -> list[str]:
+        """The GPS delay measured live (pipeline/live_delay.py), if one resolved."""
+        live = self.pipe.estimator.gps_delay
+        got = None if live is None else live.latest
+        if got is None:
+            return []
+        return [f"  GPS delay measured live: {got.delay_s:.3f} s, 1-sigma {got.sigma_s:.3f} s "
+                f"({got.pairs} fix pairs, the {WINDOW_S:g} s to {live.measured_at:.1f} s); "
+                f"the filters used {self.pipe.estimator.delay_s:g} s (gps.delay_s)"]
 
     def shortfall_lines(self) -> list[str]:
         """Why records that were recorded were not estimated, if any were not."""

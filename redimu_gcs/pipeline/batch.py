@@ -221,21 +221,32 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
 
 def measured_gps_delay(epochs: Epochs, result: BankResult, specs: list[EstimatorSpec],
                        gps) -> DelayEstimate | None:
-    """The GPS delay the flight shows (calibration/gps_delay.py): the IMUs' median specific
-    force (robust to one wild IMU) rotated to NED by the first fused estimator's attitude
-    (else the first), against the fixes' time stamps. The fixes' time of validity moved
-    by the configured delay is not used: this measures the raw stamps' delay."""
+    """The GPS delay the flight shows (calibration/gps_delay.py): the IMUs' NED
+    acceleration (ned_acceleration, by delay_attitude's estimator) against the fixes' time
+    stamps. The fixes' time of validity moved by the configured delay is not used: this
+    measures the raw stamps' delay."""
     if len(gps) == 0 or not specs:
         return None
-    fused = [s.name for s in specs if len(s.imus) > 1] or [specs[0].name]
-    x = result.x[fused[0]]
-    present = epochs.present[..., None]
+    accel = ned_acceleration(epochs.u[..., :3], epochs.present,
+                             result.x[delay_attitude(specs)][:, 3:6])
+    return gps_delay(epochs.time_s, accel, gps.time_s, gps.vel_ned)
+
+
+def delay_attitude(specs: list[EstimatorSpec]) -> str:
+    """The estimator whose attitude rotates the IMUs to NED for the GPS delay: the first
+    fused one, else the first."""
+    return ([s.name for s in specs if len(s.imus) > 1] or [specs[0].name])[0]
+
+
+def ned_acceleration(force: np.ndarray, present: np.ndarray, euler: np.ndarray) -> np.ndarray:
+    """(E, 3) m/s^2 NED: the median over the present IMUs of each epoch's specific force
+    (E, N, 3) body (robust to one wild IMU), rotated by euler (E, 3) rad, gravity added."""
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an epoch with no IMU: NaN
-        force = np.nanmedian(np.where(present, epochs.u[..., :3], np.nan), axis=1)
-    accel = np.einsum("eij,ej->ei", rotation_body_to_ned(x[:, 3:6]), force)
+        median = np.nanmedian(np.where(present[..., None], force, np.nan), axis=1)
+    accel = np.einsum("eij,ej->ei", rotation_body_to_ned(euler), median)
     accel[:, 2] += GRAVITY
-    return gps_delay(epochs.time_s, accel, gps.time_s, gps.vel_ned)
+    return accel
 
 
 def measured_imu_offsets(samples: ImuSamples, n_imu: int) -> dict:

@@ -26,12 +26,14 @@ from redimu_gcs.estimation.gps_measurements import gps_covariances, gps_on_epoch
 from redimu_gcs.estimation.initialization import initial_state
 from redimu_gcs.pipeline.batch import (
     bias_noise,
+    delay_attitude,
     health_monitor,
     mounting_rotations,
     resolve_estimators,
     rotate_rows,
 )
 from redimu_gcs.pipeline.configuration import Config
+from redimu_gcs.pipeline.live_delay import LiveGpsDelay
 from redimu_gcs.pipeline.record_guard import RecordGuard
 from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
 from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
@@ -111,6 +113,8 @@ class LiveEstimator:
         self._yaw_pending = False
         self._fix_newest = -np.inf  # GPS time of validity (s) of the newest fix
         self._fix_gap = np.inf  # shortest spacing between fixes so far (s)
+        self.gps_delay = LiveGpsDelay() if use_gps else None  # measured, reported
+        self._delay_attitude = delay_attitude(self.specs)
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
@@ -350,6 +354,11 @@ class LiveEstimator:
             self.counts["gps_used"] += 1
         arrival = self._arrival.pop(epoch.index, self._last_arrival)
         estimates, held = self._estimates()
+        if self.gps_delay is not None:
+            if found is not None:
+                self.gps_delay.fix(found[0] + self.delay_s, found[1].vel_ned)
+            self.gps_delay.epoch(epoch.time_s, epoch.u, epoch.count,
+                                 estimates[self._delay_attitude][0][3:6])
         if found is None:
             return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, False,
                                  health=health, held=held)
