@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from importlib import metadata
 
 from redimu_gcs.cli import calibrate, demo, live, replay, report, sim
 from redimu_gcs.cli.arguments import add_common, add_events
@@ -21,11 +22,27 @@ COMMANDS = {"demo": demo.cmd_demo, "replay": replay.cmd_replay, "report": report
             "calibrate": calibrate.cmd_calibrate, "live": live.cmd_live, "sim": sim.cmd_sim}
 
 
+EXAMPLES = """examples:
+  redimu-gcs demo                                   a simulated flight, live, no hardware
+  redimu-gcs replay FLIGHT.bin                      a log with the profile it holds
+  redimu-gcs replay FLIGHT.tlog --estimators m1,m3f,m3bf --export out.csv
+  redimu-gcs report FLIGHT.bin --window 83:228      the paper's tables against ATT
+  redimu-gcs sim --tlog f.tlog --fault bias:imu=2,start=100,axis=3,size=0.035
+  redimu-gcs live --config config/hil-bench.yaml --duration 60
+
+estimators: imuK (one IMU), m1 m2 m3 (the paper's methods), m2c (Method 2, consistent);
+suffixes b (on bias-state filters) then f (only the IMUs the fault detection admits), as in
+imu2b, m3f, m3bf; :1+2 picks the IMUs (from 1), as in m3:1+2."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="redimu-gcs",
         description="Redundant-IMU GPS/INS attitude estimation for the ground station "
-                    "(Rhudy et al. 2012).")
+                    "(Rhudy et al. 2012).",
+        epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version",
+                        version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("demo", help="a simulated flight over real loopback links through the "
@@ -118,12 +135,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-outage", action="append", default=[], metavar="START:DURATION",
                    help="no GPS from START for DURATION s (repeatable)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="inject a fault, e.g. bias:imu=2,start=100,axis=3,size=0.035 "
-                        "(kinds: stuck, bias, noise, dropout, saturation; repeatable)")
+                   help="inject a fault, KIND:key=value,...: e.g. "
+                        "bias:imu=2,start=100,axis=3,size=0.035 (a 2 deg/s roll-rate bias "
+                        "from 100 s). Kinds: stuck, bias, noise, dropout, saturation; imu "
+                        "from 1; start and duration in s of flight; axis 0-2 accel x y z, "
+                        "3-5 gyro p q r; size in m/s^2 or rad/s; noise factor; saturation "
+                        "accel in m/s^2, gyro in rad/s. Repeatable")
     p.add_argument("--static", action="store_true",
                    help="no flight: the vehicle rests level (a static test for calibrate)")
     add_common(p)
     return parser
+
+
+def _version() -> str:
+    try:
+        return metadata.version("redimu-gcs")
+    except metadata.PackageNotFoundError:  # run from a source tree that is not installed
+        return "(not installed)"
 
 
 def main(argv: list[str] | None = None) -> int:

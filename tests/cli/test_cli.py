@@ -1,6 +1,7 @@
 """The command line, end to end: sim -> tlog -> replay/report, exit codes and messages."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from redimu_gcs.cli.main import main
+from redimu_gcs.estimation.names import parse_estimator
 
 LOG171 = Path(__file__).resolve().parents[3] / "shared" / "data" / "log171.bin"
 
@@ -212,3 +214,24 @@ def test_replay_saves_the_run_to_an_rrd(sim_tlog, tmp_path):
     assert verify.returncode == 0, verify.stderr
     r = run_cli("replay", sim_tlog, "--save", tmp_path / "missing" / "x.rrd")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_version_and_help_examples(capsys):
+    """Issue 20: `--version`, and examples in `--help` whose names are real."""
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert re.fullmatch(r"redimu-gcs \d+\.\d+\.\d+\n", capsys.readouterr().out)
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "examples:" in out and "redimu-gcs demo" in out
+    for listed in re.findall(r"--estimators (\S+)", out):
+        for name in listed.split(","):
+            parse_estimator(name, 4)  # raises on a name that means nothing
+    for name in re.findall(r"\b(?:imu\d+b?|m[123]c?b?f?(?::[\d+]+)?)(?=[ ,.;]|$)", out):
+        parse_estimator(name, 4)
+    with pytest.raises(SystemExit):
+        main(["sim", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "imu from 1" in out and "rad/s" in out and "axis 0-2 accel" in out
