@@ -50,14 +50,7 @@ def pytest_collection_modifyitems(items):
 def records(tmp_path_factory):
     """Shared by every module that does not define its own: no test changes the list."""
     from redimu_gcs.drivers.sim.flight import simulate_flight
-    from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-    from redimu_gcs.drivers.source import open_source
+    from tests.replayed import replayed_records
 
-    path = tmp_path_factory.mktemp("flight") / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=5, duration_s=48.0), path)
-    got = []
-    src = open_source(f"replay:{path}", got.extend)
-    src.start()
-    assert src.wait(60)
-    src.close()
-    return got
+    return replayed_records(simulate_flight(seed=5, duration_s=48.0),
+                            tmp_path_factory.mktemp("flight") / "f.tlog", 60)

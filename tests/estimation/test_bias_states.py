@@ -7,8 +7,6 @@ import pytest
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.imu_errors import ImuErrorModel
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.estimation.bias_bank import BiasFilters
 from redimu_gcs.estimation.bias_model import predict, predict_state, state_jacobian_biased
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
@@ -23,6 +21,7 @@ from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.records.batch import GpsVelocities
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 from redimu_gcs.timing.epochs import Epochs, build_epochs
+from tests.replayed import replayed_records
 
 CONFIG = load_config()
 
@@ -164,13 +163,7 @@ def test_bias_states_beat_the_papers_estimators_on_simulated_flights(seed):
 @pytest.mark.parametrize("names", [["imu1", "imu2b", "m1", "m1b", "m3b", "m3bf", "m1bf"],
                                    ["imu2b", "m3b"]])
 def test_bias_estimators_live_equal_replay_bit_for_bit(tmp_path, names):
-    path = tmp_path / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=3, duration_s=60.0), path)
-    records = []
-    src = open_source(f"replay:{path}", records.extend)
-    src.start()
-    src.wait(60)
-    src.close()
+    records = replayed_records(simulate_flight(seed=3, duration_s=60.0), tmp_path / "f.tlog", 60)
     live = LiveEstimator(CONFIG, 4, names)
     out = live.process(records) + live.finish()
     _, got, x, _, held = estimates_to_columns(out)

@@ -12,8 +12,6 @@ import pytest
 
 from redimu_gcs.drivers.sim.faults import Dropout
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.estimation.metrics import attitude_errors
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import estimate
@@ -21,6 +19,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.sinks.export import write_export
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+from tests.replayed import replayed_records
 
 SILENT = (40.0, 60.0)
 NAMES = ["imu1", "imu3", "m1", "m3", "m3:1+2", "m1f", "m3f", "imu3b", "m3b"]
@@ -83,14 +82,9 @@ def test_the_export_flags_the_silent_imus_own_rows(silent_run, tmp_path):
 
 def test_live_gives_the_replay_estimates_and_flags_through_a_silence(tmp_path):
     """The live path steps the same bank with the same silence rule, bit for bit."""
-    path = tmp_path / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=7, duration_s=60.0, imu_count=3,
-                                      faults=[Dropout(2, 20.0, 15.0)]), path)
-    records = []
-    src = open_source(f"replay:{path}", records.extend)
-    src.start()
-    src.wait(60)
-    src.close()
+    flight = simulate_flight(seed=7, duration_s=60.0, imu_count=3,
+                             faults=[Dropout(2, 20.0, 15.0)])
+    records = replayed_records(flight, tmp_path / "f.tlog", 60)
     config = load_config()
     names = ["imu3", "m1", "m3", "m3f", "imu3b", "m3bf", "m1bf"]
     live = LiveEstimator(config, 3, names)

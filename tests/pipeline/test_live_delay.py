@@ -6,33 +6,21 @@ import numpy as np
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.gps import GpsModel
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.live_delay import WINDOW_S
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+from tests.replayed import replayed_records
 
 NAMES = ["imu1", "m1", "m3"]
 
 
-def _records(tmp_path, flight):
-    path = tmp_path / "f.tlog"
-    write_flight_tlog(flight, path)
-    records = []
-    src = open_source(f"replay:{path}", records.extend)
-    src.start()
-    src.wait(120)
-    src.close()
-    return records
-
-
 def test_a_gps_delay_is_measured_live_and_the_estimates_stay_the_replays(tmp_path):
     config = load_config()
-    records = _records(tmp_path, simulate_flight(seed=1, duration_s=150.0,
-                                                 gps=GpsModel(delay_s=0.2)))
+    records = replayed_records(simulate_flight(seed=1, duration_s=150.0, gps=GpsModel(delay_s=0.2)),
+                               tmp_path / "f.tlog")
     live = LiveEstimator(config, 4, NAMES)
     seen = []
     out = []
@@ -51,7 +39,7 @@ def test_a_gps_delay_is_measured_live_and_the_estimates_stay_the_replays(tmp_pat
 
 
 def test_without_a_delay_live_measures_none_and_no_gps_measures_nothing(tmp_path):
-    records = _records(tmp_path, simulate_flight(seed=2, duration_s=100.0))
+    records = replayed_records(simulate_flight(seed=2, duration_s=100.0), tmp_path / "f.tlog")
     live = LiveEstimator(load_config(), 4, NAMES)
     live.process(records)
     live.finish()

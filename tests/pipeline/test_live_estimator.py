@@ -6,27 +6,20 @@ import numpy as np
 import pytest
 
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.records.stream import AttitudeSample
+from tests.replayed import replayed_records
 
 CONFIG = load_config()
 
 
 @pytest.fixture(scope="module")
 def records(tmp_path_factory):
-    path = tmp_path_factory.mktemp("live") / "f.tlog"
-    write_flight_tlog(simulate_flight(seed=3, duration_s=60.0), path)
-    got = []
-    src = open_source(f"replay:{path}", got.extend)
-    src.start()
-    src.wait(60)
-    src.close()
-    return got
+    return replayed_records(simulate_flight(seed=3, duration_s=60.0),
+                            tmp_path_factory.mktemp("live") / "f.tlog", 60)
 
 
 def run_live(records, batch):
