@@ -14,8 +14,6 @@ import pytest
 
 from redimu_gcs.drivers.sim import faults as F
 from redimu_gcs.drivers.sim.flight import simulate_flight
-from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.drivers.source import open_source
 from redimu_gcs.estimation.fdi.monitor import FAULTY, HEALTHY, STALE, monitor_epochs, state_series
 from redimu_gcs.pipeline.aligned_recording import align_records
 from redimu_gcs.pipeline.batch import estimate, health_monitor, to_body_frame
@@ -23,6 +21,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.paper_tables import scores
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.timing.epochs import build_epochs
+from tests.replayed import replayed_records
 
 CONFIG = load_config()
 SIGMA = np.array([CONFIG.imu(k).sigma for k in range(4)])
@@ -135,13 +134,7 @@ def test_fault_tolerant_methods_stay_within_15_percent_of_the_flight_without_the
 def test_fault_tolerant_estimators_live_equal_replay_bit_for_bit(tmp_path):
     fault = F.BiasStep(imu=2, start_s=30.0, axis=1, size=0.6)
     fl = simulate_flight(seed=5, imu_count=4, duration_s=60.0, imu_sigma=SIGMA, faults=(fault,))
-    path = tmp_path / "f.tlog"
-    write_flight_tlog(fl, path)
-    records = []
-    src = open_source(f"replay:{path}", records.extend)
-    src.start()
-    src.wait(60)
-    src.close()
+    records = replayed_records(fl, tmp_path / "f.tlog", 60)
     names = ["imu1", "imu3", "m1f", "m2f", "m2cf", "m3f"]
     live = LiveEstimator(CONFIG, 4, names)
     out = []
