@@ -63,8 +63,8 @@ initialization:
   sigma_yaw_unknown_deg: 90.0    # before yaw comes from the GPS course
 
 estimators:
-  run: []                        # empty: every single IMU plus m1, m2, m3
-  primary: m1
+  run: []                        # empty: every single IMU plus m1, m2, m3, m1f, m3f
+  primary: m1f                   # fault-tolerant: a faulty IMU leaves it (docs/results.md)
 
 pipeline:
   estimator_process: false       # true: a live run's estimators in a process of their own

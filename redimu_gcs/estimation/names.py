@@ -76,11 +76,6 @@ def _imu_number(text: str, name: str, imu_count: int) -> int:
     return k
 
 
-def default_estimators(imu_count: int) -> list[str]:
-    """Every single IMU plus m1, m2, m3 (DESIGN.md's replay default)."""
-    return [f"imu{k + 1}" for k in range(imu_count)] + ["m1", "m2", "m3"]
-
-
 def subset_name(method: str, imus: tuple[int, ...], imu_count: int) -> str:
     """The canonical name of `method` over 0-based `imus`."""
     if len(imus) == imu_count:

@@ -108,11 +108,16 @@ def available_imus(recording: Recording) -> list[int]:
     return [k for k in range(recording.imu_count) if counts[k] > 0]
 
 
+DEFAULT_METHODS = ("m1", "m2", "m3", "m1f", "m3f")
+"""Over the IMUs with samples, after each single IMU: the paper's three methods and the
+fault-tolerant Methods 1 and 3, m1f the primary (docs/results.md says why)."""
+
+
 def default_names(imus: list[int], imu_count: int) -> list[str]:
-    """Every single IMU that has samples, plus m1, m2, m3 over them."""
+    """Every single IMU that has samples, plus DEFAULT_METHODS over them."""
     names = [f"imu{k + 1}" for k in imus]
     if len(imus) > 1:
-        names += [subset_name(m, tuple(imus), imu_count) for m in ("m1", "m2", "m3")]
+        names += [subset_name(m, tuple(imus), imu_count) for m in DEFAULT_METHODS]
     return names
 
 
@@ -141,7 +146,7 @@ def resolve_estimators(names: list[str] | None, imu_count: int,
 def estimate(recording: Recording, config: Config, names: list[str] | None = None,
              use_gps: bool = True, specs: list[EstimatorSpec] | None = None,
              fdi: bool = False) -> EstimateRun:
-    """Run the named estimators (default: every single IMU plus m1, m2, m3) on a recording.
+    """Run the named estimators (default: `default_names`) on a recording.
 
     The fault detection runs when a fault-tolerant estimator asks for it, or with fdi=True
     (its history is then in `EstimateRun.health`)."""

@@ -5,9 +5,9 @@ import pytest
 from redimu_gcs.estimation.names import (
     EstimatorNameError,
     all_subsets,
-    default_estimators,
     parse_estimator,
 )
+from redimu_gcs.pipeline.batch import default_names
 
 
 def test_names():
@@ -25,7 +25,10 @@ def test_bad_names(bad):
 
 
 def test_default_and_subsets():
-    assert default_estimators(3) == ["imu1", "imu2", "imu3", "m1", "m2", "m3"]
+    assert default_names([0, 1, 2], 3) == ["imu1", "imu2", "imu3", "m1", "m2", "m3", "m1f", "m3f"]
+    # an IMU without samples leaves the default set, and the methods name the subset
+    assert default_names([0, 2], 3) == ["imu1", "imu3", "m1:1+3", "m2:1+3", "m3:1+3",
+                                        "m1f:1+3", "m3f:1+3"]
     subsets = all_subsets(4)
     assert len(subsets) == 11  # the paper's Table 5 rows
     assert subsets[0] == (0, 1) and subsets[-1] == (0, 1, 2, 3)

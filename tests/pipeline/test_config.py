@@ -162,7 +162,7 @@ def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
      r"initialization\.sigma_yaw_unknown_deg"),
     ("window_s: 0.5", "window_s: 1.0e+12", r"fdi\.window_s: 1e\+12 is outside"),
     ("learn_s: 20.0", "learn_s: 1.0e-300", r"fdi\.learn_s"),
-    ("primary: m1", "primary: bogus", r"estimators\.primary: unknown estimator 'bogus'"),
+    ("primary: m1f", "primary: bogus", r"estimators\.primary: unknown estimator 'bogus'"),
     ("run: []", "run: [m1, m7]", r"estimators\.run\[1\]: unknown estimator 'm7'"),
     ("estimator_process: false", "estimator_process: false\nviewer:\n  fps: 3",
      r"unknown key 'viewer\.fps'"),
