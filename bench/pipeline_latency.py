@@ -95,7 +95,7 @@ def viewer_sink(folder: Path, logged: dict, clock, gate: SinkGate | None):
     import rerun as rr
 
     from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
-    from redimu_gcs.sinks.rerun_sink import RerunLiveSink
+    from redimu_gcs.sinks.rerun_live import RerunLiveSink
 
     rec = rr.RecordingStream("redimu-gcs-bench")
     rec.save(str(folder / "bench.rrd"))

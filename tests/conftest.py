@@ -1,6 +1,8 @@
 """Tests write only to temporary folders: the generated MAVLink dialect and Rerun's
 files go under a session temp dir instead of the user's home. `records`: the live records
 of a simulated 48 s flight, as a replayed tlog gives them (a module may define its own).
+`demo_run`: the README's demo, run once (a 48 s flight at 2x real time) for the tests of
+its run and of its recording (both realtime: one worker).
 
 The suite runs in worker processes (pytest-xdist, `-n 3 --dist loadgroup` in addopts).
 Tests marked `realtime` check timing on the wall clock: they all go to one worker, one at
@@ -54,3 +56,17 @@ def records(tmp_path_factory):
 
     return replayed_records(simulate_flight(seed=5, duration_s=48.0),
                             tmp_path_factory.mktemp("flight") / "f.tlog", 60)
+
+
+@pytest.fixture(scope="session")
+def demo_run(tmp_path_factory):
+    """(OUT folder, the finished `redimu-gcs demo --out OUT --duration 48 --speed 2`)."""
+    import subprocess
+    import sys
+
+    out = tmp_path_factory.mktemp("demo") / "rec"
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    done = subprocess.run([sys.executable, "-m", "redimu_gcs", "demo", "--out", str(out),
+                           "--duration", "48", "--speed", "2"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    return out, done

@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("replay", help="run a .tlog or ArduPilot .bin through the estimators")
     p.add_argument("path")
-    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
+    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3,m1f,m3f)")
     p.add_argument("--no-gps", action="store_true", help="dead reckoning: no GPS updates")
     p.add_argument("--export", metavar="FILE.csv", help="write the export CSV")
     add_events(p)
@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "recording everything")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many s (default: at Ctrl-C or SIGTERM)")
-    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3)")
+    p.add_argument("--estimators", help="comma-separated names (default: imu1..N,m1,m2,m3,m1f,m3f)")
     p.add_argument("--export", metavar="FILE.csv",
                    help="write the live estimates as the export CSV at the end")
     add_events(p)

@@ -24,8 +24,10 @@ from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.records.batch import InputError, check_writable
 from redimu_gcs.sinks.export import write_export
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
+from redimu_gcs.sinks.rerun_layout import threshold_values
 from redimu_gcs.sinks.rerun_sink import log_run
 from redimu_gcs.sinks.saved_rrd import finish_saved, part_path
+from redimu_gcs.sinks.view_clock import ViewClock, run_clock
 
 
 def cmd_replay(args) -> int:
@@ -56,7 +58,7 @@ def cmd_replay(args) -> int:
     for _, line in run.warnings:
         print(f"  {line}")
     if run.health is not None:
-        report_health(run.time_s, run.health.events, events)
+        report_health(run.time_s, run.health.events, events, clock=run_clock(run))
         degraded = degraded_epochs(run.health)
         if degraded.any():
             print(f"  DEGRADED for {degraded.sum() / config.epoch_rate_hz:.1f} s: no IMU "
@@ -86,7 +88,9 @@ def _save_run(run, config, path: str | None, viewer_args=None,
     with StopRequest() as request:
         try:
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
-                    stop=lambda: request.signal is not None)
+                    stop=lambda: request.signal is not None,
+                    labels=config.imu_labels(run.recording.imu_count),
+                    thresholds=threshold_values(config.fdi))
             ended = True
         finally:  # ended, or cut short by a signal: a whole file of what was sent
             finish_saved(stream, path if ended or request.signal is not None else None)
@@ -149,7 +153,8 @@ def replay_rrd(args, config, speed: float | None) -> int:
     time_s = np.array([e.time_s for e in estimates])
     events = [(i, *c) for i, e in enumerate(estimates) if e.health is not None
               for c in e.health.changes]
-    report_health(time_s, events, getattr(args, "events", None))
+    clock = ViewClock(estimates[0].start_s, estimates[-1].week) if estimates else None
+    report_health(time_s, events, getattr(args, "events", None), clock=clock)
     if args.save:
         print(f"  saved the run to {args.save} (open it with: rerun {args.save})")
     return 0

@@ -8,6 +8,7 @@ from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.records.batch import Recording
 from redimu_gcs.sinks.events import event_rows, format_event, write_events
+from redimu_gcs.sinks.view_clock import ViewClock
 
 
 def recording_summary(rec: Recording) -> str:
@@ -62,9 +63,12 @@ def run_summary(run: EstimateRun) -> str:
 MAX_EVENT_LINES = 40
 
 
-def report_health(time_s, events, path: str | None = None, say=print) -> None:
+def report_health(time_s, events, path: str | None = None, say=print,
+                  clock: ViewClock | None = None) -> None:
     """Print the fault detection's state changes (the first MAX_EVENT_LINES; an IMU's
-    first `healthy` is not news) and write them all to `path` (--events)."""
+    first `healthy` is not news) at the epochs' GPS times time_s, on `clock` (default:
+    from the first epoch), and write them all to `path` (--events)."""
+    clock = clock or ViewClock(time_s[0] if len(time_s) else float("nan"))
 
     started: set[int] = set()
     news = []
@@ -80,7 +84,7 @@ def report_health(time_s, events, path: str | None = None, say=print) -> None:
     say(f"  fault detection: {len(news)} state changes"
         + (f"; isolated IMU {', '.join(map(str, faulty))}" if faulty else "; nobody isolated"))
     for e, imu, state, reason in news[:MAX_EVENT_LINES]:
-        say(format_event(time_s[e], imu, state, reason))
+        say(format_event(clock.label(time_s[e]), imu, state, reason))
     if len(news) > MAX_EVENT_LINES:
         say(f"  ... {len(news) - MAX_EVENT_LINES} more" + (f" in {path}" if path else
                                                             " (--events FILE writes them all)"))

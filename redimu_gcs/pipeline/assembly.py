@@ -27,13 +27,15 @@ from redimu_gcs.sinks.gate import GatedStream, SinkGate
 from redimu_gcs.sinks.pipeline_sinks import (
     ExportSink,
     HealthEventSink,
+    LinkStatusTap,
     RawRecordSink,
     RerunViewSink,
 )
+from redimu_gcs.sinks.rerun_layout import threshold_values
+from redimu_gcs.sinks.rerun_live import RerunLiveSink
 from redimu_gcs.sinks.rerun_sink import (
     DEFAULT_GRPC_PORT,
     DEFAULT_WEB_PORT,
-    RerunLiveSink,
     open_recording_stream,
 )
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
@@ -322,8 +324,10 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     try:
         if stream.is_enabled():  # else nothing would see the view: do not compute it
             view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
-                gated(stream), primary, imu_count, batch_epochs=view_batch_epochs)),
-                decimate=decimate_view)
+                gated(stream), primary, imu_count, batch_epochs=view_batch_epochs,
+                labels=config.imu_labels(imu_count),
+                thresholds=threshold_values(config.fdi))), decimate=decimate_view)
+            raw.append(LinkStatusTap(view_sink))
         if record_raw:
             files.append(RawRecordSink(RawRecorder(gated(stream), close_stream=False,
                                                    path=str(rrd_path))))

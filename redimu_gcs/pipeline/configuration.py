@@ -213,6 +213,11 @@ class Config:
                 math.radians(m["gyro_bias_sigma_dps"])] * 3
         return rate, initial
 
+    def imu_labels(self, imu_count: int) -> list[str]:
+        """Each IMU's name and model, "IMU 3 (ADIS16405)", for the view."""
+        return [f"{self.imu(k).name} ({self.imu(k).model})" if self.imu(k).model
+                else self.imu(k).name for k in range(imu_count)]
+
     def input_ranges(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""
         return np.array([[self.imu(k).accel_range_mps2] * 3 + [self.imu(k).gyro_range_rps] * 3
@@ -392,7 +397,7 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
         raise InputError(f"{name}: imus: two IMUs share an id")
     est = raw.get("estimators", {})
     for where, label in [(f"estimators.run[{i}]", n) for i, n in enumerate(est.get("run", []))] \
-            + [("estimators.primary", est.get("primary", "m1"))]:
+            + [("estimators.primary", est.get("primary", "m1f"))]:
         try:
             parse_estimator(label, _ANY_ESTIMATOR_IMUS)
         except EstimatorNameError as exc:
@@ -410,4 +415,4 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
         raise InputError(f"{name}: {exc}") from None
     return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
                   dict(raw["initialization"]), list(est.get("run", [])),
-                  est.get("primary", "m1"), raw, tuple(links), raw.get("gps_source"), fdi)
+                  est.get("primary", "m1f"), raw, tuple(links), raw.get("gps_source"), fdi)

@@ -14,7 +14,7 @@ The first `initialization.rest_window_s` of epochs are held to initialize the fi
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -47,6 +47,9 @@ spacing so far after the newest fix (early epoch completion waits for it)."""
 LATE_FIX_S = 0.1
 """A GPS fix that arrives up to this long (s of GPS time) after its epoch was estimated
 updates the next epoch instead of being lost."""
+VIEW_BACKLOG = 512
+"""GPS fixes and reference samples kept for the view until the next epoch carries them
+(more arrive only while no epoch completes: the oldest go)."""
 
 
 @dataclass(frozen=True)
@@ -58,7 +61,11 @@ class EpochEstimate:
     health: every IMU's fault-detection state at this epoch; held: {name: bool}, every
     IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held);
     nis: {name: GPS NIS} of the filters a fix updated at this epoch, with nis_dof degrees
-    of freedom (2: a horizontal-only fix)."""
+    of freedom (2: a horizontal-only fix).
+    For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week (-1:
+    unknown); inputs (N, 6), each IMU's epoch input (NaN without a sample); fixes, the GPS
+    fixes placed since the epoch before, (GPS s, vel_ned m/s, lat deg, lon deg) each;
+    reference, the attitude reference samples placed since then, (GPS s, euler rad)."""
 
     index: int
     time_s: float
@@ -70,6 +77,11 @@ class EpochEstimate:
     held: dict | None = None
     nis: dict | None = None
     nis_dof: int = 3
+    start_s: float = math.nan
+    week: int = -1
+    inputs: np.ndarray | None = None
+    fixes: tuple = ()
+    reference: tuple = ()
 
 
 class LiveEstimator:
@@ -115,6 +127,9 @@ class LiveEstimator:
         self._fix_gap = np.inf  # shortest spacing between fixes so far (s)
         self.gps_delay = LiveGpsDelay() if use_gps else None  # measured, reported
         self._delay_attitude = delay_attitude(self.specs)
+        self._week = -1
+        self._view_fixes: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_reference: deque = deque(maxlen=VIEW_BACKLOG)
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
@@ -144,6 +159,8 @@ class LiveEstimator:
     def _take(self, rec) -> list[EpochEstimate]:
         out: list[EpochEstimate] = []
         if isinstance(rec, ClockBinding):
+            if rec.week >= 0:
+                self._week = rec.week
             self.aligner.add(rec)
             waiting = self._pending.pop(rec.domain, None)
             if waiting and self.aligner.model(rec.domain).bound:
@@ -209,8 +226,12 @@ class LiveEstimator:
             return out
         if isinstance(rec, GpsVelocity):
             self.counts["gps"] += 1
+            if rec.week >= 0:
+                self._week = rec.week
+            self._view_fixes.append((t, rec.vel_ned, rec.lat_deg, rec.lon_deg))
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
+        self._view_reference.append((t, rec.euler))
         if self._state is None:  # only the initialization uses the reference
             self._reference.append((t, rec.euler))
         return []
@@ -278,7 +299,7 @@ class LiveEstimator:
             self._bias.start(held[0].u, held[0].count, health.admitted)
         estimates, silent = self._estimates()
         out = [EpochEstimate(held[0].index, held[0].time_s, estimates, self._last_arrival,
-                             False, True, health, silent)]
+                             False, True, health, silent, **self._for_view(held[0]))]
         for epoch in held[1:]:
             e = self._step(epoch)
             out.append(replace(e, initial=True))
@@ -361,10 +382,18 @@ class LiveEstimator:
                                  estimates[self._delay_attitude][0][3:6])
         if found is None:
             return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, False,
-                                 health=health, held=held)
+                                 health=health, held=held, **self._for_view(epoch))
         return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, True,
                              health=health, held=held, nis=nis,
-                             nis_dof=2 if np.isnan(z[2]) else 3)
+                             nis_dof=2 if np.isnan(z[2]) else 3, **self._for_view(epoch))
+
+    def _for_view(self, epoch) -> dict:
+        """The EpochEstimate fields only the view reads; the fixes and reference samples
+        go with the first epoch after them."""
+        fixes, self._view_fixes = tuple(self._view_fixes), deque(maxlen=VIEW_BACKLOG)
+        ref, self._view_reference = tuple(self._view_reference), deque(maxlen=VIEW_BACKLOG)
+        return {"start_s": self._origin, "week": self._week, "inputs": epoch.u,
+                "fixes": fixes, "reference": ref}
 
     def _estimates(self) -> tuple[dict, dict]:
         """Every estimator now, in the specs' order, and which are held."""

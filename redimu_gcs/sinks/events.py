@@ -82,6 +82,6 @@ class EventLog(PartFile):
         self.error = self.stopped("the fault-event log", reason)
 
 
-def format_event(time_s: float, imu: int, state: str, reason: str) -> str:
-    """One console line."""
-    return f"  {float(time_s):10.2f} s  IMU {imu + 1}  {state:<8} {reason}"
+def format_event(when: str, imu: int, state: str, reason: str) -> str:
+    """One console line; when: the time as people read it (ViewClock.label)."""
+    return f"  {when:<27} IMU {imu + 1}  {state:<8} {reason}"

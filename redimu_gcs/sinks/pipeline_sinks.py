@@ -7,26 +7,41 @@ import time
 
 import numpy as np
 
-from redimu_gcs.records.stream import PipelineHealth
+from redimu_gcs.records.stream import LinkStatus, PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
 from redimu_gcs.sinks.export import ExportWriter
 from redimu_gcs.sinks.part_file import why
 from redimu_gcs.sinks.sink import Sink
+from redimu_gcs.sinks.view_clock import ViewClock
 
 
 class RerunViewSink(Sink):
-    """Estimates and pipeline health into a RerunLiveSink (run it behind a decimating
-    ThreadedSink: it is the slow one)."""
+    """Estimates, each epoch's IMU inputs, GPS fixes and reference, the fault detection,
+    link states and pipeline health into a RerunLiveSink (run it behind a decimating
+    ThreadedSink: it is the slow one; `LinkStatusTap` brings it the link states)."""
 
     def __init__(self, live_sink):
         self.live = live_sink
 
     def on_estimates(self, estimates) -> None:
+        live = self.live
         for e in estimates:
-            self.live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()},
-                                e.nis, e.nis_dof)
+            live.set_clock(e.start_s, e.week)
+            live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()},
+                           e.nis, e.nis_dof)
+            if e.inputs is not None:
+                live.log_inputs(e.time_s, e.inputs)
+            for t, vel, lat, lon in e.fixes:
+                live.log_gps(t, vel, lat, lon)
+            for t, euler in e.reference:
+                live.log_reference(t, euler)
             if e.health is not None:
-                self.live.log_health(e.time_s, e.health)
+                live.log_health(e.time_s, e.health)
+
+    def on_records(self, batch) -> None:
+        for r in batch:
+            if isinstance(r, LinkStatus):
+                self.live.log_link_status(r)
 
     def on_health(self, health: PipelineHealth) -> None:
         p50, _ = health.latency_percentiles()
@@ -36,6 +51,19 @@ class RerunViewSink(Sink):
 
     def close(self) -> None:
         self.live.close()
+
+
+class LinkStatusTap(Sink):
+    """A raw sink (called in the reader threads) that passes only the link states, a few
+    a second, on to `sink` (the view's ThreadedSink)."""
+
+    def __init__(self, sink: Sink):
+        self.sink = sink
+
+    def on_records(self, batch) -> None:
+        links = [r for r in batch if isinstance(r, LinkStatus)]
+        if links:
+            self.sink.on_records(links)
 
 
 class HealthEventSink(Sink):
@@ -59,7 +87,8 @@ class HealthEventSink(Sink):
                 if self.say is not None:
                     self.say(f"  {line}")
             if e.health.degraded != self.degraded and self.say is not None:
-                self.say(f"  {e.time_s:.2f} s  " + ("DEGRADED: no IMU healthy, the "
+                when = ViewClock(e.start_s, e.week).label(e.time_s)
+                self.say(f"  {when}  " + ("DEGRADED: no IMU healthy, the "
                          "fault-tolerant estimators fuse the least suspect ones"
                          if e.health.degraded else "no longer degraded"))
             self.degraded = e.health.degraded
@@ -74,7 +103,8 @@ class HealthEventSink(Sink):
                     if state == "healthy":
                         continue
                 if self.say is not None:
-                    self.say(format_event(e.time_s, imu, state, reason))
+                    self.say(format_event(ViewClock(e.start_s, e.week).label(e.time_s), imu,
+                                          state, reason))
 
     @property
     def error(self) -> str | None:

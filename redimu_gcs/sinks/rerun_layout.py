@@ -5,7 +5,9 @@ Entity paths (one function or constant each, so no other module spells a path):
     /world/vehicle/<estimator>               Transform3D, quaternion x,y,z,w body FRD -> NED
     /world/vehicle/<estimator>/body          static body geometry (opaque for the primary)
     /attitude/<estimator>/{roll,pitch,yaw}   Scalars, deg; yaw in (-180, 180]
-    /imu/<k>/{accel,gyro}/{x,y,z}            Scalars, m/s^2 and rad/s, body FRD
+    /instrument/...                          the primary's artificial horizon (instrument.py)
+    /imu/<k>/{accel,gyro}                    Scalars x,y,z, m/s^2 and rad/s, body FRD: the
+                                             samples (replay) or each epoch's mean (live)
     /residuals/<k>/{accel,gyro}              IMU k's windowed residual against the consensus
                                              of the others, Scalars x,y,z (m/s^2, deg/s)
     /residuals/<k>/statistic                 its excess statistic T, Scalars accel,gyro
@@ -17,15 +19,18 @@ Entity paths (one function or constant each, so no other module spells a path):
                                              (2 or 3 degrees of freedom)
     /faults/<k>                              StateChange (healthy, suspect, faulty, stale,
                                              missing), logged only when it changes
+    /faults/<k>/reason                       TextLog: each change with its reason
+    /thresholds/<name>                       Scalars: the fault detection's thresholds
     /gps/velocity/{n,e,d}                    Scalars, m/s NED
     /gps/track                               Points3D, m NED from the first fix with a position
     /pipeline/{latency_ms,queue_depth,dropped,refused,estimator_failed}  Scalars
-    /pipeline/links/<link>                   StateChange of a link ("up", "lost", "back")
+    /links/<link>                            StateChange of a link ("up", "lost", "back"),
+                                             and its rate_hz
 
 <k> is the IMU number from 1, as in the estimator names imu1..imuN (IMU index k - 1).
 "reference" names the attitude reference (the autopilot's estimate, or truth in a sim).
-Every time-varying entity is on one timeline, TIMELINE: s, GPS time of week when the run is
-bound to GPS time, else the source clock (EstimateRun.time_s).
+Every time-varying entity is on TIMELINE, s since the recording's first epoch, and where the
+GPS week is known also on UTC_TIMELINE (view_clock.py).
 Series names and colours live in the blueprint, not in the data.
 """
 
@@ -36,8 +41,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from redimu_gcs.estimation.fdi.monitor import STATES
+from redimu_gcs.sinks.instrument import instrument_view
 
 TIMELINE = "time"
+UTC_TIMELINE = "utc"
 REFERENCE = "reference"
 WORLD = "/world"
 ATTITUDE_AXES = ("roll", "pitch", "yaw")
@@ -73,9 +80,9 @@ def attitude_path(estimator: str, axis: str) -> str:
     return f"/attitude/{part(estimator)}/{axis}"
 
 
-def imu_path(imu: int, sensor: str, axis: str) -> str:
-    """imu: IMU index from 0 (shown as its number from 1)."""
-    return f"/imu/{imu + 1}/{sensor}/{axis}"
+def imu_sensor_path(imu: int, sensor: str) -> str:
+    """imu: IMU index from 0 (shown as its number from 1); three series x, y, z."""
+    return f"/imu/{imu + 1}/{sensor}"
 
 
 def residual_path(imu: int, sensor: str) -> str:
@@ -118,12 +125,44 @@ def fault_path(imu: int) -> str:
     return f"/faults/{imu + 1}"
 
 
+def fault_reason_path(imu: int) -> str:
+    """TextLog: each health change of the IMU with its reason."""
+    return f"{fault_path(imu)}/reason"
+
+
+STATISTIC_VIEW_MAX = 100.0
+"""Top of the fault statistic's pane: 2.5x the default fault level, so the thresholds and a
+healthy IMU's statistic are readable; a fault's hundreds go off the top."""
+THRESHOLD_NAMES = {"suspect": "suspect", "fault": "fault", "accel_high": "tolerance",
+                   "accel_low": "-tolerance", "gyro_high": "tolerance",
+                   "gyro_low": "-tolerance", "noise": "noise level"}
+
+
+def threshold_path(name: str) -> str:
+    """One of THRESHOLD_NAMES' lines, Scalars."""
+    return f"/thresholds/{name}"
+
+
+def threshold_values(fdi) -> dict[str, float]:
+    """{threshold_path: value} from the fault detection's settings (FdiSettings): the
+    statistic's suspect and fault levels, the residuals' tolerance floors (m/s^2, deg/s;
+    a fraction of the signal adds to them) and the noise level."""
+    values = {"suspect": fdi.suspect_level, "fault": fdi.fault_level,
+              "accel_high": fdi.accel_tolerance_mps2, "gyro_high": fdi.gyro_tolerance_dps,
+              "noise": fdi.noise_level}
+    values["accel_low"], values["gyro_low"] = -values["accel_high"], -values["gyro_high"]
+    return {threshold_path(k): float(v) for k, v in values.items()}
+
+
 def gps_velocity_path(axis: str) -> str:
     return f"/gps/velocity/{axis}"
 
 
+LINKS = "/links"
+
+
 def link_path(link: str) -> str:
-    return f"/pipeline/links/{part(link)}"
+    return f"{LINKS}/{part(link)}"
 
 
 def euler_to_quaternion(euler_rad: np.ndarray) -> np.ndarray:
@@ -214,16 +253,37 @@ def _line(color, name: str) -> rr.SeriesLines:
     return rr.SeriesLines(colors=[color], names=[name])
 
 
+def _lines(colors, names) -> rr.SeriesLines:
+    return rr.SeriesLines(colors=list(colors), names=list(names))
+
+
+def imu_labels(labels: list[str] | None, imu_count: int) -> list[str]:
+    """Each IMU's label in the view ("IMU 3 (ADIS16405)"), "IMU k" where none is given."""
+    labels = list(labels or [])
+    return [labels[k] if k < len(labels) else f"IMU {k + 1}" for k in range(imu_count)]
+
+
+_IMU_PALETTE = _PALETTE[4:] + _PALETTE[:4]
+THRESHOLD_COLOR = (214, 39, 40)
+SUSPECT_COLOR = (240, 170, 30)
+
+
 def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                       reference: bool = False,
-                      window_s: float | None = LIVE_WINDOW_S) -> rrb.Blueprint:
-    """3D attitude, roll/pitch/yaw plots, residuals, fault and link timeline, GPS, pipeline.
+                      window_s: float | None = LIVE_WINDOW_S,
+                      labels: list[str] | None = None) -> rrb.Blueprint:
+    """The operator's screen: the primary's attitude instrument and 3D view, each IMU's
+    health row and the links; roll, pitch, yaw of every estimator (and the reference); the
+    fault detection's statistic, residuals and noise, each in its own unit with its
+    thresholds; GPS NIS with its band, GPS velocity and track; why each IMU's health
+    changed; the pipeline. Opens on TIMELINE.
 
     window_s: plots show the last window_s seconds before the time cursor (they scroll
-    when live); None shows the whole recording.
+    when live); None shows the whole recording. labels: each IMU's name and model.
     """
     scroll = _scrolling(window_s)
     names = list(estimators) + ([REFERENCE] if reference else [])
+    labels = imu_labels(labels, imu_count)
 
     def attitude_view(axis: str) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(
@@ -231,13 +291,6 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
             contents=[attitude_path(n, axis) for n in names],
             overrides={attitude_path(n, axis): _line(estimator_color(list(estimators), n), n)
                        for n in names},
-            time_ranges=scroll)
-
-    def imu_view(k: int, sensor: str) -> rrb.TimeSeriesView:
-        unit = "m/s²" if sensor == "accel" else "rad/s"
-        return rrb.TimeSeriesView(
-            name=f"IMU {k + 1} {sensor} ({unit})", origin=f"/imu/{k + 1}/{sensor}",
-            overrides={imu_path(k, sensor, a): _line(AXIS_COLORS[a], a) for a in BODY_AXES},
             time_ranges=scroll)
 
     colors = list(estimators)
@@ -250,15 +303,27 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                                   contents=[*lines, *band], overrides={**lines, **band},
                                   axis_y=axis, time_ranges=scroll)
 
+    def fdi_view(title: str, sensor: str, axis_names, threshold_names,
+                 axis=None) -> rrb.TimeSeriesView:
+        """Every IMU's `sensor` series (residual_path's `accel` or `gyro`, or
+        `statistic`, `noise`) in one pane, with the thresholds `threshold_names`."""
+        paths = {f"/residuals/{k + 1}/{sensor}": _lines(
+            [_IMU_PALETTE[k % len(_IMU_PALETTE)]] * len(axis_names),
+            [f"{labels[k]} {a}" for a in axis_names]) for k in range(imu_count)}
+        limits = {threshold_path(t): _line(
+            SUSPECT_COLOR if t == "suspect" else THRESHOLD_COLOR, THRESHOLD_NAMES[t])
+            for t in threshold_names}
+        return rrb.TimeSeriesView(name=title, origin="/",
+                                  contents=[*paths, *limits], overrides={**paths, **limits},
+                                  axis_y=axis, time_ranges=scroll)
+
     steady = [n for n in estimators if not collapses(n)]
-    residuals = [nis_view("GPS NIS and its 95% band", steady,
-                          rrb.ScalarAxis(range=(0.0, NIS_VIEW_MAX)))]
+    gps = [nis_view("GPS NIS and its 95% band", steady,
+                    rrb.ScalarAxis(range=(0.0, NIS_VIEW_MAX)))]
     if len(steady) < len(estimators):
-        residuals.append(nis_view("GPS NIS, Method 2 (collapses: docs/method2.md)",
-                                  [n for n in estimators if collapses(n)]))
-    residuals += [rrb.TimeSeriesView(name=f"IMU {k + 1} residuals", origin=f"/residuals/{k + 1}",
-                                     time_ranges=scroll) for k in range(imu_count)]
-    gps = [
+        gps.append(nis_view("GPS NIS, Method 2 (collapses: docs/method2.md)",
+                            [n for n in estimators if collapses(n)]))
+    gps += [
         rrb.TimeSeriesView(
             name="GPS velocity (m/s)", origin="/gps/velocity",
             overrides={gps_velocity_path(a): _line(AXIS_COLORS[a], f"v{a}") for a in NED_AXES},
@@ -268,6 +333,20 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                               TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
                               end=rrb.TimeRangeBoundary.cursor_relative())),
     ]
+    fdi = [
+        fdi_view("fault statistic T (isolated above 'fault')", "statistic",
+                 ("accel", "gyro"), ("suspect", "fault"),
+                 rrb.ScalarAxis(range=(0.0, STATISTIC_VIEW_MAX))),
+        fdi_view("accel residual (m/s²)", "accel", BODY_AXES, ("accel_high", "accel_low")),
+        fdi_view("gyro residual (deg/s)", "gyro", BODY_AXES, ("gyro_high", "gyro_low")),
+        fdi_view("noise over its usual level", "noise", ("accel", "gyro"), ("noise",)),
+    ]
+    imus = [rrb.TimeSeriesView(
+        name=f"{labels[k]} {sensor} ({'m/s²' if sensor == 'accel' else 'rad/s'})",
+        origin=imu_sensor_path(k, sensor),
+        overrides={imu_sensor_path(k, sensor): _lines(
+            [AXIS_COLORS[a] for a in BODY_AXES], BODY_AXES)},
+        time_ranges=scroll) for k in range(imu_count) for sensor in IMU_SENSORS]
     pipeline = rrb.TimeSeriesView(
         name="pipeline", origin="/pipeline",
         contents=[PIPELINE_LATENCY, PIPELINE_QUEUE_DEPTH, PIPELINE_DROPPED],
@@ -275,22 +354,31 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                    PIPELINE_QUEUE_DEPTH: _line((60, 90, 230), "queue depth"),
                    PIPELINE_DROPPED: _line((120, 120, 120), "dropped")},
         time_ranges=scroll)
-    health = rrb.StateTimelineView(
-        name="faults and links", origin="/", contents=["/faults/**", "/pipeline/links/**"],
-        defaults=[rr.StateConfiguration(
-            values=[*FAULT_STATES, *LINK_STATES],
-            colors=[*FAULT_COLORS, (60, 180, 60), (120, 200, 120), (214, 39, 40)])],
-        time_ranges=scroll)
-    imus = [imu_view(k, s) for k in range(imu_count) for s in IMU_SENSORS]
+    states = [rr.StateConfiguration(
+        values=[*FAULT_STATES, *LINK_STATES],
+        colors=[*FAULT_COLORS, (60, 180, 60), (120, 200, 120), (214, 39, 40)])]
+    health = [rrb.StateTimelineView(name=labels[k], origin=fault_path(k),
+                                    contents=[fault_path(k)], defaults=states,
+                                    time_ranges=scroll) for k in range(imu_count)]
+    health.append(rrb.StateTimelineView(name="links", origin=LINKS, contents=[f"{LINKS}/**"],
+                                        defaults=states, time_ranges=scroll))
+    reasons = rrb.TextLogView(name="why each IMU's health changed", origin="/faults",
+                              contents=[fault_reason_path(k) for k in range(imu_count)])
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(name=f"attitude ({primary})", origin=WORLD),
-                health, row_shares=[3, 1]),
+                instrument_view(primary),
+                rrb.Spatial3DView(name=f"{primary} in 3D (the others as outlines)",
+                                  origin=WORLD,
+                                  eye_controls=rrb.EyeControls3D(position=(-3.5, 0.0, -1.2),
+                                                                 look_target=(0.0, 0.0, 0.0),
+                                                                 eye_up=(0.0, 0.0, -1.0))),
+                rrb.Vertical(*health), row_shares=[3, 2, 3]),
             rrb.Vertical(*(attitude_view(a) for a in ATTITUDE_AXES)),
             rrb.Vertical(
-                rrb.Tabs(*residuals, *imus),
+                rrb.Tabs(*fdi),
                 rrb.Tabs(*gps),
-                pipeline, row_shares=[2, 2, 1]),
+                rrb.Tabs(reasons, pipeline, *imus), row_shares=[2, 2, 2]),
             column_shares=[2, 2, 2]),
+        rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True)

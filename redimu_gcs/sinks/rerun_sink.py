@@ -15,16 +15,17 @@ from collections.abc import Mapping
 import numpy as np
 import rerun as rr
 
-from redimu_gcs.estimation.fdi.monitor import HEALTHY, MISSING, HealthStep, state_series
+from redimu_gcs.estimation.fdi.monitor import HEALTHY, MISSING, state_series
 from redimu_gcs.estimation.gps_measurements import gps_on_epochs
 from redimu_gcs.estimation.metrics import NIS_BAND
 from redimu_gcs.estimation.run import EstimateRun
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.gate import wait_turn
+from redimu_gcs.sinks.instrument import log_instrument_static, send_instrument
 from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
 from redimu_gcs.sinks.rrd_file import FooterAtCloseStream, file_sink
+from redimu_gcs.sinks.view_clock import ViewClock, run_clock
 from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
     DEFAULT_GRPC_PORT,
     DEFAULT_WEB_PORT,
@@ -124,28 +125,42 @@ def open_from_arguments(args, app_id: str = "redimu-gcs", blueprint=None) -> rr.
 # --- columns shared by replay and live -----------------------------------------------------
 
 def _time(time_s) -> rr.TimeColumn:
+    """time_s: s since the recording's start (ViewClock.since_start)."""
     return rr.TimeColumn(layout.TIMELINE, duration=np.asarray(time_s, dtype=float))
+
+
+def view_indexes(clock: ViewClock, gps_s) -> list[rr.TimeColumn]:
+    """The view's timelines at GPS times gps_s (s): since the start, and UTC if known."""
+    columns = [_time(clock.since_start(gps_s))]
+    ns = clock.utc_ns(gps_s)
+    if ns is not None:
+        columns.append(rr.TimeColumn(layout.UTC_TIMELINE, timestamp=ns.astype("datetime64[ns]")))
+    return columns
 
 
 _SCALARS = rr.Scalars.descriptor_scalars()
 _QUATERNION = rr.Transform3D.descriptor_quaternion()
 
 
-def _index(time_s) -> rr.TimeColumn:
-    return time_s if isinstance(time_s, rr.TimeColumn) else _time(time_s)
+def _index(time_s) -> list[rr.TimeColumn]:
+    """Indexes built already (`view_indexes`), one TimeColumn, or s since the start."""
+    if isinstance(time_s, list):
+        return time_s
+    return [time_s if isinstance(time_s, rr.TimeColumn) else _time(time_s)]
 
 
 def send_scalars(rec: rr.RecordingStream, path: str, time_s, values) -> None:
-    """time_s: (n,) s, or a TimeColumn already built (shared by several entities)."""
+    """time_s: (n,) s since the start, or indexes already built (shared by several
+    entities)."""
     # A ComponentColumn from a prebuilt descriptor is cheaper per call than Scalars.columns.
     wait_turn(rec)
     column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(
         np.asarray(values, dtype=np.float64)))
-    rec.send_columns(path, indexes=[_index(time_s)], columns=[column])
+    rec.send_columns(path, indexes=_index(time_s), columns=[column])
 
 
 def send_attitude(rec: rr.RecordingStream, name: str, time_s, x: np.ndarray) -> None:
-    """x: (E, 6) [vn, ve, vd, roll, pitch, yaw] (m/s, rad) at time_s (E,) (or a TimeColumn)."""
+    """x: (E, 6) [vn, ve, vd, roll, pitch, yaw] (m/s, rad) at time_s (as send_scalars)."""
     x = np.asarray(x, dtype=float)
     if len(x) == 0:
         return
@@ -155,19 +170,21 @@ def send_attitude(rec: rr.RecordingStream, name: str, time_s, x: np.ndarray) -> 
     for i, axis in enumerate(layout.ATTITUDE_AXES):
         send_scalars(rec, layout.attitude_path(name, axis), index, deg[:, i])
     q = rr.components.RotationQuatBatch(layout.euler_to_quaternion(x[:, 3:6]))
-    rec.send_columns(layout.vehicle_path(name), indexes=[index],
+    rec.send_columns(layout.vehicle_path(name), indexes=index,
                      columns=[rr.ComponentColumn(_QUATERNION, q)])
 
 
-def send_imu(rec: rr.RecordingStream, time_s, imu, accel, gyro) -> None:
-    """Raw IMU samples: imu (n,) index from 0, accel (n, 3) m/s^2, gyro (n, 3) rad/s."""
+def send_imu(rec: rr.RecordingStream, clock: ViewClock, time_s, imu, accel, gyro) -> None:
+    """IMU samples at GPS times time_s (s): imu (n,) index from 0, accel (n, 3) m/s^2,
+    gyro (n, 3) rad/s; non-finite rows (no sample) are left out."""
     time_s, imu = np.asarray(time_s, dtype=float), np.asarray(imu)
-    for k in np.unique(imu).tolist():
-        rows = imu == k
+    accel, gyro = np.asarray(accel, dtype=float), np.asarray(gyro, dtype=float)
+    known = np.isfinite(accel).all(axis=1) & np.isfinite(gyro).all(axis=1)
+    for k in np.unique(imu[known]).tolist():
+        rows = known & (imu == k)
+        index = view_indexes(clock, time_s[rows])
         for sensor, values in (("accel", accel), ("gyro", gyro)):
-            v = np.asarray(values, dtype=float)[rows]
-            for i, axis in enumerate(layout.BODY_AXES):
-                send_scalars(rec, layout.imu_path(int(k), sensor, axis), time_s[rows], v[:, i])
+            send_series(rec, layout.imu_sensor_path(int(k), sensor), index, values[rows])
 
 
 def track_ned(lat_deg, lon_deg, origin: tuple[float, float]) -> np.ndarray:
@@ -180,9 +197,10 @@ def track_ned(lat_deg, lon_deg, origin: tuple[float, float]) -> np.ndarray:
     return np.column_stack([n, e, np.zeros_like(n)])
 
 
-def send_gps(rec: rr.RecordingStream, time_s, vel_ned, lat_deg, lon_deg,
+def send_gps(rec: rr.RecordingStream, clock: ViewClock, time_s, vel_ned, lat_deg, lon_deg,
              origin: tuple[float, float] | None) -> tuple[float, float] | None:
-    """GPS velocity (n, 3) m/s NED, and the track of the fixes with a position.
+    """GPS velocity (n, 3) m/s NED at GPS times time_s (s), and the track of the fixes
+    with a position.
 
     Returns the track's origin (the first fix with a position unless `origin` is given).
     """
@@ -190,27 +208,28 @@ def send_gps(rec: rr.RecordingStream, time_s, vel_ned, lat_deg, lon_deg,
     if len(time_s) == 0:
         return origin
     vel = np.asarray(vel_ned, dtype=float)
+    index = view_indexes(clock, time_s)
     for i, axis in enumerate(layout.NED_AXES):
-        send_scalars(rec, layout.gps_velocity_path(axis), time_s, vel[:, i])
+        send_scalars(rec, layout.gps_velocity_path(axis), index, vel[:, i])
     lat, lon = np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float)
     known = np.isfinite(lat) & np.isfinite(lon)
     if known.any():
         if origin is None:
             first = int(np.argmax(known))
             origin = (float(lat[first]), float(lon[first]))
-        rec.send_columns(layout.GPS_TRACK, indexes=[_time(time_s[known])],
+        rec.send_columns(layout.GPS_TRACK, indexes=view_indexes(clock, time_s[known]),
                          columns=rr.Points3D.columns(
                              positions=track_ned(lat[known], lon[known], origin)))
     return origin
 
 
-def send_state_changes(rec: rr.RecordingStream, path: str, time_s, states: list[str],
-                       last: str | None = None) -> str | None:
-    """Log only the rows whose state differs from the one before (and from `last`).
-    Returns the last state."""
+def send_state_changes(rec: rr.RecordingStream, clock: ViewClock, path: str, time_s,
+                       states: list[str], last: str | None = None) -> str | None:
+    """Log only the rows whose state differs from the one before (and from `last`), at
+    GPS times time_s (s). Returns the last state."""
     keep = [i for i, s in enumerate(states) if s != (states[i - 1] if i else last)]
     if keep:
-        rec.send_columns(path, indexes=[_time(np.asarray(time_s, dtype=float)[keep])],
+        rec.send_columns(path, indexes=view_indexes(clock, np.asarray(time_s, dtype=float)[keep]),
                          columns=rr.StateChange.columns(state=[states[i] for i in keep]))
     return states[-1] if states else last
 
@@ -220,8 +239,10 @@ def send_state_changes(rec: rr.RecordingStream, path: str, time_s, states: list[
 def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             gps_config: Mapping | None = None, blueprint: bool = True,
             window_s: float | None = None, speed: float | None = None,
-            slice_wall_s: float = 0.2, stop=None) -> None:
-    """Log a whole run: estimates, reference, raw IMU, GPS, GPS NIS, IMU presence.
+            slice_wall_s: float = 0.2, stop=None, labels: list[str] | None = None,
+            thresholds: Mapping[str, float] | None = None) -> None:
+    """Log a whole run: estimates, the primary's instrument, reference, raw IMU, GPS, GPS
+    NIS, IMU health with its reasons, and the fault detection's thresholds.
 
     gps_config: the config's `gps` section the run was made with (its delay_s places each
     NIS on its epoch; without it the delay is taken as 0). blueprint: also send the
@@ -229,26 +250,33 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
     speed: None logs everything at once; else the run is logged paced on its own clock
     (1 = real time), a slice of `slice_wall_s` wall time after another, as a live run
     would be (a viewer watching sees it unfold); stop: a callable, checked between
-    slices, that ends a paced run early when it returns True.
+    slices, that ends a paced run early when it returns True. labels: each IMU's name
+    and model (layout.imu_labels); thresholds: layout.threshold_values.
     """
     if primary not in run.result.names:
         raise ValueError(f"primary estimator '{primary}' is not in this run "
                          f"({', '.join(run.result.names)})")
-    recording, clock = run.recording, run.clock
+    recording, to_gps = run.recording, run.clock.to_gps
     names = run.result.names
     reference = recording.reference is not None and len(recording.reference) > 0
     layout.log_world(rec)
     layout.log_bodies(rec, names, primary, reference)
+    log_instrument_static(rec)
+    labels = layout.imu_labels(labels, recording.imu_count)
     if blueprint and rec.is_enabled():  # a disabled stream (a paced replay shown nowhere)
         rec.send_blueprint(layout.default_blueprint(      # refuses a blueprint
             names, recording.imu_count, primary, reference,
-            window_s if speed is None else (window_s or layout.LIVE_WINDOW_S)))
+            window_s if speed is None else (window_s or layout.LIVE_WINDOW_S), labels))
     t_epoch = np.asarray(run.time_s, dtype=float)
+    clock = run_clock(run)
+    shown = instrument_rows(t_epoch)
+    if len(t_epoch) and thresholds and run.health is not None:
+        send_thresholds(rec, clock, t_epoch[[0, -1]], thresholds)
     imu, gps = recording.imu, recording.gps
-    t_imu, t_gps = clock.to_gps(imu.time_s), clock.to_gps(gps.time_s)
+    t_imu, t_gps = to_gps(imu.time_s), to_gps(gps.time_s)
     if reference:
         ref = recording.reference
-        t_ref = clock.to_gps(ref.time_s)
+        t_ref = to_gps(ref.time_s)
         x_ref = np.zeros((len(ref), 6))
         x_ref[:, 3:6] = ref.euler_rad
     nis_series = []
@@ -265,6 +293,10 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
     health = run.health
     if health is not None:
         states = state_series(health.events, len(t_epoch), present.shape[1])
+        for k in range(present.shape[1]):
+            mine = [(e, st, why) for e, imu, st, why in health.events if imu == k]
+            send_reasons(rec, clock, k, t_epoch[np.array([e for e, _, _ in mine], dtype=int)],
+                         [st for _, st, _ in mine], [why for _, _, why in mine], labels[k])
     else:  # no fault detection in this run: presence only
         states = [np.where(present[:, k], HEALTHY, MISSING) for k in range(present.shape[1])]
     last_state: list[str | None] = [None] * len(states)
@@ -274,31 +306,33 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
         nonlocal origin
         e = (t_epoch >= lo) & (t_epoch < hi)
         if e.any():
-            index = _time(t_epoch[e])
+            index = view_indexes(clock, t_epoch[e])
             for name in names:
                 send_attitude(rec, name, index, run.result.x[name][e])
+            now = e & shown
+            send_primary_instrument(rec, clock, t_epoch[now], run.result.x[primary][now])
             for k, st in enumerate(states):
-                last_state[k] = send_state_changes(rec, layout.fault_path(k), t_epoch[e],
-                                                   st[e].tolist(), last_state[k])
+                last_state[k] = send_state_changes(rec, clock, layout.fault_path(k),
+                                                   t_epoch[e], st[e].tolist(), last_state[k])
             if health is not None:
                 send_health(rec, index, health.residual[e], health.statistic[e],
                             health.noise[e])
         if reference:
             r = (t_ref >= lo) & (t_ref < hi)
             if r.any():
-                send_attitude(rec, layout.REFERENCE, t_ref[r], x_ref[r])
+                send_attitude(rec, layout.REFERENCE, view_indexes(clock, t_ref[r]), x_ref[r])
         m = (t_imu >= lo) & (t_imu < hi)
         if m.any():
-            send_imu(rec, t_imu[m], imu.imu[m], imu.accel[m], imu.gyro[m])
+            send_imu(rec, clock, t_imu[m], imu.imu[m], imu.accel[m], imu.gyro[m])
         g = (t_gps >= lo) & (t_gps < hi)
         if g.any():
-            origin = send_gps(rec, t_gps[g], gps.vel_ned[g], gps.lat_deg[g], gps.lon_deg[g],
-                              origin)
+            origin = send_gps(rec, clock, t_gps[g], gps.vel_ned[g], gps.lat_deg[g],
+                              gps.lon_deg[g], origin)
         for name, nis in nis_series:
             n = (t_nis >= lo) & (t_nis < hi)
             if n.any():
                 path = name if name.startswith("/") else layout.gps_nis_path(name)
-                send_scalars(rec, path, t_nis[n], nis[n])
+                send_scalars(rec, path, view_indexes(clock, t_nis[n]), nis[n])
 
     if speed is None or len(t_epoch) == 0:
         span(-np.inf, np.inf)
@@ -325,7 +359,7 @@ def send_series(rec: rr.RecordingStream, path: str, time_s, values) -> None:
     n, m = values.shape
     column = rr.ComponentColumn(_SCALARS, rr.components.ScalarBatch(values.ravel())
                                 ).partition([m] * n)
-    rec.send_columns(path, indexes=[_index(time_s)], columns=[column])
+    rec.send_columns(path, indexes=_index(time_s), columns=[column])
 
 
 def send_health(rec: rr.RecordingStream, index, residual, statistic, noise) -> None:
@@ -340,191 +374,41 @@ def send_health(rec: rr.RecordingStream, index, residual, statistic, noise) -> N
         send_series(rec, layout.residual_noise_path(k), index, np.asarray(noise)[:, k])
 
 
-# --- live --------------------------------------------------------------------------------
+REASON_LEVELS = {"healthy": "INFO", "suspect": "WARN", "faulty": "ERROR", "stale": "WARN",
+                 "missing": "WARN"}
+INSTRUMENT_HZ = 10.0
+"""The attitude instrument's rows per s of flight (the plots keep every epoch)."""
 
-HEALTH_BATCH_FACTOR = 3
-"""The live view sends the fault-detection series every this many estimate batches."""
+
+def send_reasons(rec: rr.RecordingStream, clock: ViewClock, imu: int, time_s, states,
+                 reasons, label: str) -> None:
+    """IMU `imu`'s health changes at GPS times time_s (s), as text with the reason."""
+    if len(time_s):
+        rec.send_columns(layout.fault_reason_path(imu), indexes=view_indexes(clock, time_s),
+                         columns=rr.TextLog.columns(
+                             text=[f"{label} {s}: {r}" for s, r in zip(states, reasons)],
+                             level=[REASON_LEVELS.get(s, "INFO") for s in states]))
 
 
-class RerunLiveSink:
-    """Live estimates into Rerun, buffered: `batch_epochs` epochs go out in one send_columns
-    per entity (a call per epoch would pay the call's fixed cost per entity each epoch).
+def send_thresholds(rec: rr.RecordingStream, clock: ViewClock, time_s,
+                    values: Mapping[str, float]) -> None:
+    """The threshold lines ({path: value}, layout.threshold_values) at GPS times time_s."""
+    if len(time_s):
+        index = view_indexes(clock, time_s)
+        for path, value in values.items():
+            send_scalars(rec, path, index, np.full(len(time_s), value))
 
-    Calls without a time stamp (link states, pipeline health) are put at the time of the
-    latest epoch; before the first epoch only their latest value is kept. Not thread-safe:
-    give it one owning thread (the viewer sink's).
-    """
 
-    def __init__(self, rec: rr.RecordingStream, primary: str, imu_count: int = 0,
-                 batch_epochs: int = 10, send_blueprint: bool = True,
-                 window_s: float | None = layout.LIVE_WINDOW_S):
-        self.rec = rec
-        self.primary = primary
-        self.imu_count = imu_count
-        self.batch_epochs = batch_epochs
-        self.window_s = window_s
-        self._send_blueprint = send_blueprint
-        self._names: list[str] | None = None
-        self._epoch_t: list[float] = []
-        self._states: dict[str, list[np.ndarray]] = {}
-        self._nis: dict[str, tuple[list[float], list[float]]] = {}
-        self._scalars: dict[str, tuple[list[float], list[float]]] = {}
-        self._changes: dict[str, tuple[list[float], list[str]]] = {}
-        self._last_state: dict[str, str] = {}
-        self._early_scalars: dict[str, float] = {}
-        self._early_changes: dict[str, str] = {}
-        self._track_origin: tuple[float, float] | None = None
-        self._health: dict[str, list] = {}
-        self._now: float | None = None
-        self.epochs_logged = 0
+def instrument_rows(time_s, after_s: float = -np.inf) -> np.ndarray:
+    """Which of the times (GPS s, increasing) start a new INSTRUMENT_HZ slot after the
+    slot of after_s (the time of the last row sent)."""
+    slot = np.floor(np.asarray(time_s, dtype=float) * INSTRUMENT_HZ)
+    before = np.concatenate([[np.floor(after_s * INSTRUMENT_HZ)], slot[:-1]])
+    return slot > before
 
-    # estimates ---------------------------------------------------------------------------
-    def log_epoch(self, time_s: float, estimates: Mapping[str, np.ndarray],
-                  nis: Mapping[str, float] | None = None, nis_dof: int = 3) -> None:
-        """One epoch: per estimator its (6,) state [vn, ve, vd, roll, pitch, yaw] (m/s, rad);
-        nis: the GPS NIS of the filters updated at this epoch, with nis_dof degrees of
-        freedom (its 95% band is logged beside it)."""
-        if self._names is None:
-            self._start(list(estimates))
-        t = float(time_s)
-        self._epoch_t.append(t)
-        for name in self._names:
-            self._states[name].append(estimates[name])
-        for name, value in (nis or {}).items():
-            ts, vs = self._nis.setdefault(name, ([], []))
-            ts.append(t)
-            vs.append(float(value))
-        if nis:
-            for side, value in zip(("low", "high"), NIS_BAND[nis_dof]):
-                self._scalar(layout.gps_nis_band_path(side), value, t)
-        if self._now is None:
-            self._now = t
-            for path, value in self._early_scalars.items():
-                self._scalar(path, value, t)
-            for path, state in self._early_changes.items():
-                self._change(path, state, t)
-        self._now = t
-        if len(self._epoch_t) >= self.batch_epochs:
-            self.flush(final=False)
 
-    def _start(self, names: list[str]) -> None:
-        if self.primary not in names:
-            raise ValueError(f"primary estimator '{self.primary}' is not among {names}")
-        self._names = names
-        self._states = {n: [] for n in names}
-        layout.log_world(self.rec)
-        layout.log_bodies(self.rec, names, self.primary)
-        if self._send_blueprint:
-            self.rec.send_blueprint(layout.default_blueprint(
-                names, self.imu_count, self.primary, window_s=self.window_s))
-
-    def set_primary(self, name: str) -> None:
-        """Show `name` as the opaque body (the others become ghosts)."""
-        if self._names is not None and name not in self._names:
-            raise ValueError(f"unknown estimator '{name}' (expected one of {self._names})")
-        self.primary = name
-        if self._names is not None:
-            layout.log_bodies(self.rec, self._names, name)
-
-    # raw inputs, faults, health ------------------------------------------------------------
-    def log_imu(self, time_s, imu, accel, gyro) -> None:
-        """A batch of raw IMU samples (arrays, times on TIMELINE), sent at once."""
-        send_imu(self.rec, time_s, imu, accel, gyro)
-
-    def log_gps(self, time_s, vel_ned, lat_deg, lon_deg) -> None:
-        """A batch of GPS fixes (arrays, times on TIMELINE), sent at once."""
-        self._track_origin = send_gps(self.rec, time_s, vel_ned, lat_deg, lon_deg,
-                                      self._track_origin)
-
-    def log_fault(self, imu: int, state: str, time_s: float | None = None) -> None:
-        """IMU `imu` (index from 0) health (estimation/fdi.py STATES); kept only on change."""
-        self._change(layout.fault_path(imu), state, time_s)
-
-    def log_health(self, time_s: float, step: HealthStep) -> None:
-        """One epoch's fault detection: every IMU's state (on change), residuals (m/s^2,
-        deg/s), excess statistic and noise score."""
-        t = float(time_s)
-        buf = self._health.setdefault("t", [])
-        buf.append(t)
-        self._health.setdefault("residual", []).append(step.residual)
-        self._health.setdefault("statistic", []).append(step.statistic)
-        self._health.setdefault("noise", []).append(step.noise)
-        for k, state in enumerate(step.states):
-            self._change(layout.fault_path(k), state, t)
-
-    def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:
-        """A link's state (kept only on change) and its message rate (Hz)."""
-        path = layout.link_path(status.link)
-        self._change(path, status.state, time_s)
-        self._scalar(f"{path}/rate_hz", status.rate_hz, time_s)
-
-    def log_pipeline(self, latency_ms: float, queue_depth: int, dropped: int,
-                     time_s: float | None = None, refused: int = 0, failed: int = 0) -> None:
-        """Pipeline health: receipt-to-sink latency (ms), ingest queue depth, drops so far,
-        records the estimator's guard refused and records the estimator failed on;
-        streaming to a viewer that may come and go (a ViewerStream), its state ("up",
-        "lost", "back") and how often it was lost, under the viewer's link."""
-        self._scalar(layout.PIPELINE_LATENCY, latency_ms, time_s)
-        self._scalar(layout.PIPELINE_QUEUE_DEPTH, queue_depth, time_s)
-        self._scalar(layout.PIPELINE_DROPPED, dropped, time_s)
-        self._scalar(layout.PIPELINE_REFUSED, refused, time_s)
-        self._scalar(layout.PIPELINE_FAILED, failed, time_s)
-        if hasattr(self.rec, "disconnects"):  # a ViewerStream: the viewer's link too
-            path = layout.link_path(f"viewer {self.rec.url}")
-            self._change(path, self.rec.state, time_s)
-            self._scalar(f"{path}/disconnects", self.rec.disconnects, time_s)
-
-    def _scalar(self, path: str, value: float, time_s: float | None) -> None:
-        t = self._now if time_s is None else float(time_s)
-        if t is None:
-            self._early_scalars[path] = float(value)
-            return
-        ts, vs = self._scalars.setdefault(path, ([], []))
-        ts.append(t)
-        vs.append(float(value))
-
-    def _change(self, path: str, state: str, time_s: float | None) -> None:
-        if self._last_state.get(path) == state:
-            return
-        t = self._now if time_s is None else float(time_s)
-        if t is None:
-            self._early_changes[path] = state
-            return
-        self._last_state[path] = state
-        ts, ss = self._changes.setdefault(path, ([], []))
-        ts.append(t)
-        ss.append(state)
-
-    # output --------------------------------------------------------------------------------
-    def flush(self, final: bool = True) -> None:
-        """Send everything buffered (final=False: the fault-detection series wait for
-        HEALTH_BATCH_FACTOR batches, they are many entities)."""
-        rec = self.rec
-        if self._epoch_t:
-            index = _time(self._epoch_t)
-            for name in self._names:
-                send_attitude(rec, name, index, np.asarray(self._states[name]))
-                self._states[name] = []
-            self.epochs_logged += len(self._epoch_t)
-            self._epoch_t = []
-        for name, (ts, vs) in self._nis.items():
-            if ts:
-                send_scalars(rec, layout.gps_nis_path(name), ts, vs)
-        for path, (ts, vs) in self._scalars.items():
-            if ts:
-                send_scalars(rec, path, ts, vs)
-        for path, (ts, ss) in self._changes.items():
-            if ts:
-                rec.send_columns(path, indexes=[_time(ts)],
-                                 columns=rr.StateChange.columns(state=ss))
-        if len(self._health.get("t", ())) >= (self.batch_epochs * HEALTH_BATCH_FACTOR
-                                              if not final else 1):
-            h = self._health
-            send_health(rec, _time(h["t"]), np.stack(h["residual"]), np.stack(h["statistic"]),
-                        np.stack(h["noise"]))
-            self._health = {}
-        self._nis, self._scalars, self._changes = {}, {}, {}
-
-    def close(self) -> None:
-        """Send what is buffered (the stream itself is closed by its owner)."""
-        self.flush()
+def send_primary_instrument(rec: rr.RecordingStream, clock: ViewClock, time_s,
+                            x: np.ndarray) -> None:
+    """The instrument's rows for states x (E, 6) at GPS times time_s."""
+    if len(time_s):
+        send_instrument(rec, view_indexes(clock, time_s), layout.attitude_deg(x))

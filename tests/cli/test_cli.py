@@ -10,9 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rerun.chunk import RrdReader
 
 from redimu_gcs.cli.main import main
 from redimu_gcs.estimation.names import parse_estimator
+from redimu_gcs.sinks import rerun_layout as layout
 
 LOG171 = Path(__file__).resolve().parents[3] / "shared" / "data" / "log171.bin"
 
@@ -42,11 +44,11 @@ def test_replay_exports_the_contract_and_is_byte_identical(sim_tlog, tmp_path, c
     lines = a.read_text().splitlines()
     assert lines[0].startswith("time_s,estimator,roll_deg,pitch_deg,yaw_deg")
     rows = [line.split(",") for line in lines[1:]]
-    names = [r[1] for r in rows[:7]]
-    assert names == ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3"]
-    assert len(rows) % 7 == 0
+    names = [r[1] for r in rows[:9]]
+    assert names == ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3", "m1f", "m3f"]
+    assert len(rows) % 9 == 0
     t = np.array([float(r[0]) for r in rows])
-    assert t[0] > 345600 and np.all(np.diff(t[::7]) > 0)  # GPS time of week, increasing
+    assert t[0] > 345600 and np.all(np.diff(t[::9]) > 0)  # GPS time of week, increasing
     yaw = np.array([float(r[4]) for r in rows])
     assert yaw.min() > -180 and yaw.max() <= 180
 
@@ -133,13 +135,12 @@ def test_log171_replays_and_reports():
 
 
 @pytest.mark.realtime
-def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path):
+def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(demo_run, tmp_path):
     """A 48 s flight (the shortest the flight plan allows) sent at 2x real time: what is
     checked is the run and its recording (nothing dropped, every clock bound, the replay
     equals the live estimates), not the pace. The wall clock matters for "nothing
     dropped": the live pipeline keeps up with its four IMUs at 2x here."""
-    out = tmp_path / "rec"
-    r = run_cli("demo", "--out", out, "--duration", "48", "--speed", "2")
+    out, r = demo_run
     assert r.returncode == 0, r.stderr
     assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
     assert "records dropped from estimation 0" in r.stdout
@@ -164,6 +165,32 @@ def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path)
     assert first is None and len(rows) == len(live) > 16_000, (
         f"replayed {len(rows)} rows, live {len(live)}; first different row {first}; "
         f"the demo said: {r.stdout[-3000:]}")
+    _assert_the_operator_view(rrd, {row.split(",")[1] for row in live[1:]})
+
+
+def _assert_the_operator_view(rrd, estimators):
+    """The live view as recorded: every default estimator (the fault-tolerant ones too) and
+    the primary's instrument, GPS velocity and track, the reference, GPS NIS with its band,
+    every link's state, each IMU's health with its reasons and the thresholds; in few
+    chunks, opening on the blueprint's timeline."""
+    reader = RrdReader(str(rrd))
+    chunks = list(reader.stream().to_chunks())
+    paths = {str(c.entity_path) for c in chunks}
+    assert {"m1f", "m3f"} <= estimators
+    missing = ({layout.attitude_path(n, "roll") for n in estimators} | {
+        layout.gps_velocity_path("n"), layout.GPS_TRACK, layout.attitude_path("reference", "roll"),
+        layout.gps_nis_path("m1f"), layout.gps_nis_band_path("high"), "/instrument/readout",
+        layout.threshold_path("fault"), layout.imu_sensor_path(3, "gyro")} | {
+        layout.fault_reason_path(k) for k in range(4)}) - paths
+    assert not missing, missing
+    links = {p for p in paths if p.startswith(layout.LINKS) and not p.endswith("rate_hz")}
+    assert len(links) == 3, links  # DroneCAN, the compact frames' pty, MAVLink over UDP
+    assert len(chunks) <= 300, f"{len(chunks)} chunks in the recording"
+    blueprint = reader.blueprints()[0]
+    timelines = [c.to_record_batch().column("TimePanelBlueprint:timeline").to_pylist()
+                 for c in reader.stream(store=blueprint).to_chunks()
+                 if str(c.entity_path) == "/time_panel"]
+    assert timelines == [[[layout.TIMELINE]]]
 
 
 def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):

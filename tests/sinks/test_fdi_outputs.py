@@ -3,6 +3,7 @@ timeline and residuals (read back with Rerun's reader), and held-out faulty flig
 fault-tolerant export is scored against the simulator's truth."""
 
 import csv
+import re
 import subprocess
 import sys
 
@@ -44,6 +45,10 @@ def test_console_names_the_isolated_imu_and_why(faulty_replay):
     assert "isolated IMU 2" in out
     line = next(x for x in out.splitlines() if "IMU 2  faulty" in x)
     assert "gyro x off the others by +" in line and "deg/s" in line
+    # one clock for people: s since the recording's start, the simulator's flight time
+    # (its fault starts at 30 s), with UTC beside it
+    when = re.match(r"^  \+(\d+\.\d\d) s \(\d\d:\d\d:\d\d\.\d UTC\) ", line)
+    assert when and 30.0 < float(when.group(1)) < 32.0, line
 
 
 def test_events_csv_has_one_row_per_change(faulty_replay):

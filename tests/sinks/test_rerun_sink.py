@@ -6,6 +6,7 @@ import socket
 import subprocess
 import sys
 import time
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +23,8 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
+from redimu_gcs.sinks.rerun_live import RerunLiveSink
 from redimu_gcs.sinks.rerun_sink import (
-    RerunLiveSink,
     add_viewer_arguments,
     log_run,
     open_from_arguments,
@@ -57,6 +58,8 @@ def read_entities(path):
             col = batch.column(name)
             if name == layout.TIMELINE:
                 values = col.cast(pa.int64()).to_pylist()
+            elif name == layout.UTC_TIMELINE:
+                name, values = "utc", col.cast(pa.int64()).to_pylist()
             elif pa.types.is_list(col.type):
                 values = col.to_pylist()
             else:
@@ -92,7 +95,8 @@ def run_file(run, tmp_path_factory):
     calls = []
     send = rec.send_columns
     rec.send_columns = lambda *a, **k: (calls.append(a[0]), send(*a, **k))[1]
-    log_run(rec, est, "m3", config.gps)
+    log_run(rec, est, "m3", config.gps, labels=config.imu_labels(4),
+            thresholds=layout.threshold_values(config.fdi))
     rec.disconnect()
     return path, calls
 
@@ -119,12 +123,17 @@ def test_replay_entities_rows_and_values(run, run_file):
     path, _ = run_file
     entities, static = read_entities(path)
     names, e = est.result.names, len(est.time_s)
+    since = ns(est.time_s - est.time_s[0])  # the view's clock: s since the first epoch
+    week = int(est.recording.gps.week[0])
+    utc = (datetime(1980, 1, 6, tzinfo=timezone.utc) + timedelta(
+        weeks=week, seconds=float(est.time_s[0]) - 18)).timestamp()
     for name in names:
         deg = layout.attitude_deg(est.result.x[name])
         for i, axis in enumerate(layout.ATTITUDE_AXES):
             p = layout.attitude_path(name, axis)
             assert np.array_equal(column(entities, p, "Scalars:scalars"), deg[:, i]), p
-            assert entities[p]["time"] == ns(est.time_s).tolist()
+            assert entities[p]["time"] == since.tolist()
+            assert abs(entities[p]["utc"][0] / 1e9 - utc) < 1e-3  # and UTC beside it
         q = column(entities, layout.vehicle_path(name), "Transform3D:quaternion")
         assert q.shape == (e, 4)
         np.testing.assert_allclose(q, layout.euler_to_quaternion(est.result.x[name][:, 3:6]),
@@ -133,9 +142,9 @@ def test_replay_entities_rows_and_values(run, run_file):
     assert len(entities[layout.attitude_path("reference", "roll")]["time"]) == len(ref)
     imu = est.recording.imu
     for k in range(est.recording.imu_count):
-        p = layout.imu_path(k, "gyro", "z")
-        assert np.array_equal(column(entities, p, "Scalars:scalars"),
-                              imu.gyro[imu.imu == k, 2]), p
+        p = layout.imu_sensor_path(k, "gyro")
+        xyz = np.array(entities[p]["Scalars:scalars"])
+        assert np.array_equal(xyz, imu.gyro[imu.imu == k]), p
     gps = est.recording.gps
     assert np.array_equal(column(entities, layout.gps_velocity_path("n"), "Scalars:scalars"),
                           gps.vel_ned[:, 0])
@@ -144,15 +153,27 @@ def test_replay_entities_rows_and_values(run, run_file):
     meas, _ = gps_on_epochs(est.epochs, gps, config.gps)
     for name, nis in est.result.nis.items():
         p = layout.gps_nis_path(name)
-        assert entities[p]["time"] == ns(est.time_s[meas.epoch]).tolist()
+        assert entities[p]["time"] == since[meas.epoch].tolist()
         assert np.array_equal(column(entities, p, "Scalars:scalars"), nis, equal_nan=True)
     for side, value in (("low", 0.2158), ("high", 9.348)):  # chi-square 3, full fixes
         p = layout.gps_nis_band_path(side)
-        assert entities[p]["time"] == ns(est.time_s[meas.epoch]).tolist()
+        assert entities[p]["time"] == since[meas.epoch].tolist()
         assert set(column(entities, p, "Scalars:scalars")) == {value}
-    for k in range(est.recording.imu_count):  # IMU presence, logged on change only
+    for k in range(est.recording.imu_count):  # IMU health, logged on change only
         states = [row[0] for row in entities[layout.fault_path(k)]["StateChange:state"]]
-        assert states[0] == "healthy" and all(a != b for a, b in zip(states, states[1:]))
+        assert all(a != b for a, b in zip(states, states[1:]))
+        changes = [c for c in est.health.events if c[1] == k]
+        texts = [row[0] for row in entities[layout.fault_reason_path(k)]["TextLog:text"]]
+        assert states == [c[2] for c in changes] and texts == [  # each with its reason
+            f"IMU {k + 1} ({config.imu(k).model}) {c[2]}: {c[3]}" for c in changes]
+    fault = entities[layout.threshold_path("fault")]
+    assert fault["time"] == since[[0, -1]].tolist()
+    assert column(entities, layout.threshold_path("fault"), "Scalars:scalars").tolist() == [
+        config.fdi.fault_level] * 2
+    roll = layout.attitude_deg(est.result.x["m3"])[:, 0]
+    readout = entities["/instrument/readout"]["Points2D:labels"]  # the primary's numbers
+    assert 9 * 50 <= len(readout) <= 10 * 50 + 1  # 10 rows a second
+    assert readout[0][0] == f"roll {roll[0]:+6.1f}°"
     assert {layout.WORLD, layout.body_path("m3"), layout.body_path("reference")} <= static
     assert RrdReader(path).blueprints()
     assert verify(path).returncode == 0
@@ -184,6 +205,7 @@ def _live_sink(path, **options):
 def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     path = tmp_path / "live.rrd"
     rec, sent, sink = _live_sink(path, batch_epochs=10)
+    sink.set_clock(300_000.0 - 1.0, -1)  # the recording started 1 s before these epochs
     names = ["imu1", "imu2", "m3:1+2+4"]
     link = "mavlink:udpin:127.0.0.1:14550"
     sink.log_pipeline(2.5, 3, 0)  # before any epoch: kept, placed at the first epoch
@@ -211,19 +233,19 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
         roll = layout.attitude_path(name, "roll")
         assert np.array_equal(column(entities, roll, "Scalars:scalars"),
                               np.rad2deg(states[:, i, 3]))
-        assert entities[roll]["time"] == ns(times).tolist()
+        assert entities[roll]["time"] == ns(times - times[0] + 1.0).tolist()
     link_states = entities[layout.link_path(link)]
     assert [s[0] for s in link_states["StateChange:state"]] == ["up", "lost"]
-    assert link_states["time"] == ns([times[0], times[12]]).tolist()
+    assert link_states["time"] == ns([1.0, times[12] - times[0] + 1.0]).tolist()
     assert [s[0] for s in entities[layout.fault_path(1)]["StateChange:state"]] == ["faulty"]
     latency = entities[layout.PIPELINE_LATENCY]
     assert column(entities, layout.PIPELINE_LATENCY, "Scalars:scalars").tolist() == [2.5, 1.0]
-    assert latency["time"] == ns([times[0], times[12]]).tolist()
+    assert latency["time"] == ns([1.0, times[12] - times[0] + 1.0]).tolist()
     assert column(entities, layout.PIPELINE_REFUSED, "Scalars:scalars").tolist() == [0, 4]
     assert column(entities, layout.PIPELINE_FAILED, "Scalars:scalars").tolist() == [0, 1]
     assert len(entities[layout.gps_nis_path("imu1")]["time"]) == 1
     band = entities[layout.gps_nis_band_path("high")]  # chi-square 3, then 2 (horizontal)
-    assert band["time"] == ns([times[3], times[7]]).tolist()
+    assert band["time"] == ns([times[3] - times[0] + 1.0, times[7] - times[0] + 1.0]).tolist()
     assert column(entities, layout.gps_nis_band_path("high"), "Scalars:scalars").tolist() == [
         9.348, 7.378]
     assert layout.body_path("m3:1+2+4") in static

@@ -309,7 +309,8 @@ def test_replay_of_a_recording_gives_the_same_estimates_bit_for_bit(tmp_path):
 
 
 def test_raw_records_share_a_file_with_the_viewer_entities(tmp_path):
-    from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+    from redimu_gcs.sinks.rerun_live import RerunLiveSink
+    from redimu_gcs.sinks.rerun_sink import open_recording_stream
 
     path = tmp_path / "live.rrd"
     rec = open_recording_stream("redimu-gcs-test", save=path)

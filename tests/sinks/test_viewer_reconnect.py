@@ -30,7 +30,8 @@ from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.stream import ImuSample
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.pipeline_sinks import RawRecordSink, RerunViewSink
-from redimu_gcs.sinks.rerun_sink import RerunLiveSink, grpc_url, open_recording_stream
+from redimu_gcs.sinks.rerun_live import RerunLiveSink
+from redimu_gcs.sinks.rerun_sink import grpc_url, open_recording_stream
 from redimu_gcs.sinks.rerun_viewers import ViewerStream, free_tcp_port, rerun_binary
 from redimu_gcs.sinks.rrd_recorder import RawRecorder
 from redimu_gcs.sinks.sink import Sink, ThreadedSink

@@ -10,8 +10,13 @@ starved viewer fell behind, after it (up to WAIT_S). It checks the screenshot is
 blank nor the loading page, and keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
 """
 
+import functools
+import http.server
 import os
 import shutil
+import socketserver
+import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -24,10 +29,12 @@ from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks import instrument
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
-from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
-from redimu_gcs.sinks.rerun_viewers import free_tcp_port, viewer_lines
+from redimu_gcs.sinks.rerun_live import RerunLiveSink
+from redimu_gcs.sinks.rerun_sink import open_recording_stream
+from redimu_gcs.sinks.rerun_viewers import free_tcp_port, rerun_binary, viewer_lines
 from redimu_gcs.sinks.sink import ThreadedSink
 from tests.sinks.test_rerun_sink import _listening
 
@@ -177,3 +184,120 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
     changed = np.any(img != before, axis=2).mean()
     assert changed > 0.2, changed  # not the loading page
     assert pipe.health.epochs > 0 and pipe.health.dropped_records == 0
+
+
+# The demo's recording opened from a file: pane rectangles as fractions of the viewport
+# (left, top, right, bottom), from the default blueprint's shares at VIEWPORT_WIDE.
+VIEWPORT_WIDE = {"width": 1600, "height": 1000}
+PANES = {"instrument": (0.01, 0.07, 0.32, 0.33), "3d": (0.01, 0.37, 0.32, 0.63),
+         "health": (0.01, 0.66, 0.32, 0.84), "roll": (0.35, 0.07, 0.66, 0.28),
+         "pitch": (0.35, 0.35, 0.66, 0.56), "yaw": (0.35, 0.62, 0.66, 0.84),
+         "fault statistic": (0.68, 0.07, 0.99, 0.28), "gps nis": (0.68, 0.35, 0.99, 0.56),
+         "reasons": (0.68, 0.62, 0.99, 0.84)}
+OPEN_S = 120.0
+"""The recording must be drawn within this long of the page's first request (here, with
+the whole suite running beside it; quiet, it took ... s: docs/results.md)."""
+
+
+class _Cors(http.server.SimpleHTTPRequestHandler):
+    """Serves the recording to the web viewer, a page of another origin."""
+
+    def end_headers(self):
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+
+    def log_message(self, *args):
+        pass
+
+
+def _crop(img, pane):
+    h, w = img.shape[:2]
+    left, top, right, bottom = PANES[pane]
+    return img[int(top * h):int(bottom * h), int(left * w):int(right * w)]
+
+
+def _drawn(img, names):
+    """Per pane, what shows it holds data (pixel counts of its colours)."""
+    colours = {n: layout.estimator_color(names, n) for n in names}
+    count = {pane: _colour_counts(_crop(img, pane), colours) for pane in ("roll", "pitch",
+                                                                        "yaw")}
+    return {
+        "instrument": min(_colour_counts(_crop(img, "instrument"), {
+            "sky": instrument.SKY, "ground": instrument.GROUND}).values()),
+        "3d": _colour_counts(_crop(img, "3d"), {"p": colours[CONFIG.primary]})["p"],
+        "health": _colour_counts(_crop(img, "health"), {"healthy": layout.FAULT_COLORS[0]})[
+            "healthy"],
+        **{pane: min(c.values()) for pane, c in count.items()},
+        "fault statistic": min(_colour_counts(_crop(img, "fault statistic"), {
+            "suspect": layout.SUSPECT_COLOR, "fault": layout.THRESHOLD_COLOR}).values()),
+        "gps nis": _colour_counts(_crop(img, "gps nis"), {"band": (150, 150, 150)})["band"],
+        "reasons": _distinct(_crop(img, "reasons"))[0],
+    }
+
+
+ENOUGH = {"instrument": 2000, "3d": 40, "health": 200, "roll": 40, "pitch": 40, "yaw": 40,
+          "fault statistic": 40, "gps nis": 40, "reasons": 60}
+
+
+@pytest.mark.realtime
+def test_the_demo_recording_opens_with_every_default_pane_drawn(demo_run, tmp_path,
+                                                                 rerun_home):
+    """Real time matters: how long the web viewer takes to open the recording is what a
+    crew waits for. The demo's .rrd is served over HTTP on 127.0.0.1 and opened by the
+    web viewer (rerun --serve-web URL) in headless Chromium; the test waits until every
+    default pane is drawn: the instrument's sky and ground, the primary in 3D, the health
+    rows, every estimator in the roll, pitch and yaw plots, the fault thresholds, the GPS
+    NIS band and the reasons' text."""
+    sync_playwright, PlaywrightTimeout = _browser_parts()
+    out, done = demo_run
+    assert done.returncode == 0, done.stderr
+    rrd = out / "demo-seed0.rrd"
+    rows = (out / "demo-seed0-live.csv").read_text().splitlines()[1:100]
+    names = list(dict.fromkeys(row.split(",")[1] for row in rows))  # the view's order
+    files = socketserver.ThreadingTCPServer(
+        ("127.0.0.1", 0), functools.partial(_Cors, directory=str(out)))
+    threading.Thread(target=files.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{files.server_address[1]}/{rrd.name}"
+    port = free_tcp_port()
+    viewer = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
+                               "--web-viewer-port", str(port), url],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    shot, seen, drawn = tmp_path / "demo-recording.png", [], None
+    try:
+        deadline = time.monotonic() + 30
+        while _listening(port) != ["0100007F"] and time.monotonic() < deadline:
+            time.sleep(0.2)
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+                                         headless=True)
+            try:
+                page = browser.new_page(viewport=VIEWPORT_WIDE)
+                t0 = time.monotonic()
+                page.goto(f"http://127.0.0.1:{port}/?url={url}")
+                while (left := OPEN_S - (time.monotonic() - t0)) > 3.0:
+                    page.wait_for_timeout(3000)
+                    try:
+                        page.screenshot(path=shot, timeout=min(SHOT_TIMEOUT_MS,
+                                                               1000 * (left - 3.0)))
+                    except PlaywrightTimeout:
+                        continue
+                    got = _drawn(_pixels(shot), names)
+                    seen.append((round(time.monotonic() - t0, 1),
+                                 sorted(p for p, n in got.items() if n < ENOUGH[p])))
+                    if all(n >= ENOUGH[p] for p, n in got.items()):
+                        drawn = got
+                        break
+            finally:
+                browser.close()
+    finally:
+        viewer.terminate()
+        viewer.wait(10)
+        files.shutdown()
+    artifacts = os.environ.get("REDIMU_ARTIFACTS")
+    if artifacts and shot.exists():
+        Path(artifacts).mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, Path(artifacts) / shot.name)
+    print(f"demo recording screenshot: {shot} (time s, panes not drawn yet: {seen})")
+    assert drawn is not None, (f"not every pane drawn within {OPEN_S:g} s (time s, panes "
+                               f"not drawn yet: {seen}); last screenshot {shot}")
