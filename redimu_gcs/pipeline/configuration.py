@@ -181,6 +181,13 @@ class Config:
                 return imu
         return self.imus[min(index, len(self.imus) - 1)]
 
+    def imu_label(self, index: int) -> str:
+        """IMU `index` (from 0) for people: its number from 1, its configured name when
+        that says more than the number, its model: 'IMU 2 (ADIS16405)'."""
+        imu, number = self.imu(index), f"IMU {index + 1}"
+        name = "" if imu.name.replace(" ", "") == number.replace(" ", "") else f" {imu.name}"
+        return number + name + ("" if imu.model == "unknown" else f" ({imu.model})")
+
     def input_variance(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) diag(Q) per IMU for one epoch at epoch_rate_hz.
 

@@ -238,3 +238,12 @@ def test_any_mutated_configuration_loads_in_bounds_or_is_one_line(tmp_path, chan
     sigma = np.array([imu.sigma for imu in config.imus])
     assert np.isfinite(sigma).all() and (sigma > 0).all()
     assert all(np.isfinite(v) for v in config.gps.values() if isinstance(v, float))
+
+
+def test_an_imu_label_gives_its_number_name_and_model(tmp_path):
+    assert load_config().imu_label(3) == "IMU 4 (ADIS16355)"  # a name that is the number
+    text = default_config_text().replace("name: IMU 2", "name: left wing", 1)
+    text = text.replace("name: IMU 3\n    model: ADIS16405", "name: IMU3\n    model: unknown")
+    config = load_config(write(tmp_path, text))
+    assert [config.imu_label(k) for k in range(3)] == [
+        "IMU 1 (ADIS16405)", "IMU 2 left wing (ADIS16405)", "IMU 3"]
