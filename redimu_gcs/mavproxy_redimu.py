@@ -7,9 +7,14 @@ packet, waits a decode batch for more (the MAVLink link's DECODE_BATCH_S, 0: non
 the queued packets with the project's dialect and hands the records to the live pipeline,
 which runs in its own threads (the estimators in a process of their own with
 pipeline.estimator_process). `unload` stops all of them.
+On load it prints what it runs: the configuration file, the IMUs (names and models), the
+estimators and the primary, the fault detection.
 The `redimu` command:
     redimu status                 epochs, latency, drops, the primary estimate
-    redimu primary NAME           show NAME (imu1, m1, m3:1+2, ...) as the primary estimator
+    redimu primary NAME           show NAME (imu1, m1, m1f, m3:1+2, ...) as the primary
+                                  estimator; the configuration's estimators.run lists what
+                                  runs (empty: every single IMU, m1, m2, m3 and the
+                                  fault-tolerant m1f, m3f)
     redimu record start [FILE]    record the raw MAVLink input to a tlog (default in
                                   recordings/); redimu record stop
 Environment: REDIMU_CONFIG names a configuration file (default: the embedded one).
@@ -30,12 +35,17 @@ from redimu_gcs.drivers.mavlink.link import DECODE_BATCH_S
 from redimu_gcs.drivers.mavlink.mapping import MessageMapper
 from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
 from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
-from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.estimation.names import EstimatorNameError, EstimatorSpec, parse_estimator
+from redimu_gcs.pipeline.batch import default_names
+from redimu_gcs.pipeline.configuration import Config, load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.sinks.sink import Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
+FAULT_TOLERANT = ("m1f", "m3f")
+"""Run beside the defaults when the configuration names no estimators: the fault-tolerant
+Method 1 (one more EKF lane) and Method 3 (one more fusion of the single-IMU filters)."""
 
 
 class LatestEstimate(Sink):
@@ -51,11 +61,16 @@ class LatestEstimate(Sink):
 class RedimuModule(mp_module.MPModule):
     def __init__(self, mpstate):
         super().__init__(mpstate, "redimu", "redundant-IMU attitude estimation", public=True)
-        self.config = load_config(os.environ.get("REDIMU_CONFIG"))
+        named = os.environ.get("REDIMU_CONFIG") or None
+        self.config = load_config(named)
+        n = len(self.config.imus)
+        estimator = LiveEstimator(self.config, n, module_estimators(self.config))
+        self.specs = {s.name: s for s in estimator.specs}
         self.primary = self.config.primary
+        if self.primary not in self.specs:
+            self.primary = estimator.specs[0].name
         self.latest = LatestEstimate()
-        self.pipeline = Pipeline(LiveEstimator(self.config, len(self.config.imus)),
-                                 sinks=[self.latest],
+        self.pipeline = Pipeline(estimator, sinks=[self.latest],
                                  estimator_process=self.config.estimator_process,
                                  keep_estimates=False)  # a session may last for hours
         self.counts: Counter = Counter()
@@ -69,6 +84,9 @@ class RedimuModule(mp_module.MPModule):
         self._feed.start()
         self.add_command("redimu", self.cmd_redimu, "redundant-IMU attitude",
                          ["status", "primary", "record"])
+        for line in configuration_summary(self.config, estimator.specs, self.primary,
+                                          embedded=named is None):
+            print(f"redimu: {line}")
 
     # MAVProxy's main loop: queue only --------------------------------------------------
     def mavlink_packet(self, msg) -> None:
@@ -107,16 +125,24 @@ class RedimuModule(mp_module.MPModule):
         if not args or args[0] == "status":
             print(self.status())
         elif args[0] == "primary" and len(args) == 2:
-            names = {s.name for s in self.pipeline.estimator.specs}
-            if args[1] in names:
-                self.primary = args[1]
-                print(f"redimu: primary estimator {self.primary}")
-            else:
-                print(f"redimu: no estimator '{args[1]}' (running: {', '.join(sorted(names))})")
+            self._set_primary(args[1])
         elif args[0] == "record" and len(args) >= 2 and args[1] in ("start", "stop"):
             self._record(args[1], args[2] if len(args) > 2 else None)
         else:
             print("usage: redimu status | primary NAME | record start [FILE] | record stop")
+
+    def _set_primary(self, name: str) -> None:
+        try:
+            name = parse_estimator(name, len(self.config.imus)).name
+        except EstimatorNameError as exc:
+            print(f"redimu: {exc}")
+            return
+        if name in self.specs:
+            self.primary = name
+            print(f"redimu: primary estimator {self.primary}")
+        else:
+            print(f"redimu: no estimator '{name}' (running: {', '.join(self.specs)}; "
+                  f"estimators.run in {self.config.path} lists what runs)")
 
     def status(self) -> str:
         h = self.pipeline.health
@@ -160,6 +186,45 @@ class RedimuModule(mp_module.MPModule):
         worker = "left running" if self.pipeline.worker_running else "not running"
         print(f"redimu: unloaded; {len(left)} threads of ours left {left if left else ''}; "
               f"estimator process {worker}")
+
+
+def module_estimators(config: Config) -> list[str]:
+    """The configuration's estimators.run; when empty, the replay default and, when it
+    lacks them, FAULT_TOLERANT."""
+    if config.estimators:
+        return config.estimators
+    n = len(config.imus)
+    names = default_names(list(range(n)), n)
+    return names + [m for m in FAULT_TOLERANT if n > 1 and m not in names]
+
+
+def configuration_summary(config: Config, specs: list[EstimatorSpec], primary: str,
+                          embedded: bool) -> list[str]:
+    """What the module runs, in lines: the configuration file (embedded: the package's
+    default), the IMUs, the estimators and the primary, the fault detection."""
+    n = len(config.imus)
+    tolerant = [s.name for s in specs if s.tolerant]
+    lines = [f"configuration {config.path}"
+             + (" (the embedded default; REDIMU_CONFIG names another)" if embedded else "")
+             + ("; its links are not opened: the module reads MAVProxy's" if config.links
+                else ""),
+             f"{n} IMUs from MAVProxy's links (MAVLink IMU id k-1 is IMU k): "
+             + ", ".join(config.imu_label(k) for k in range(n)),
+             f"estimators {', '.join(s.name for s in specs)}; primary {primary}"
+             + ("" if primary in tolerant or not tolerant
+                else f" (fault-tolerant: redimu primary {tolerant[0]})")]
+    fdi = config.fdi
+    if n < 2:
+        lines.append("fault detection on, each IMU's own samples only (one IMU: no others "
+                     "to compare with)")
+    else:
+        rule = (f"isolates an IMU off the others for {fdi.confirm_s:g} s, re-admits it "
+                f"after {fdi.readmit_s:g} s of agreement" if n >= 3 else
+                "two IMUs: a disagreement makes both suspect, nobody is isolated")
+        lines.append(f"fault detection on: {rule}; "
+                     + (f"feeds {', '.join(tolerant)}" if tolerant else
+                        "reports only (no fault-tolerant estimator runs)"))
+    return lines
 
 
 def init(mpstate):
