@@ -8,9 +8,13 @@ the queued packets with the project's dialect and hands the records to the live 
 which runs in its own threads (the estimators in a process of their own with
 pipeline.estimator_process). `unload` stops all of them.
 On load it prints what it runs: the configuration file, the IMUs (names and models), the
-estimators and the primary, the fault detection.
+estimators and the primary, the fault detection. When the fault detection isolates an IMU
+or re-admits it, MAVProxy says so (`say`: the console, and speech when that module is
+loaded), naming the IMU and the reason.
 The `redimu` command:
-    redimu status                 epochs, latency, drops, the primary estimate
+    redimu status                 epochs, latency, drops, the primary estimate, and each
+                                  IMU's health (healthy, suspect, faulty, stale, missing)
+                                  with the reason when not healthy
     redimu primary NAME           show NAME (imu1, m1, m1f, m3:1+2, ...) as the primary
                                   estimator; the configuration's estimators.run lists what
                                   runs (empty: every single IMU, m1, m2, m3 and the
@@ -35,11 +39,13 @@ from redimu_gcs.drivers.mavlink.link import DECODE_BATCH_S
 from redimu_gcs.drivers.mavlink.mapping import MessageMapper
 from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
 from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
+from redimu_gcs.estimation.fdi.monitor import HEALTHY
 from redimu_gcs.estimation.names import EstimatorNameError, EstimatorSpec, parse_estimator
 from redimu_gcs.pipeline.batch import default_names
 from redimu_gcs.pipeline.configuration import Config, load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
+from redimu_gcs.sinks.admission_alerts import AdmissionAlerts
 from redimu_gcs.sinks.sink import Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
@@ -70,7 +76,8 @@ class RedimuModule(mp_module.MPModule):
         if self.primary not in self.specs:
             self.primary = estimator.specs[0].name
         self.latest = LatestEstimate()
-        self.pipeline = Pipeline(estimator, sinks=[self.latest],
+        self.alerts = AdmissionAlerts([self.config.imu_label(k) for k in range(n)])
+        self.pipeline = Pipeline(estimator, sinks=[self.latest, self.alerts],
                                  estimator_process=self.config.estimator_process,
                                  keep_estimates=False)  # a session may last for hours
         self.counts: Counter = Counter()
@@ -87,6 +94,11 @@ class RedimuModule(mp_module.MPModule):
         for line in configuration_summary(self.config, estimator.specs, self.primary,
                                           embedded=named is None):
             print(f"redimu: {line}")
+
+    def idle_task(self) -> None:
+        """MAVProxy's main loop: say the isolations and re-admissions the pipeline saw."""
+        for line in self.alerts.take():
+            self.say(f"redimu: {line}")
 
     # MAVProxy's main loop: queue only --------------------------------------------------
     def mavlink_packet(self, msg) -> None:
@@ -145,14 +157,24 @@ class RedimuModule(mp_module.MPModule):
                   f"estimators.run in {self.config.path} lists what runs)")
 
     def status(self) -> str:
+        """The pipeline's figures and the primary estimate, then one line per IMU."""
         h = self.pipeline.health
         p50, p99 = h.latency_percentiles()
-        line = (f"redimu: {self.counts['packets']} packets, {h.epochs} epochs, latency p50 "
-                f"{p50:.1f} ms p99 {p99:.1f} ms, dropped {h.dropped_records}")
+        latency = (f"latency p50 {p50:.1f} ms p99 {p99:.1f} ms" if np.isfinite(p50)
+                   else "no latency yet")
+        line = (f"redimu: {self.counts['packets']} packets, {h.epochs} epochs, {latency}, "
+                f"dropped {h.dropped_records}")
         e = self.latest.latest
         if e is not None and self.primary in e.estimates:
             roll, pitch, yaw = np.rad2deg(e.estimates[self.primary][0][3:])
             line += f"; {self.primary} roll {roll:.1f} pitch {pitch:.1f} yaw {yaw:.1f} deg"
+        health = e.health if e is not None else None
+        if health is None:
+            return line + "\n  IMU health: no epoch yet"
+        for k, (state, reason) in enumerate(zip(health.states, health.reasons)):
+            line += f"\n  {self.config.imu_label(k)}: {state}"
+            if state != HEALTHY:
+                line += f" ({reason})"
         return line
 
     def _record(self, what: str, path: str | None) -> None:
@@ -179,6 +201,7 @@ class RedimuModule(mp_module.MPModule):
         self._stop.set()
         self._feed.join(5.0)
         self.pipeline.stop(5.0)
+        self.idle_task()  # what the last epochs raised
         if self._tlog is not None:
             self._tlog.close()
         left = [t.name for t in threading.enumerate()

@@ -1,8 +1,8 @@
 """The real MAVProxy, headless, with the module loaded, against the simulator over UDP
 on 127.0.0.1. One session (the `session` fixture) flies a flight with two faults; the
-tests read what MAVProxy printed: the configuration summary on load, the status, the
-primary switched to a fault-tolerant estimator, and an unload that leaves none of our
-threads behind.
+tests read what MAVProxy printed: the configuration summary on load, the alerts, the
+status with each IMU's health, the primary switched to a fault-tolerant estimator, and an
+unload that leaves none of our threads behind.
 The vehicle rests level (a static flight: the truth is known without a flight plan), sent
 in real time as a vehicle sends it."""
 
@@ -57,6 +57,7 @@ def session(tmp_path_factory):
         cwd=tmp, env={**os.environ, "REDIMU_CONFIG": str(config)})
     try:
         time.sleep(3.0)
+        send(proc, "redimu status")  # before any packet
         flight = simulate_flight(seed=2, duration_s=DURATION_S, faults=FAULTS, static=True)
         plan = LinkPlan(can_channel=None, serial=False, mavlink_imus=(0, 1, 2, 3),
                         mavlink_target=f"udpout:127.0.0.1:{port}")
@@ -94,10 +95,32 @@ def test_load_prints_the_configuration_summary(session):
                      r"of agreement; feeds m1f, m3f\n", out), out[:3000]
 
 
-def test_status_counts_the_epochs(session):
-    status = re.search(r"redimu: (\d+) packets, ([1-9]\d*) epochs", session[0])
-    assert status, session[0][-3000:]
+def test_isolation_and_readmission_are_alerted_with_the_imu_and_reason(session):
+    out = session[0]
+    alerts = re.findall(r"redimu: (IMU \d.*) (isolated|re-admitted)(.*)", out)
+    assert [(imu, what) for imu, what, _ in alerts] == [
+        ("IMU 2 left wing (ADIS16405)", "isolated"),
+        ("IMU 2 left wing (ADIS16405)", "re-admitted"),
+        ("IMU 4 (ADIS16355)", "isolated")], out[-4000:]
+    assert re.match(r": gyro x off the others by \+\d\.\d\d deg/s$", alerts[0][2])
+    assert alerts[1][2].startswith(": agrees ")  # again for 5 s (0.5 s after a dropout)
+    assert re.match(r": gyro y off the others by \+\d+\.\d\d deg/s$", alerts[2][2])
+
+
+def test_status_shows_each_imus_health_with_the_reason(session):
+    out = session[0]
+    assert re.search(r"redimu: 0 packets, 0 epochs, no latency yet, dropped 0\n"
+                     r"  IMU health: no epoch yet\n", out), out[:3000]
+    status = re.search(r"redimu: (\d+) packets, ([1-9]\d*) epochs.*\n((?:  .*\n){4})", out)
+    assert status, out[-3000:]
     assert int(status.group(2)) > 1200  # 30 s at 50 Hz, less the start
+    imus = status.group(3).splitlines()
+    names = ["IMU 1 (ADIS16405)", "IMU 2 left wing (ADIS16405)", "IMU 3 (ADIS16405)"]
+    for name, line in zip(names, imus):  # healthy, unless MAVProxy lost packets here
+        assert re.fullmatch(rf"  {re.escape(name)}: (healthy|(suspect|stale) \(.+\))",
+                            line), imus
+    assert re.fullmatch(r"  IMU 4 \(ADIS16355\): faulty \(gyro y off the others by "
+                        r"\+\d+\.\d\d deg/s\)", imus[3]), imus
 
 
 def test_primary_takes_a_fault_tolerant_estimator_fed_by_the_fault_detection(session):
