@@ -41,7 +41,6 @@ from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
 from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.estimation.fdi.monitor import HEALTHY
 from redimu_gcs.estimation.names import EstimatorNameError, EstimatorSpec, parse_estimator
-from redimu_gcs.pipeline.batch import default_names
 from redimu_gcs.pipeline.configuration import Config, load_config
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
@@ -49,9 +48,6 @@ from redimu_gcs.sinks.admission_alerts import AdmissionAlerts
 from redimu_gcs.sinks.sink import Sink
 
 THREAD_PREFIXES = ("pipeline", "estimates", "sink:", "redimu-feed")
-FAULT_TOLERANT = ("m1f", "m3f")
-"""Run beside the defaults when the configuration names no estimators: the fault-tolerant
-Method 1 (one more EKF lane) and Method 3 (one more fusion of the single-IMU filters)."""
 
 
 class LatestEstimate(Sink):
@@ -70,7 +66,7 @@ class RedimuModule(mp_module.MPModule):
         named = os.environ.get("REDIMU_CONFIG") or None
         self.config = load_config(named)
         n = len(self.config.imus)
-        estimator = LiveEstimator(self.config, n, module_estimators(self.config))
+        estimator = LiveEstimator(self.config, n)  # estimators.run, else default_names
         self.specs = {s.name: s for s in estimator.specs}
         self.primary = self.config.primary
         if self.primary not in self.specs:
@@ -209,16 +205,6 @@ class RedimuModule(mp_module.MPModule):
         worker = "left running" if self.pipeline.worker_running else "not running"
         print(f"redimu: unloaded; {len(left)} threads of ours left {left if left else ''}; "
               f"estimator process {worker}")
-
-
-def module_estimators(config: Config) -> list[str]:
-    """The configuration's estimators.run; when empty, the replay default and, when it
-    lacks them, FAULT_TOLERANT."""
-    if config.estimators:
-        return config.estimators
-    n = len(config.imus)
-    names = default_names(list(range(n)), n)
-    return names + [m for m in FAULT_TOLERANT if n > 1 and m not in names]
 
 
 def configuration_summary(config: Config, specs: list[EstimatorSpec], primary: str,

@@ -21,6 +21,15 @@ def parse_window(text: str | None):
     return (a, b)
 
 
+def window_from_start(window, recording):
+    """--window START:END, s from the recording's start (its first IMU sample: the view's
+    and the event lines' clock, to within an epoch), on the recording's own clock."""
+    if window is None or len(recording.imu) == 0:
+        return window
+    start = float(np.min(recording.imu.time_s))
+    return (window[0] + start, window[1] + start)
+
+
 def parse_estimator_list(text: str | None):
     return [s for s in text.split(",") if s.strip()] if text else None
 

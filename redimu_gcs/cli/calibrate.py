@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from redimu_gcs.cli.arguments import parse_window
+from redimu_gcs.cli.arguments import parse_window, window_from_start
 from redimu_gcs.estimation.calibration.allan import (
     random_walk_per_sqrt_h,
     wideband_sigma_from_random_walk,
@@ -82,7 +82,7 @@ def cmd_calibrate(args) -> int:
     _check_writable(out)
     rec = _read(args.path)
     t = rec.imu.time_s
-    span = window or (float(t[0]), float(t[-1]) + 1e-6)
+    span = window_from_start(window, rec) or (float(t[0]), float(t[-1]) + 1e-6)
     windows = _stationary_windows(rec, config, args.path, span)
     _require_static(args.path, windows)
     noises = calibrate_imus(rec, span, args.path)

@@ -26,7 +26,7 @@ EXAMPLES = """examples:
   redimu-gcs demo                                   a simulated flight, live, no hardware
   redimu-gcs replay FLIGHT.bin                      a log with the profile it holds
   redimu-gcs replay FLIGHT.tlog --estimators m1,m3f,m3bf --export out.csv
-  redimu-gcs report FLIGHT.bin --window 83:228      the paper's tables against ATT
+  redimu-gcs report FLIGHT.bin --window 70:220      the paper's tables against ATT
   redimu-gcs sim --tlog f.tlog --fault bias:imu=2,start=100,axis=3,size=0.035
   redimu-gcs live --config config/hil-bench.yaml --duration 60
 
@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", metavar="FILE.csv", help="write the export CSV")
     add_events(p)
     p.add_argument("--window", metavar="START:END",
-                   help="score against the reference only inside this span (source clock, s)")
+                   help="score against the reference only inside this span (s from the start)")
     p.add_argument("--save", metavar="FILE.rrd",
                    help="log the run to a Rerun recording (estimates, reference, IMU, GPS)")
     p.add_argument("--speed", metavar="X",
@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="the paper's Tables 4-6 for a recording with a reference")
     p.add_argument("path")
     p.add_argument("--window", metavar="START:END",
-                   help="score only inside this span (source clock, s), e.g. 83:228")
+                   help="score only inside this span (s from the start), e.g. 70:220")
     p.add_argument("--auto-noise", action="store_true",
                    help="IMU sigmas from the recording instead of the configuration: per "
                         "axis the larger of the stationary stretch's noise floor (Allan) "
@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="FILE.yaml",
                    help="the noise YAML to write (default: PATH's name + -noise.yaml, here)")
     p.add_argument("--window", metavar="START:END",
-                   help="use only this static span (source clock, s)")
+                   help="use only this static span (s from the start)")
     add_viewer_arguments(p)
     add_common(p)
 

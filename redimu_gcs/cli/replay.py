@@ -8,7 +8,12 @@ import time
 
 import numpy as np
 
-from redimu_gcs.cli.arguments import parse_estimator_list, parse_speed, parse_window
+from redimu_gcs.cli.arguments import (
+    parse_estimator_list,
+    parse_speed,
+    parse_window,
+    window_from_start,
+)
 from redimu_gcs.cli.calibrate import auto_noise_config
 from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S, StopRequest
 from redimu_gcs.cli.summary import recording_summary, report_health, run_summary
@@ -46,6 +51,7 @@ def cmd_replay(args) -> int:
         check_writable(events)
     rec = read_recording(args.path)
     print(recording_summary(rec))
+    window = window_from_start(window, rec)
     config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
         config = auto_noise_config(rec, config)
@@ -89,7 +95,7 @@ def _save_run(run, config, path: str | None, viewer_args=None,
         try:
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
                     stop=lambda: request.signal is not None,
-                    labels=config.imu_labels(run.recording.imu_count),
+                    labels=[config.imu_label(k) for k in range(run.recording.imu_count)],
                     thresholds=threshold_values(config.fdi))
             ended = True
         finally:  # ended, or cut short by a signal: a whole file of what was sent

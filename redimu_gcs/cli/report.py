@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from redimu_gcs.cli.arguments import parse_window
+from redimu_gcs.cli.arguments import parse_window, window_from_start
 from redimu_gcs.cli.calibrate import auto_noise_config
 from redimu_gcs.cli.summary import recording_summary
 from redimu_gcs.pipeline.configuration import load_config
@@ -16,6 +16,7 @@ def cmd_report(args) -> int:
     window = parse_window(args.window)
     rec = read_recording(args.path)
     print(recording_summary(rec))
+    window = window_from_start(window, rec)
     config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
         config = auto_noise_config(rec, config)

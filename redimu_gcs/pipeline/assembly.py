@@ -325,7 +325,7 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
         if stream.is_enabled():  # else nothing would see the view: do not compute it
             view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
                 gated(stream), primary, imu_count, batch_epochs=view_batch_epochs,
-                labels=config.imu_labels(imu_count),
+                labels=[config.imu_label(k) for k in range(imu_count)],
                 thresholds=threshold_values(config.fdi))), decimate=decimate_view)
             raw.append(LinkStatusTap(view_sink))
         if record_raw:

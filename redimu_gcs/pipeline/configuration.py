@@ -220,11 +220,6 @@ class Config:
                 math.radians(m["gyro_bias_sigma_dps"])] * 3
         return rate, initial
 
-    def imu_labels(self, imu_count: int) -> list[str]:
-        """Each IMU's name and model, "IMU 3 (ADIS16405)", for the view."""
-        return [f"{self.imu(k).name} ({self.imu(k).model})" if self.imu(k).model
-                else self.imu(k).name for k in range(imu_count)]
-
     def input_ranges(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) full-scale range of each input (m/s^2, rad/s)."""
         return np.array([[self.imu(k).accel_range_mps2] * 3 + [self.imu(k).gyro_range_rps] * 3

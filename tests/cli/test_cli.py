@@ -128,7 +128,7 @@ def test_spliced_garbage_is_skipped_and_counted(sim_tlog, tmp_path):
 
 
 def test_log171_replays_and_reports():
-    r = run_cli("report", LOG171, "--window", "83:228")
+    r = run_cli("report", LOG171, "--window", "71.5:216.5")  # 83-228 s after boot
     assert r.returncode == 0, r.stderr
     assert "IMU1 11916, IMU2 11916, IMU3 11916" in r.stdout
     assert "Table 6" in r.stdout

@@ -95,7 +95,7 @@ def run_file(run, tmp_path_factory):
     calls = []
     send = rec.send_columns
     rec.send_columns = lambda *a, **k: (calls.append(a[0]), send(*a, **k))[1]
-    log_run(rec, est, "m3", config.gps, labels=config.imu_labels(4),
+    log_run(rec, est, "m3", config.gps, labels=[config.imu_label(k) for k in range(4)],
             thresholds=layout.threshold_values(config.fdi))
     rec.disconnect()
     return path, calls
