@@ -21,7 +21,8 @@ Decision rule, with hysteresis (docs/fdi.md gives the false-alarm reasoning):
   against the new consensus. With two, both are `suspect` ("disagree"), nobody is blamed.
 - Stuck or saturated: `faulty` at once. Re-admitted (`healthy`) after `readmit_s` of
   T < clear_level with clean samples.
-- After a dropout the IMU is `suspect` until it has agreed for `recover_s`.
+- After a dropout the IMU is `suspect` until it has agreed for `recover_s`; one isolated
+  before its dropout stays `faulty` until it has agreed for `readmit_s`.
 
 Under H0 (a healthy IMU whose mean disagreement is within tol) each axis' excess is at most
 a half-normal variable, so T is stochastically below chi-square(3): P(T >= 40) < 1.3e-8
@@ -173,6 +174,7 @@ class HealthMonitor:
         self._fail = np.zeros(imu_count, dtype=np.int64)
         self._calm = np.zeros(imu_count, dtype=np.int64)
         self._recovering = np.zeros(imu_count, dtype=bool)
+        self._isolated = np.zeros(imu_count, dtype=bool)  # faulty when it went stale
         self._admitted = np.zeros(imu_count, dtype=bool)
         self._fused = np.zeros(imu_count, dtype=bool)
         self._healthy = np.zeros(imu_count, dtype=bool)
@@ -396,6 +398,7 @@ class HealthMonitor:
         if not present:
             if raw_reason is not None:  # timed out
                 self._recovering[k] = True
+                self._isolated[k] |= state == FAULTY
                 self._calm[k] = 0
                 resets.append(k)  # judged afresh when it resumes
                 return STALE, raw_reason
@@ -411,9 +414,13 @@ class HealthMonitor:
         if blamed:
             self._calm[k] = 0
             return FAULTY, self._disagreement(k, worst_axis, mean)
-        if state == FAULTY:
+        if state == FAULTY or self._isolated[k]:
             if self._calm[k] >= ep["readmit_s"]:
+                self._isolated[k] = self._recovering[k] = False
                 return HEALTHY, f"agrees again for {ep['readmit_s'] * self.dt:.1f} s"
+            if state != FAULTY:  # samples resumed after a dropout that followed isolation
+                return FAULTY, (f"isolated before its dropout; re-admitted after "
+                                f"{ep['readmit_s'] * self.dt:.1f} s of agreement")
             return state, self.reasons[k]
         if state == STALE or self._recovering[k]:
             self._recovering[k] = self._calm[k] < ep["recover_s"]

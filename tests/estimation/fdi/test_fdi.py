@@ -148,6 +148,23 @@ def test_dropout_goes_stale_then_recovers_within_a_second():
     assert back is not None and (back - end) * DT < 1.0
 
 
+def test_an_isolated_imu_that_drops_out_still_waits_readmit_s_to_come_back():
+    """A faulty IMU that goes silent (a loose connector) must not come back after the
+    dropout's short recovery: it was isolated, and it agrees for readmit_s first."""
+    t, u, count = epochs(seconds=30.0)
+    start, drop, end = int(5.0 / DT), int(11.5 / DT), int(11.8 / DT)
+    u[start:drop, 1, 3] += np.deg2rad(3.0)  # isolated, then fine again after the dropout
+    u[drop:end, 1], count[drop:end, 1] = np.nan, 0
+    h = monitor_epochs(monitor(), u, count)
+    assert first(h.events, 1, FAULTY, start) is not None
+    assert first(h.events, 1, STALE, drop) is not None
+    back = first(h.events, 1, HEALTHY, end)
+    assert back is not None and 4.9 <= (back - end) * DT < 6.0, (back - end) * DT
+    assert not h.admitted[drop:back, 1].any()
+    reason = next(r for e, k, s, r in h.events if k == 1 and e >= end and s == FAULTY)
+    assert "isolated before" in reason
+
+
 def test_saturation_at_the_configured_range_is_faulty_at_its_second_flat_epoch():
     t, u, count = epochs()
     start = int(5.0 / DT)
