@@ -20,6 +20,7 @@ reduces to Method 3, as the paper says (Section IV.B).
 Pure: arrays in, arrays out; no clocks, threads or I/O.
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -561,13 +562,15 @@ def _fallback_all(mask: np.ndarray) -> np.ndarray:
 
 def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | None,
              input_var: np.ndarray, init: InitialState,
-             admitted: np.ndarray | None = None, silent_epochs: int = NEVER) -> BankResult:
+             admitted: np.ndarray | None = None, silent_epochs: int = NEVER,
+             progress: Callable[[int, int], None] | None = None) -> BankResult:
     """Run every estimator of `specs` over `epochs`.
 
     input_var: (N, 6) each IMU's input variances (diag Q). gps None or empty: dead
     reckoning (prediction only). admitted (E, N) bool: the IMUs the fault detection admits
     at each epoch, for the fault-tolerant estimators (None: every IMU). silent_epochs: an
-    IMU with no sample for more epochs than this is silent (`silent_after`).
+    IMU with no sample for more epochs than this is silent (`silent_after`). progress:
+    called with (epochs done, epochs) after each epoch (for a progress display).
     """
     gps = gps if gps is not None and len(gps) else None
     state = BankState(specs, epochs.dt, init, dead_reckoning=gps is None)
@@ -602,6 +605,8 @@ def run_bank(specs: list[EstimatorSpec], epochs: Epochs, gps: GpsMeasurements | 
         hist_var[k] = state.p.reshape(n_lanes, 36)[:, ::7]
         if full:
             hist_full[k] = state.p[full]
+        if progress is not None:
+            progress(k + 1, n_ep)
 
     return _collect(specs, state.lanes, hist_x, hist_var, (full, hist_full), nis,
                     dead_reckoning=gps is None, admitted=admitted, live=live)

@@ -49,12 +49,13 @@ def _usable(live: np.ndarray, admitted: np.ndarray | None, tolerant: bool) -> np
 def run_bias_estimators(specs, epochs: Epochs, gps: GpsMeasurements | None,
                         input_var: np.ndarray, init: InitialState, noise: BiasNoise,
                         admitted: np.ndarray | None = None,
-                        silent_epochs: int = NEVER) -> BankResult:
+                        silent_epochs: int = NEVER, progress=None) -> BankResult:
     """Every bias spec of `specs` over `epochs` (run_bank's arguments, and the biases'
-    noise). The others are left out."""
+    noise). The others are left out. progress: as run_bank's, once per pass over the
+    epochs."""
     gps = gps if gps is not None and len(gps) else None
-    parts = [_run_set(group, tol, epochs, gps, input_var, init, noise, admitted, silent_epochs)
-             for group, tol in _sets(specs)]
+    parts = [_run_set(group, tol, epochs, gps, input_var, init, noise, admitted, silent_epochs,
+                      progress) for group, tol in _sets(specs)]
     return _merge(parts)
 
 
@@ -66,7 +67,7 @@ def _merge(parts: list[BankResult]) -> BankResult:
 
 def _run_set(specs, tolerant: bool, epochs: Epochs, gps: GpsMeasurements | None,
              input_var: np.ndarray, init: InitialState, noise: BiasNoise,
-             admitted: np.ndarray | None, silent_epochs: int) -> BankResult:
+             admitted: np.ndarray | None, silent_epochs: int, progress=None) -> BankResult:
     readouts = bias_readouts(specs)
     filters = BiasFilters(epochs.dt, init, noise, input_var)
     n_ep = len(epochs)
@@ -95,6 +96,8 @@ def _run_set(specs, tolerant: bool, epochs: Epochs, gps: GpsMeasurements | None,
         now = filters.estimates(readouts, ~silent[k], now_admitted)
         for name, (x, s) in now.items():
             xs[name][k], ss[name][k] = x, s
+        if progress is not None:
+            progress(k + 1, n_ep)
     out_nis = {name: nis[:, imus[0]] for name, (imus, m3, _) in readouts.items() if not m3}
     result = BankResult(list(readouts), xs, ss, out_nis, held_by_estimator(
         [s for s in specs if s.name in readouts], silent))
@@ -102,7 +105,7 @@ def _run_set(specs, tolerant: bool, epochs: Epochs, gps: GpsMeasurements | None,
     if corrected:
         fixed = Epochs(epochs.time_s, epochs.dt, epochs.u - prior, epochs.count)
         result = _merge([result, run_bank(corrected, fixed, gps, input_var, init, admitted,
-                                          silent_epochs)])
+                                          silent_epochs, progress)])
     return result
 
 

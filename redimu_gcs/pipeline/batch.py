@@ -140,11 +140,12 @@ def resolve_estimators(names: list[str] | None, imu_count: int,
 
 def estimate(recording: Recording, config: Config, names: list[str] | None = None,
              use_gps: bool = True, specs: list[EstimatorSpec] | None = None,
-             fdi: bool = False) -> EstimateRun:
+             fdi: bool = False, progress=None) -> EstimateRun:
     """Run the named estimators (default: every single IMU plus m1, m2, m3) on a recording.
 
     The fault detection runs when a fault-tolerant estimator asks for it, or with fdi=True
-    (its history is then in `EstimateRun.health`)."""
+    (its history is then in `EstimateRun.health`). progress: called with (epochs done,
+    epochs) as each pass over the epochs goes (run_bank's; the command line's bar)."""
     n_imu = recording.imu_count
     if n_imu == 0 or len(recording.imu) == 0:
         raise InputError(f"{recording.path}: no IMU samples")
@@ -161,7 +162,7 @@ def estimate(recording: Recording, config: Config, names: list[str] | None = Non
     samples = without_offsets(samples, applied)
     parts = logging_parts(samples.time_s, config.logging_gap_s, recording.path)
     runs = [_estimate_part(*part_recording(recording, samples, a, b), config, specs, use_gps,
-                           fdi) for a, b in parts]
+                           fdi, progress) for a, b in parts]
     epochs = join_epochs([r.epochs for r in runs])
     offsets = offsets_of([len(r.epochs) for r in runs])
     health = (None if runs[0].health is None
@@ -190,7 +191,8 @@ class _Part:
 
 
 def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
-                   specs: list[EstimatorSpec], use_gps: bool, fdi: bool) -> _Part:
+                   specs: list[EstimatorSpec], use_gps: bool, fdi: bool,
+                   progress=None) -> _Part:
     """One part between logging gaps, from its own initialization."""
     n_imu = recording.imu_count
     check_epoch_grid(samples, config.epoch_rate_hz, recording.path)
@@ -210,12 +212,12 @@ def _estimate_part(recording: Recording, samples: ImuSamples, config: Config,
     silent = silent_after(config.logging_gap_s, epochs.dt)
     var, fixes = config.input_variance(n_imu), gps_meas if use_gps else None
     plain = [s for s in specs if not s.bias]
-    result = (run_bank(plain, epochs, fixes, var, init, admitted, silent) if plain
+    result = (run_bank(plain, epochs, fixes, var, init, admitted, silent, progress) if plain
               else BankResult([], {}, {}, {}))
     if len(plain) < len(specs):
         result = ordered(specs, result, run_bias_estimators(
             specs, epochs, fixes, var, init, bias_noise(config, n_imu, report.rest_s, epochs.dt),
-            admitted, silent))
+            admitted, silent, progress))
     return _Part(epochs, result, report, len(used) if use_gps else 0, health, list(warnings))
 
 

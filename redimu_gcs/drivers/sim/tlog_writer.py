@@ -39,13 +39,18 @@ SENDER_BOOT_S = 10.0
 MAVLink reads a time stamp of 0 as 'unknown', so the sim's clock does not start at 0."""
 
 
+PROGRESS_EVERY = 10_000
+"""write_flight_tlog's progress callback is called once per this many messages."""
+
+
 def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9,
-                      sender_boot_s: float = SENDER_BOOT_S) -> int:
+                      sender_boot_s: float = SENDER_BOOT_S, progress=None) -> int:
     """Write `flight` to `path` as a tlog; returns the number of messages written.
 
     Message time stamps are sim time + sender_boot_s on the sender's clock; the tlog's
     receive stamps are start_unix_s + sim time. Written to PATH.part, renamed to PATH when
-    whole: an OSError (a full disk) leaves PATH.part.
+    whole: an OSError (a full disk) leaves PATH.part. progress: called with (messages
+    packed, messages) every PROGRESS_EVERY messages and at the end.
     """
     rec = flight.recording
     imu, gps, ref = rec.imu, rec.gps, rec.reference
@@ -75,7 +80,9 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     all_us = times.tolist()
 
     stamps, packets = [], []
-    for i in order.tolist():
+    for done, i in enumerate(order.tolist(), 1):
+        if progress is not None and done % PROGRESS_EVERY == 0:
+            progress(done, len(order))
         kind, row = kinds[i], rows[i]
         t_us = all_us[i]
         if kind == _KIND_IMU:
@@ -90,6 +97,8 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
         stamps.append(start_us + t_us)
         packets.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) % 256
+    if progress is not None:
+        progress(len(order), len(order))
     part = Path(f"{path}.part")  # renamed into place when whole; an OSError leaves it
     part.write_bytes(tlog_bytes(stamps, packets))
     part.replace(path)
