@@ -153,9 +153,8 @@ def _wait(run, duration_s: float | None, request: StopRequest, disk: DiskWatch) 
 def _finish(run, args, why: str, rrd_path: Path) -> int:
     pipe = run.pipe
     epochs = pipe.health.epochs
-    p50, p99 = pipe.health.latency_percentiles()
     print(f"live: stopped on {why} after {time.monotonic() - run.started_s:.1f} s: "
-          f"{epochs} epochs; latency p50 {p50:.1f} ms, p99 {p99:.1f} ms")
+          f"{epochs} epochs; latency {run.latency_text()}")
     for line in run.summary_lines():
         print(line)
     for source in pipe.sources:

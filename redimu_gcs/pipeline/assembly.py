@@ -15,6 +15,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.pipeline.live_delay import WINDOW_S
@@ -23,6 +25,7 @@ from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
+from redimu_gcs.sinks.export import yaw_deg_half_open
 from redimu_gcs.sinks.gate import GatedStream, SinkGate
 from redimu_gcs.sinks.pipeline_sinks import (
     ExportSink,
@@ -54,6 +57,12 @@ class LinkState:
     losses: int = 0
     back_s: float | None = None
 
+    def shown(self, now_s: float) -> str:
+        """The state to show at host time now_s: "back" for a while after a return."""
+        if self.state == "up" and self.back_s is not None and now_s - self.back_s < RECENT_BACK_S:
+            return "back"
+        return self.state
+
 
 class LinkMonitor(Sink):
     """A raw sink (called in the reader threads: it only counts) for the status line."""
@@ -80,12 +89,20 @@ class LinkMonitor(Sink):
     def link_text(self, now_s: float) -> str:
         parts = []
         for name, st in sorted(self.links.items()):
-            state = st.state
-            if state == "up" and st.back_s is not None and now_s - st.back_s < RECENT_BACK_S:
-                state = "back"
             lost = f", lost {st.losses}x" if st.losses else ""
-            parts.append(f"{name} {state} {st.rate_hz:.0f}/s{lost}")
+            parts.append(f"{name} {st.shown(now_s)} {st.rate_hz:.0f}/s{lost}")
         return ", ".join(parts) or "no link status yet"
+
+
+class LatestEpoch(Sink):
+    """An estimate sink keeping the newest epoch (EpochEstimate), for the status."""
+
+    def __init__(self):
+        self.epoch = None
+
+    def on_estimates(self, estimates) -> None:
+        if estimates:
+            self.epoch = estimates[-1]
 
 
 class Nowhere:
@@ -135,6 +152,8 @@ class LiveRun:
     closing_errors: list = field(default_factory=list)  # a stream that failed at stop
     footer_errors: list[str] = field(default_factory=list)
     """Why an .rrd was left without its footer at stop (sinks/rrd_file.py), one line each."""
+    primary: str = ""  # the estimator the view and the status show first
+    latest: LatestEpoch = field(default_factory=LatestEpoch)
 
     def add_source(self, spec: str, options: dict | None = None):
 
@@ -194,33 +213,66 @@ class LiveRun:
         return self.view_sink.skipped_epochs if self.view_sink is not None else 0
 
     def status_line(self) -> str:
+        """live's plain status line: the counters that are not zero, "refused N" last but
+        for what the operator must see at once."""
         h = self.pipe.health
-        p50, p99 = h.latency_percentiles()
         now = time.monotonic()
-        link_drops = sum(self.monitor.dropped.values())
-        return (f"{now - self.started_s:6.1f} s  {self.monitor.link_text(now)}; "
-                f"{h.epochs} epochs; latency p50 {p50:.1f} ms p99 {p99:.1f} ms; queue "
-                f"{h.queue_depth}{self._delay_text()}; dropped {h.dropped_records} records, "
-                f"viewer skipped "
-                f"{self.viewer_skipped} epochs, links dropped {link_drops}, refused "
-                f"{h.refused_records}{self._failure_text()}"
-                + ("; RECORDING STOPPED" if self.recording_errors() else ""))
+        skipped, link_drops = self.viewer_skipped, sum(self.monitor.dropped.values())
+        drops = [f"dropped {h.dropped_records} records",
+                 *([f"viewer skipped {skipped} epochs"] if skipped else []),
+                 *([f"links dropped {link_drops}"] if link_drops else []),
+                 f"refused {h.refused_records}"]
+        return "; ".join([
+            f"{now - self.started_s:6.1f} s  {self.monitor.link_text(now)}", f"{h.epochs} epochs",
+            *(f"IMU {k + 1} {state}" for k, state, _ in self.imu_health() if state != "healthy"),
+            *filter(None, [self.delay_text()]), f"latency {self.latency_text()}",
+            f"queue {h.queue_depth}", ", ".join(drops), *self.alerts()])
 
-    def _delay_text(self) -> str:
+    def latency_text(self) -> str:
+        """The latency's percentiles, "-" before the first epoch."""
+        if not self.pipe.health.latency_ms:
+            return "-"
+        p50, p99 = self.pipe.health.latency_percentiles()
+        return f"p50 {p50:.1f} ms p99 {p99:.1f} ms"
+
+    def imu_health(self) -> list[tuple[int, str, str]]:
+        """(IMU index, fault-detection state, its reason) of every IMU at the newest epoch;
+        empty before the first."""
+        epoch = self.latest.epoch
+        if epoch is None or epoch.health is None:
+            return []
+        return list(zip(range(len(epoch.health.states)), epoch.health.states,
+                        epoch.health.reasons))
+
+    def primary_attitude_deg(self) -> tuple[float, float, float] | None:
+        """The primary's (roll, pitch, yaw) in degrees at the newest epoch (yaw in
+        (-180, 180]), or None."""
+        epoch = self.latest.epoch
+        got = None if epoch is None else epoch.estimates.get(self.primary)
+        if got is None:
+            return None
+        euler = np.asarray(got[0], dtype=float)[3:6]
+        roll, pitch = np.rad2deg(euler[:2])
+        return float(roll), float(pitch), float(yaw_deg_half_open(euler[2]))
+
+    def delay_text(self) -> str:
+        """The GPS delay measured live so far ("GPS delay 210 ms"), or ""."""
         live = self.pipe.estimator.gps_delay
         got = None if live is None else live.latest
-        return "" if got is None else f"; GPS delay {1000 * got.delay_s:.0f} ms measured"
+        return "" if got is None else f"GPS delay {1000 * got.delay_s:.0f} ms"
 
-    def _failure_text(self) -> str:
-        """What the operator must see at once: records the estimator failed on, or the
-        estimation stopped while the links are still up."""
+    def alerts(self) -> list[str]:
+        """What the operator must see at once: records the estimator failed on, the
+        estimation stopped while the links are still up, a recording stopped."""
         h, pipe = self.pipe.health, self.pipe
-        text = ""
+        out = []
         if h.failed_records:
-            text += f"; ESTIMATOR FAILED on {h.failed_records} records ({h.last_failure})"
+            out.append(f"ESTIMATOR FAILED on {h.failed_records} records ({h.last_failure})")
         if pipe.estimator_error or not (pipe.estimating or pipe.stopped):
-            text += f"; ESTIMATION STOPPED: {pipe.estimator_error or 'its thread ended'}"
-        return text
+            out.append(f"ESTIMATION STOPPED: {pipe.estimator_error or 'its thread ended'}")
+        if self.recording_errors():
+            out.append("RECORDING STOPPED")
+        return out
 
     def summary_lines(self) -> list[str]:
         """Clock domains (bound or not) and every drop, after the run."""
@@ -350,10 +402,13 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
         export = ExportSink(export_path)
         files.append(export)
         sinks.append(ThreadedSink(export, decimate=False))
+    latest = LatestEpoch()
+    sinks.append(latest)
     pipe = Pipeline(estimator, sinks=sinks, raw_sinks=raw, lossless=lossless,
                     estimator_process=estimator_process, sink_gate=gate,
                     keep_estimates=keep_estimates)
     return LiveRun(pipe, monitor, view_sink, streams, export=export, files=files,
+                   primary=primary, latest=latest,
                    rrd_path=None if rrd_path is None else str(rrd_path),
                    serving=bool(getattr(viewer_args, "serve", False)
                                 or getattr(viewer_args, "serve_web", False)))
