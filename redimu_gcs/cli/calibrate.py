@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 
 from redimu_gcs.cli.arguments import parse_window
+from redimu_gcs.cli.progress import phase
 from redimu_gcs.estimation.calibration.allan import (
     random_walk_per_sqrt_h,
     wideband_sigma_from_random_walk,
@@ -80,12 +81,14 @@ def cmd_calibrate(args) -> int:
     window = parse_window(args.window)
     out = args.out or f"{Path(args.path).stem}-noise.yaml"
     _check_writable(out)
-    rec = _read(args.path)
+    with phase(f"calibrate: reading {args.path}"):
+        rec = _read(args.path)
     t = rec.imu.time_s
     span = window or (float(t[0]), float(t[-1]) + 1e-6)
-    windows = _stationary_windows(rec, config, args.path, span)
-    _require_static(args.path, windows)
-    noises = calibrate_imus(rec, span, args.path)
+    with phase("calibrate: Allan deviation"):
+        windows = _stationary_windows(rec, config, args.path, span)
+        _require_static(args.path, windows)
+        noises = calibrate_imus(rec, span, args.path)
     print(f"{args.path}: {len(rec.imu)} IMU samples, {len(noises)} IMUs, static from "
           f"{span[0]:.2f} s to {min(span[1], float(t[-1])):.2f} s")
     print(format_noise_table(noises, config))
@@ -276,7 +279,9 @@ def _log_to_viewer(args, noises: list[ImuNoise], config: Config) -> None:
     stream = open_from_arguments(to_part, "redimu-gcs-calibrate",
                                  blueprint=allan_blueprint([n.imu for n in noises]))
     try:
-        log_allan(stream, noises, [config.imu(n.imu).model for n in noises])
+        with phase(f"calibrate: saving {args.save}" if args.save
+                   else "calibrate: sending to the viewer"):
+            log_allan(stream, noises, [config.imu(n.imu).model for n in noises])
     finally:
         finish_saved(stream, args.save)
     if args.save:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from redimu_gcs.cli.arguments import check_duration
+from redimu_gcs.cli.progress import phase
 from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan, free_udp_port
@@ -44,6 +45,12 @@ class RecordKeeper(Sink):
     def on_records(self, batch) -> None:
         self.records.extend(batch)
 
+
+
+def flown_s(emitter: LinkEmitter, duration_s: float) -> float:
+    """How much of the flight (s) the emitter has sent: its share of the IMU samples."""
+    sent = sum(n for kind, n in dict(emitter.sent).items() if kind.startswith("imu:"))
+    return duration_s * sent / max(1, len(emitter.flight.recording.imu))
 
 
 def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: float,
@@ -87,13 +94,12 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
             run.start()
             time.sleep(0.3)
             emitter.start()
-            next_line = time.monotonic() + 5.0
-            while not emitter.join(0.25):
-                if time.monotonic() >= next_line:
-                    next_line += 5.0
-                    p50, p99 = pipe.health.latency_percentiles()
-                    say(f"  {len(pipe.estimates)} epochs estimated, latency p50 {p50:.1f} ms "
-                        f"p99 {p99:.1f} ms, queue {pipe.health.queue_depth}")
+            with phase("demo: flight", duration_s, "s", say) as shown:
+                while not emitter.join(0.25):
+                    shown.update(flown_s(emitter, duration_s),
+                                 detail=f"{len(pipe.estimates)} epochs estimated, latency "
+                                        f"{run.latency_text()}, queue {pipe.health.queue_depth}")
+                shown.update(flown_s(emitter, duration_s))
             time.sleep(0.5)
             finished = True
         finally:

@@ -10,6 +10,7 @@ import numpy as np
 
 from redimu_gcs.cli.arguments import parse_estimator_list, parse_speed, parse_window
 from redimu_gcs.cli.calibrate import auto_noise_config
+from redimu_gcs.cli.progress import phase
 from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S, StopRequest
 from redimu_gcs.cli.summary import recording_summary, report_health, run_summary
 from redimu_gcs.drivers.logs.formats import detect_format
@@ -42,7 +43,8 @@ def cmd_replay(args) -> int:
     events = getattr(args, "events", None)
     if events:
         check_writable(events)
-    rec = read_recording(args.path)
+    with phase(f"replay: reading {args.path}"):
+        rec = read_recording(args.path)
     print(recording_summary(rec))
     config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
@@ -50,8 +52,9 @@ def cmd_replay(args) -> int:
     viewing = bool(getattr(args, "connect", None) or getattr(args, "serve", False)
                    or getattr(args, "serve_web", False))
     fdi = bool(events or getattr(args, "save", None) or viewing or speed is not None)
-    run = estimate(rec, config, parse_estimator_list(args.estimators), use_gps=not args.no_gps,
-                   fdi=fdi)
+    with phase("replay: estimating", unit="epochs") as shown:
+        run = estimate(rec, config, parse_estimator_list(args.estimators),
+                       use_gps=not args.no_gps, fdi=fdi, progress=shown.update)
     print(run_summary(run))
     for _, line in run.warnings:
         print(f"  {line}")
@@ -67,8 +70,9 @@ def cmd_replay(args) -> int:
             print(f"    {name:<12}{s.sigma_roll_deg:7.2f}{s.sigma_pitch_deg:9.2f}"
                   f"{s.sigma_m_deg:8.2f}")
     if args.export:
-        rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
-                            run.result.sigma, run.result.held)
+        with phase(f"replay: writing {args.export}"):
+            rows = write_export(args.export, run.time_s, run.result.names, run.result.x,
+                                run.result.sigma, run.result.held)
         print(f"  wrote {rows} rows to {args.export}")
     if getattr(args, "save", None) or viewing or speed is not None:
         _save_run(run, config, getattr(args, "save", None), args if viewing else None, speed)
@@ -83,7 +87,8 @@ def _save_run(run, config, path: str | None, viewer_args=None,
     primary = config.primary if config.primary in run.result.names else run.result.names[0]
     stream = open_view_stream(path and part_path(path), viewer_args)
     ended = False
-    with StopRequest() as request:
+    with StopRequest() as request, phase(f"replay: saving {path}" if path
+                                          else "replay: sending to the viewer"):
         try:
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
                     stop=lambda: request.signal is not None)
@@ -101,8 +106,10 @@ def replay_rrd(args, config, speed: float | None) -> int:
     source: the live run's estimates bit for bit, however it is paced. --save FILE.rrd gets
     the view (every epoch's estimates); --connect/--serve show it."""
 
-    records = read_raw_records(args.path)  # read first: a bad file is one line, no .rrd made
-    imus = {r.imu for r in records if type(r).__name__ == "ImuSample"}
+    with phase(f"replay: reading {args.path}"):  # first: a bad file is one line, no .rrd made
+        records = read_raw_records(args.path)
+    samples = [r.imu for r in records if type(r).__name__ == "ImuSample"]
+    imus = set(samples)
     if not imus:
         raise InputError(f"{args.path}: no IMU samples in the recording")
     for path in (args.export, getattr(args, "events", None)):
@@ -124,8 +131,14 @@ def replay_rrd(args, config, speed: float | None) -> int:
                                                     "records": records})
             run.start()
             source = run.pipe.sources[0]
-            while source.running and request.signal is None:
-                time.sleep(0.05)
+            with phase("replay: estimating", len(samples), "IMU samples") as shown:
+                # until every record is estimated (or the source fails), not only sent
+                while ((source.running or run.pipe.backlog_batches and run.pipe.estimating)
+                       and request.signal is None):
+                    shown.update(run.pipe.estimator.counts["imu"])
+                    time.sleep(0.05)
+                if request.signal is None and source.error is None:
+                    shown.update(len(samples))
         finally:
             run.stop(STOP_TIMEOUT_S if request.signal is not None else 3600.0)
     if args.save and not run.recording_errors():  # whole, if cut short by a signal too

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from redimu_gcs.cli.arguments import check_duration, parse_window_pair
+from redimu_gcs.cli.progress import phase
 from redimu_gcs.drivers.sim.fault_spec import parse_fault
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.link_emitter import LinkEmitter, LinkPlan
@@ -47,12 +48,14 @@ def cmd_sim(args) -> int:
                          "(--can INTERFACE:CHANNEL, --serial pty, --mavlink udpout:HOST:PORT)")
     if not (np.isfinite(args.speed) and args.speed > 0):
         raise InputError(f"--speed: expected a positive number, got {args.speed}")
-    flight = _simulate(args, config)
+    with phase("sim: simulating the flight"):
+        flight = _simulate(args, config)
     rec = flight.recording
     if args.tlog:
         check_writable(args.tlog)
         try:
-            write_flight_tlog(flight, args.tlog)
+            with phase(f"sim: writing {args.tlog}", unit="messages") as shown:
+                write_flight_tlog(flight, args.tlog, progress=shown.update)
         except OSError as exc:
             raise InputError(f"{args.tlog}: writing stopped: {why(exc)}; {args.tlog}.part "
                              "keeps what was written before (replay reads it to its last "

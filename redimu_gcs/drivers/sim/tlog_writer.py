@@ -50,7 +50,7 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     Message time stamps are sim time + sender_boot_s on the sender's clock; the tlog's
     receive stamps are start_unix_s + sim time. Written to PATH.part, renamed to PATH when
     whole: an OSError (a full disk) leaves PATH.part. progress: called with (messages
-    packed, messages) every PROGRESS_EVERY messages and at the end.
+    packed, messages) at the start, every PROGRESS_EVERY messages and at the end.
     """
     rec = flight.recording
     imu, gps, ref = rec.imu, rec.gps, rec.reference
@@ -66,6 +66,8 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     rows = np.concatenate([np.arange(len(imu_us)), np.arange(len(gps_us)), np.arange(len(ref_us))])
     sub = np.concatenate([imu.imu, np.zeros(len(gps_us) + len(ref_us), dtype=imu.imu.dtype)])
     order = np.lexsort((rows, sub, kinds, times))
+    if progress is not None:
+        progress(0, len(order))
 
     imu_rows = np.column_stack([imu.accel, imu.gyro]).tolist()
     imu_ids = imu.imu.tolist()
