@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from redimu_gcs.cli.arguments import parse_estimator_list
+from redimu_gcs.cli.live_status import status_panel
+from redimu_gcs.cli.progress import StatusDisplay
 from redimu_gcs.cli.stop_request import STOP_TIMEOUT_S, StopRequest
 from redimu_gcs.drivers.source import open_source
 from redimu_gcs.pipeline.assembly import assemble
@@ -126,8 +128,13 @@ def _remove_empty_recordings(rrd_path: Path, links) -> None:
 
 
 def _wait(run, duration_s: float | None, request: StopRequest, disk: DiskWatch) -> str:
-    """Print a status line every second until the duration is up or a signal comes; stop
+    """Show the status every second until the duration is up or a signal comes; stop
     recording when the disk is nearly full, and say once why each file stopped."""
+    with StatusDisplay(lambda: status_panel(run), run.status_line) as status:
+        return _wait_showing(run, duration_s, request, disk, status)
+
+
+def _wait_showing(run, duration_s, request, disk, status: StatusDisplay) -> str:
     end = None if duration_s is None else run.started_s + duration_s
     next_line = run.started_s + 1.0
     told: set[str] = set()
@@ -146,7 +153,7 @@ def _wait(run, duration_s: float | None, request: StopRequest, disk: DiskWatch) 
             return f"--duration {duration_s:g}"
         if now >= next_line:
             next_line += 1.0
-            print("  " + run.status_line(), flush=True)
+            status.show()
         time.sleep(min(0.1, max(0.0, next_line - now)))
 
 

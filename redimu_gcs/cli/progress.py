@@ -1,9 +1,10 @@
-"""Progress on the console, drawn with rich: every command's long work.
+"""Progress on the console, drawn with rich: every command's long work and live's status.
 
 On a terminal a phase of work is a bar with its percentage and ETA on stderr (stdout keeps
-the tables). Elsewhere (a pipe, a file) no escape code is written: a phase says nothing for
-its first PLAIN_AFTER_S (so a short run's output is what it always was), then one plain
-line per PLAIN_STEP of its work, or after PLAIN_EVERY_S without one.
+the tables), and live's status is one panel rewritten in place on stdout. Elsewhere (a pipe,
+a file) no escape code is written: a phase says nothing for its first PLAIN_AFTER_S (so a
+short run's output is what it always was), then one plain line per PLAIN_STEP of its work,
+or after PLAIN_EVERY_S without one; live prints its plain status line.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-from rich.console import Console
+from rich.console import Console, RenderableType
+from rich.live import Live
 from rich.progress import (
     BarColumn,
     Progress,
@@ -198,3 +200,31 @@ def phase(what: str, total: float | None = None, unit: str = "",
         shown.close()
         if bar is not None:
             bar.stop()
+
+
+class StatusDisplay:
+    """live's status, shown with `show()` about once a second: on a terminal (stdout) one
+    panel rewritten in place (rich Live; what the run prints meanwhile goes above it),
+    else its plain line, as ever."""
+
+    def __init__(self, panel: Callable[[], RenderableType], line: Callable[[], str]):
+        self._panel, self._line = panel, line
+        self._live: Live | None = None
+
+    def __enter__(self) -> StatusDisplay:
+        if is_terminal(sys.stdout):
+            self._live = Live(console=Console(file=sys.stdout), auto_refresh=False,
+                              redirect_stdout=True, redirect_stderr=is_terminal(sys.stderr))
+            self._live.start()
+        return self
+
+    def show(self) -> None:
+        if self._live is not None:
+            self._live.update(self._panel(), refresh=True)
+        else:
+            print("  " + self._line(), flush=True)
+
+    def __exit__(self, *exc) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None

@@ -120,6 +120,35 @@ def test_progress_on_a_pipe_is_a_few_plain_lines(flight, tmp_path):
         r.stderr
 
 
+def test_live_on_a_terminal_rewrites_one_panel_in_place(tmp_path):
+    """Links, each IMU's health, the primary's attitude and the latency in one panel
+    redrawn every second; "-" for the latency before the first epoch, never "nan"."""
+    port = free_udp_port()
+
+    def sender():
+        time.sleep(2.0)
+        return subprocess.Popen(command("sim", "--mavlink", f"udpout:127.0.0.1:{port}",
+                                        "--duration", "48", "--speed", "2"), env=ENV,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    code, terminal, err = on_a_terminal(
+        ["live", "--link", f"mavlink:udpin:127.0.0.1:{port}", "--out", tmp_path / "rec",
+         "--duration", "14", "--headless"], stream="stdout", until=sender)
+    assert code == 0, err
+    assert "nan" not in terminal
+    frames = terminal.count(ESCAPE + "1A")  # the cursor goes back up over the panel
+    assert frames >= 3 * 5, terminal[-3000:]
+    assert re.search(r"0 epochs {2}latency - ", terminal), terminal[:2000]
+    assert re.search(rf"link mavlink:udpin:127\.0\.0\.1:{port} +\S*(up|back)", terminal)
+    for k, model in enumerate(["ADIS16405"] * 3 + ["ADIS16355"]):
+        assert re.search(rf"IMU {k + 1} \({model}\) +\S*(healthy|suspect)", terminal), \
+            terminal[-3000:]
+    assert re.search(r"attitude +roll [+-]\d+\.\d +pitch [+-]\d+\.\d +yaw [+-]\d+\.\d deg",
+                     terminal), terminal[-3000:]
+    assert re.search(r"latency p50 [\d.]+ ms p99 [\d.]+ ms", terminal)
+    assert "live: stopped on --duration 14" in terminal  # the summary follows the panel
+
+
 def test_live_on_a_pipe_prints_plain_short_lines(tmp_path):
     """Not a terminal: the plain line each second, no escape code; before any link or
     epoch it says "latency -" (it said "p50 nan ms") and leaves out zero counters."""
