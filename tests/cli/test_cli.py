@@ -147,6 +147,9 @@ def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path)
                    "serial:imu3: bound by pps"):
         assert domain in r.stdout
     assert "Table 5" in r.stdout
+    # how far the flight is, a line a tenth of it at most, plain (stdout is a pipe)
+    flown = re.findall(r"^demo: flight: (\d+)% \(\d+/48 s\).* epochs estimated", r.stdout, re.M)
+    assert 1 <= len(flown) <= 11 and "\x1b[" not in r.stdout + r.stderr, r.stdout[:3000]
     rrd = out / "demo-seed0.rrd"
     rerun = Path(sys.executable).parent / "rerun"
     verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True,
