@@ -35,7 +35,7 @@ AFTER_ENV = "REDIMU_GCS_PROGRESS_AFTER_S"
 PLAIN_STEP = 0.1
 """A plain line each time this share more of the phase is done."""
 PLAIN_EVERY_S = 30.0
-"""...or when this long (s) has passed since the last line (a phase with no total)."""
+"""...or when this long (s) has passed without one (a quiet stretch, a phase with no total)."""
 BAR_EVERY_S = 0.1
 """The bar takes a new count at most this often (s): a loop may report every step."""
 
