@@ -39,13 +39,18 @@ SENDER_BOOT_S = 10.0
 MAVLink reads a time stamp of 0 as 'unknown', so the sim's clock does not start at 0."""
 
 
+PROGRESS_EVERY = 10_000
+"""write_flight_tlog's progress callback is called once per this many messages."""
+
+
 def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9,
-                      sender_boot_s: float = SENDER_BOOT_S) -> int:
+                      sender_boot_s: float = SENDER_BOOT_S, progress=None) -> int:
     """Write `flight` to `path` as a tlog; returns the number of messages written.
 
     Message time stamps are sim time + sender_boot_s on the sender's clock; the tlog's
     receive stamps are start_unix_s + sim time. Written to PATH.part, renamed to PATH when
-    whole: an OSError (a full disk) leaves PATH.part.
+    whole: an OSError (a full disk) leaves PATH.part. progress: called with (messages
+    packed, messages) at the start, every PROGRESS_EVERY messages and at the end.
     """
     rec = flight.recording
     imu, gps, ref = rec.imu, rec.gps, rec.reference
@@ -61,6 +66,8 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     rows = np.concatenate([np.arange(len(imu_us)), np.arange(len(gps_us)), np.arange(len(ref_us))])
     sub = np.concatenate([imu.imu, np.zeros(len(gps_us) + len(ref_us), dtype=imu.imu.dtype)])
     order = np.lexsort((rows, sub, kinds, times))
+    if progress is not None:
+        progress(0, len(order))
 
     imu_rows = np.column_stack([imu.accel, imu.gyro]).tolist()
     imu_ids = imu.imu.tolist()
@@ -75,7 +82,9 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
     all_us = times.tolist()
 
     stamps, packets = [], []
-    for i in order.tolist():
+    for done, i in enumerate(order.tolist(), 1):
+        if progress is not None and done % PROGRESS_EVERY == 0:
+            progress(done, len(order))
         kind, row = kinds[i], rows[i]
         t_us = all_us[i]
         if kind == _KIND_IMU:
@@ -90,6 +99,8 @@ def write_flight_tlog(flight: SimulatedFlight, path, start_unix_s: float = 1.7e9
         stamps.append(start_us + t_us)
         packets.append(msg.pack(mav))
         mav.seq = (mav.seq + 1) % 256
+    if progress is not None:
+        progress(len(order), len(order))
     part = Path(f"{path}.part")  # renamed into place when whole; an OSError leaves it
     part.write_bytes(tlog_bytes(stamps, packets))
     part.replace(path)
