@@ -195,6 +195,8 @@ class LiveEstimator:
             out += self._epoch(epoch)
         if self._state is None and self._held:
             out += self._initialize()
+        self._view_fixes.clear()  # after the last epoch: none will carry them
+        self._view_reference.clear()
         return out
 
     def waiting_for_binding(self) -> dict[str, int]:

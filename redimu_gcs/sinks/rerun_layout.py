@@ -197,7 +197,8 @@ def attitude_deg(x: np.ndarray) -> np.ndarray:
 # --- colours (blueprint and body geometry) ---------------------------------------------
 
 _PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+            (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127)]
+"""Series colours by the estimator's place in the run (the default primary, m1f, 8th)."""
 REFERENCE_COLOR = (20, 20, 20)
 AXIS_COLORS = {"x": (230, 60, 60), "y": (60, 180, 60), "z": (60, 90, 230),
                "n": (230, 60, 60), "e": (60, 180, 60), "d": (60, 90, 230)}
@@ -276,7 +277,7 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
     health row and the links; roll, pitch, yaw of every estimator (and the reference); the
     fault detection's statistic, residuals and noise, each in its own unit with its
     thresholds; GPS NIS with its band, GPS velocity and track; why each IMU's health
-    changed; the pipeline. Opens on TIMELINE.
+    changed; the pipeline. Opens on TIMELINE, following the newest data.
 
     window_s: plots show the last window_s seconds before the time cursor (they scroll
     when live); None shows the whole recording. labels: each IMU's name and model.
@@ -365,20 +366,18 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
     reasons = rrb.TextLogView(name="why each IMU's health changed", origin="/faults",
                               contents=[fault_reason_path(k) for k in range(imu_count)])
     return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                instrument_view(primary),
-                rrb.Spatial3DView(name=f"{primary} in 3D (the others as outlines)",
-                                  origin=WORLD,
-                                  eye_controls=rrb.EyeControls3D(position=(-3.5, 0.0, -1.2),
-                                                                 look_target=(0.0, 0.0, 0.0),
-                                                                 eye_up=(0.0, 0.0, -1.0))),
-                rrb.Vertical(*health), row_shares=[3, 2, 3]),
-            rrb.Vertical(*(attitude_view(a) for a in ATTITUDE_AXES)),
-            rrb.Vertical(
-                rrb.Tabs(*fdi),
-                rrb.Tabs(*gps),
-                rrb.Tabs(reasons, pipeline, *imus), row_shares=[2, 2, 2]),
-            column_shares=[2, 2, 2]),
-        rrb.TimePanel(timeline=TIMELINE),
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    instrument_view(primary),
+                    rrb.Spatial3DView(name=f"{primary} in 3D (the others as outlines)",
+                                      origin=WORLD, eye_controls=rrb.EyeControls3D(
+                                          position=(-3.5, 0.0, -1.2), eye_up=(0.0, 0.0, -1.0),
+                                          look_target=(0.0, 0.0, 0.0)))),
+                rrb.Vertical(*(attitude_view(a) for a in ATTITUDE_AXES)),
+                rrb.Vertical(rrb.Tabs(*fdi), rrb.Tabs(*gps), rrb.Tabs(reasons, pipeline, *imus)),
+                column_shares=[2, 2, 2]),
+            rrb.Horizontal(*health),  # a status strip: one row per IMU, then the links
+            row_shares=[5, 1]),
+        rrb.TimePanel(timeline=TIMELINE, play_state="following"),  # the newest data
         collapse_panels=True)

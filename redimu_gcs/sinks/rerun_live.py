@@ -215,19 +215,18 @@ class RerunLiveSink:
         """Send everything buffered (final=False: the fault-detection series wait for
         HEALTH_BATCH_FACTOR batches, they are many entities)."""
         rec, clock = self.rec, self.clock
-        if self._epoch_t:
-            t = np.asarray(self._epoch_t)
+        if self._epoch_t:  # taken first: a close after a join that timed out may overlap
+            t, states = np.asarray(self._epoch_t), self._states
+            self._epoch_t, self._states = [], {n: [] for n in self._names}
             index = view_indexes(clock, t)
             for name in self._names:
-                send_attitude(rec, name, index, np.asarray(self._states[name]))
+                send_attitude(rec, name, index, np.asarray(states[name]))
             shown = instrument_rows(t, self._instrument_t)
             if shown.any():
-                x = np.asarray(self._states[self.primary])
+                x = np.asarray(states[self.primary])
                 send_primary_instrument(rec, clock, t[shown], x[shown])
                 self._instrument_t = float(t[shown][-1])
-            self._states = {n: [] for n in self._names}
             self.epochs_logged += len(t)
-            self._epoch_t = []
         self._flush_inputs()
         for name, (ts, vs) in self._nis.items():
             if ts:

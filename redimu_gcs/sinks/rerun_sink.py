@@ -144,7 +144,7 @@ _QUATERNION = rr.Transform3D.descriptor_quaternion()
 
 def _index(time_s) -> list[rr.TimeColumn]:
     """Indexes built already (`view_indexes`), one TimeColumn, or s since the start."""
-    if isinstance(time_s, list):
+    if isinstance(time_s, list) and time_s and isinstance(time_s[0], rr.TimeColumn):
         return time_s
     return [time_s if isinstance(time_s, rr.TimeColumn) else _time(time_s)]
 

@@ -132,7 +132,8 @@ def test_an_imu_without_samples_is_left_out_or_named():
                      rec.imu.gyro[keep], rec.imu.domain)
     rec2 = Recording(rec.path, imu, rec.gps, rec.reference, rec.stats, rec.imu_count)
     run = estimate(rec2, CONFIG)
-    assert run.result.names == ["imu1", "imu3", "imu4", "m1:1+3+4", "m2:1+3+4", "m3:1+3+4"]
+    assert run.result.names == ["imu1", "imu3", "imu4", "m1:1+3+4", "m2:1+3+4", "m3:1+3+4",
+                                "m1f:1+3+4", "m3f:1+3+4"]
     for name in run.result.names:
         assert np.isfinite(run.result.x[name]).all()
     with pytest.raises(InputError, match="IMU 2 has no samples"):

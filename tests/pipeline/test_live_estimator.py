@@ -53,8 +53,9 @@ def test_live_estimates_equal_the_replay_path(records):
 
 def test_the_attitude_reference_is_not_kept_past_initialization(records):
     """Only the initialization uses the autopilot's attitude; kept after it, 25 samples a
-    second would grow a long flight's memory without bound."""
-    _, live = run_live(records, 1000)
+    second would grow a long flight's memory without bound. (Each epoch hands the view the
+    samples placed since the epoch before; here nothing keeps the epochs.)"""
+    live = run_live(records, 1000)[1]
     assert live.init_report is not None  # initialized, some 2 s in
     late = [r for r in records if isinstance(r, AttitudeSample) and r.local_s > 10.0 + min(
         x.local_s for x in records if isinstance(x, AttitudeSample))]

@@ -27,12 +27,12 @@ def test_streamed_export_is_the_export_written_at_the_end(records, tmp_path):
         sink.on_estimates(estimates[i:i + 37])
         # nothing under the final name until it is whole; the part is readable so far
         assert not (tmp_path / "streamed.csv").exists()
-        assert (tmp_path / "streamed.csv.part").read_text().count("\n") == 1 + 7 * min(
-            i + 37, len(estimates))
+        assert (tmp_path / "streamed.csv.part").read_text().count("\n") == 1 + 9 * min(
+            i + 37, len(estimates))  # the nine default estimators
     sink.close()
     assert sink.error is None and not (tmp_path / "streamed.csv.part").exists()
     assert (tmp_path / "streamed.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
-    assert sink.writer.rows == 7 * len(estimates)
+    assert sink.writer.rows == 9 * len(estimates)
 
 
 def test_a_disk_that_fails_ends_the_export_in_one_line(records, tmp_path):

@@ -189,11 +189,11 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
 # The demo's recording opened from a file: pane rectangles as fractions of the viewport
 # (left, top, right, bottom), from the default blueprint's shares at VIEWPORT_WIDE.
 VIEWPORT_WIDE = {"width": 1600, "height": 1000}
-PANES = {"instrument": (0.01, 0.07, 0.32, 0.33), "3d": (0.01, 0.37, 0.32, 0.63),
-         "health": (0.01, 0.66, 0.32, 0.84), "roll": (0.35, 0.07, 0.66, 0.28),
-         "pitch": (0.35, 0.35, 0.66, 0.56), "yaw": (0.35, 0.62, 0.66, 0.84),
-         "fault statistic": (0.68, 0.07, 0.99, 0.28), "gps nis": (0.68, 0.35, 0.99, 0.56),
-         "reasons": (0.68, 0.62, 0.99, 0.84)}
+PANES = {"instrument": (0.01, 0.07, 0.32, 0.36), "3d": (0.01, 0.41, 0.32, 0.70),
+         "health": (0.01, 0.75, 0.79, 0.84), "roll": (0.35, 0.07, 0.66, 0.25),
+         "pitch": (0.35, 0.30, 0.66, 0.47), "yaw": (0.35, 0.52, 0.66, 0.70),
+         "fault statistic": (0.68, 0.07, 0.99, 0.25), "gps nis": (0.68, 0.30, 0.99, 0.47),
+         "reasons": (0.68, 0.53, 0.99, 0.70)}
 OPEN_S = 120.0
 """The recording must be drawn within this long of the page's first request (here, with
 the whole suite running beside it; quiet, it took ... s: docs/results.md)."""
@@ -216,27 +216,50 @@ def _crop(img, pane):
     return img[int(top * h):int(bottom * h), int(left * w):int(right * w)]
 
 
+def _tinted(img, rgb, strength=0.4, tol=18.0):
+    """Pixels drawn in `rgb` on the white background: on the segment from white to rgb
+    (antialiased thin lines blend with white), at least `strength` of the way."""
+    flat = img.reshape(-1, 3).astype(float)
+    white, target = np.full(3, 255.0), np.asarray(rgb, dtype=float)
+    d = target - white
+    a = ((flat - white) @ d) / (d @ d)
+    off = np.linalg.norm(flat - (white + np.clip(a, 0, 1)[:, None] * d), axis=1)
+    return int(((a >= strength) & (a <= 1.1) & (off < tol)).sum())
+
+
+def _shaded(img, rgb, tol=18.0):
+    """Pixels of a lit surface in `rgb`: a shade of it (0.35 to 1.05 of it)."""
+    flat = img.reshape(-1, 3).astype(float)
+    target = np.asarray(rgb, dtype=float)
+    s = (flat @ target) / (target @ target)
+    off = np.linalg.norm(flat - s[:, None] * target, axis=1)
+    return int(((s >= 0.35) & (s <= 1.05) & (off < tol)).sum())
+
+
 def _drawn(img, names):
-    """Per pane, what shows it holds data (pixel counts of its colours)."""
-    colours = {n: layout.estimator_color(names, n) for n in names}
-    count = {pane: _colour_counts(_crop(img, pane), colours) for pane in ("roll", "pitch",
-                                                                        "yaw")}
+    """Per pane, what shows it holds data: pixels in its colours (for the plots, the
+    fewest among the five estimators drawn most: the others lie under them)."""
+    def lines(pane):
+        return sorted(_tinted(_crop(img, pane), layout.estimator_color(names, n))
+                      for n in names)[-5]
     return {
         "instrument": min(_colour_counts(_crop(img, "instrument"), {
             "sky": instrument.SKY, "ground": instrument.GROUND}).values()),
-        "3d": _colour_counts(_crop(img, "3d"), {"p": colours[CONFIG.primary]})["p"],
-        "health": _colour_counts(_crop(img, "health"), {"healthy": layout.FAULT_COLORS[0]})[
-            "healthy"],
-        **{pane: min(c.values()) for pane, c in count.items()},
-        "fault statistic": min(_colour_counts(_crop(img, "fault statistic"), {
-            "suspect": layout.SUSPECT_COLOR, "fault": layout.THRESHOLD_COLOR}).values()),
-        "gps nis": _colour_counts(_crop(img, "gps nis"), {"band": (150, 150, 150)})["band"],
+        "3d": _shaded(_crop(img, "3d"), layout.estimator_color(names, CONFIG.primary)),
+        "health": _tinted(_crop(img, "health"), layout.FAULT_COLORS[0]),  # drawn lighter
+        **{pane: lines(pane) for pane in ("roll", "pitch", "yaw")},
+        "fault statistic": min(_tinted(_crop(img, "fault statistic"), c)
+                               for c in (layout.SUSPECT_COLOR, layout.THRESHOLD_COLOR)),
+        "gps nis": _tinted(_crop(img, "gps nis"), (150, 150, 150)),
         "reasons": _distinct(_crop(img, "reasons"))[0],
     }
 
 
-ENOUGH = {"instrument": 2000, "3d": 40, "health": 200, "roll": 40, "pitch": 40, "yaw": 40,
-          "fault statistic": 40, "gps nis": 40, "reasons": 60}
+ENOUGH = {"instrument": 2000, "3d": 100, "health": 2000, "roll": 60, "pitch": 60,
+          "yaw": 60, "fault statistic": 100, "gps nis": 100, "reasons": 60}
+"""Seen drawn (a loaded machine's screenshot): instrument 65,730, 3d 1,011, health
+16,658, roll 493, pitch 239, yaw 548, fault statistic 329, gps nis 1,081, reasons 1,026
+colours; on the loading page every one is 0 (reasons 1)."""
 
 
 @pytest.mark.realtime
