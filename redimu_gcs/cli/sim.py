@@ -3,6 +3,8 @@ links (hardware-in-the-loop)."""
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from redimu_gcs.cli.arguments import check_duration, parse_window_pair
@@ -107,6 +109,10 @@ def _send_on_links(flight, args) -> None:
             pass
         sent = {k: v for k, v in sorted(emitter.sent.items()) if not k.startswith("can_tid")}
         print("sent: " + ", ".join(f"{k} {v}" for k, v in sent.items()))
+        if sent.get("dropped:serial"):
+            print(f"sim: serial {emitter.serial_path}: {sent['dropped:serial']} frames "
+                  "dropped, nothing read the pseudo-terminal fast enough (its buffer was "
+                  "full)", file=sys.stderr)
         if emitter.error is not None:
             raise InputError(f"sim: sending stopped: {emitter.error}")
 

@@ -30,6 +30,10 @@ from redimu_gcs.drivers.mavlink.sender import MavlinkSender
 from redimu_gcs.drivers.serial.compact_frame_writer import CompactFrameWriter, open_pty
 from redimu_gcs.drivers.sim.flight import SimulatedFlight
 
+SERIAL_DROP_AFTER_S = 0.1
+"""A serial frame that cannot go out within this time (nobody reads the pty) is dropped
+and counted as "dropped:serial"; the other links keep their pace."""
+
 
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing listens on now (for a link's receiver)."""
@@ -114,7 +118,8 @@ class LinkEmitter:
         if p.serial and p.serial_imus:
 
             self._pty = open_pty()
-            self._writer = CompactFrameWriter(self._pty.master_fd)
+            self._writer = CompactFrameWriter(self._pty.master_fd,
+                                              drop_after_s=SERIAL_DROP_AFTER_S)
             self.serial_path = self._pty.slave_path
         if p.mavlink_target is not None:
 
@@ -225,7 +230,9 @@ class LinkEmitter:
             if link == "can":
                 self._send_can_imu(k, t, accel, gyro)
             elif link == "serial":
-                self._writer.write_imu(k, p.serial_clock.local_us(t), accel, gyro)
+                if not self._writer.write_imu(k, p.serial_clock.local_us(t), accel, gyro):
+                    self.sent["dropped:serial"] += 1
+                    return
             else:
                 self._send_mavlink_imu(k, t, accel, gyro)
             self.sent[kind] += 1
@@ -233,8 +240,8 @@ class LinkEmitter:
             self._send_gps(n, t)
         elif kind == "pps":
             if self._writer is not None and not self._silent("serial", t):
-                self._writer.write_pps(p.serial_clock.local_us(t), self._week, n)
-                self.sent["pps:serial"] += 1
+                written = self._writer.write_pps(p.serial_clock.local_us(t), self._week, n)
+                self.sent["pps:serial" if written else "dropped:serial"] += 1
             if self._mav is not None and not self._silent("mavlink", t):
                 self._send_mavlink_pps(t, n)
                 self._send_heartbeat()

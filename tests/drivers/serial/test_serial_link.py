@@ -108,6 +108,23 @@ def test_link_reads_lost_after_silence_and_back_when_frames_return(pty):
     assert len(emit.of(ImuSample)) == 20
 
 
+def test_a_writer_nobody_reads_drops_and_counts_then_sends_again(pty):
+    """The pty's buffer (about 20 kB) fills with no reader: later frames are dropped and
+    counted, not blocked on; once a reader opens the port (pyserial empties the buffer
+    then), frames go out again."""
+    writer = CompactFrameWriter(pty.master_fd, drop_after_s=0.01)
+    write_samples(writer, 500)  # 1000 frames of 40 bytes
+    assert writer.dropped > 400 and sum(writer.sent.values()) + writer.dropped == 1000
+    assert sum(writer.sent.values()) * 40 <= 20 * 1024 + 40
+    emit = Collector()
+    with SerialSource(pty.slave_path, emit) as source:
+        dropped = writer.dropped
+        write_samples(writer, 5, t0_us=10_000_000)
+        emit.wait_for(lambda: source.counts["imu"] == 10)
+    assert writer.dropped == dropped
+    assert [s.local_s for s in emit.of(ImuSample)][-2:] == [10.008, 10.008]
+
+
 def test_sequence_gaps_on_the_link_are_counted(pty):
     emit = Collector()
     writer = CompactFrameWriter(pty.master_fd)  # used for raw writes only
