@@ -12,7 +12,9 @@ extends: default
 
 links:
   - url: mavlink:udpin:127.0.0.1:14550
-    tlog: recordings/hil-raw.tlog       # everything received, with receive times
+    # everything received, with receive times, goes to OUT/live-YYYYmmdd-HHMMSS-raw.tlog
+    # (OUT: live's --out, default recordings/); `tlog: NAME.tlog` names it (under OUT when
+    # relative), and an existing file is never written to (NAME-2.tlog instead)
     timeout_s: 1.0
     # signing_key_file: ~/.config/redimu-gcs/signing.key  # MAVLink 2 signing (docs/signing.md)
   # - url: can:socketcan:can0

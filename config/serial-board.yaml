@@ -10,6 +10,5 @@ links:
     domain: serial:imuboard
     timeout_s: 1.0
   - url: mavlink:udpin:127.0.0.1:14550
-    tlog: recordings/telemetry-raw.tlog
 
 gps_source: mavlink:1

@@ -12,6 +12,5 @@ links:
     gnss_node: 20
     timeout: 1.0
   - url: mavlink:/dev/ttyUSB0:57600
-    tlog: recordings/telemetry-raw.tlog
 
 gps_source: can:can0

@@ -2,8 +2,9 @@
 
 `live` reads the configured links until --duration, SIGINT or SIGTERM, records the raw
 inputs (and the view) to OUT/live-<UTC stamp>.rrd and each MAVLink link's raw packets to a
-tlog beside it, prints a status line about every second, then stops against one deadline,
-prints what it found and writes --export from the live estimates.
+tlog beside it (never over an existing file), prints a status line about every second,
+then stops against one deadline, prints what it found and writes --export from the live
+estimates.
 """
 
 from __future__ import annotations
@@ -39,27 +40,39 @@ def recording_folder(out: str | Path) -> Path:
     return folder
 
 
-def unused_path(path: Path) -> Path:
-    """`path`, or path-2, path-3, ... when it exists (two runs in the same second)."""
+def unused_path(path: Path, taken=frozenset()) -> Path:
+    """`path`, or path-2, path-3, ... when it exists (two runs in the same second) or is
+    in `taken`."""
     k, candidate = 2, path
-    while candidate.exists():
+    while candidate.exists() or candidate in taken:
         candidate = path.with_name(f"{path.stem}-{k}{path.suffix}")
         k += 1
     return candidate
 
 
-def _links_with_tlogs(config, out: Path, stamp: str) -> list[tuple[str, dict]]:
-    """Every link with its options; a MAVLink link without a `tlog:` option of its own
-    gets OUT/live-STAMP-raw[-N].tlog."""
+def _links_with_tlogs(config, out: Path, stamp: str) -> tuple[list[tuple[str, dict]],
+                                                                list[str]]:
+    """Every link with its options, and a line for each raw tlog that was renamed. A MAVLink
+    link without a `tlog:` option gets OUT/live-STAMP-raw[-N].tlog; a relative `tlog:` is
+    taken under OUT; a tlog that exists is never written to: a -2, -3 ... name instead."""
     mavlink = [link for link in config.links if link.url.startswith("mavlink:")]
-    links = []
+    links, renamed, taken = [], [], set()
     for link in config.links:
         options = dict(link.options)
-        if link in mavlink and "tlog" not in options:
-            suffix = "" if len(mavlink) == 1 else f"-{mavlink.index(link) + 1}"
-            options["tlog"] = str(unused_path(out / f"live-{stamp}-raw{suffix}.tlog"))
+        if link in mavlink:
+            given = options.get("tlog")
+            if given is None:
+                suffix = "" if len(mavlink) == 1 else f"-{mavlink.index(link) + 1}"
+                wanted = out / f"live-{stamp}-raw{suffix}.tlog"
+            else:
+                wanted = out / Path(given).expanduser()  # an absolute path stays as it is
+            path = unused_path(wanted, taken)
+            taken.add(path)
+            if given is not None and path != wanted:
+                renamed.append(f"  {link.url}: tlog {wanted} exists; writing {path}")
+            options["tlog"] = str(path)
         links.append((link.url, options))
-    return links
+    return links, renamed
 
 
 def _discard(batch) -> None:
@@ -84,7 +97,7 @@ def cmd_live(args) -> int:
         check_free_space(folder, min_free_mb)
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     rrd_path = unused_path(out / f"live-{stamp}.rrd")
-    links = _links_with_tlogs(config, out, stamp)
+    links, renamed = _links_with_tlogs(config, out, stamp)
     for url, options in links:  # a wrong link or option fails before any file is made
         open_source(url, _discard, options)
     run = assemble(config, len(config.imus), rrd_path=rrd_path, viewer_args=args,
@@ -108,6 +121,8 @@ def cmd_live(args) -> int:
             tlogs = [o["tlog"] for _, o in links if "tlog" in o]
             print(f"  recording {rrd_path}" + (f"; raw MAVLink {', '.join(tlogs)}"
                                               if tlogs else ""), flush=True)
+            for line in renamed:
+                print(line, flush=True)
             why = _wait(run, args.duration, request, DiskWatch(out, min_free_mb))
         finally:
             run.stop(STOP_TIMEOUT_S)
@@ -115,8 +130,8 @@ def cmd_live(args) -> int:
 
 
 def _remove_empty_recordings(rrd_path: Path, links) -> None:
-    """The run's .rrd and its empty raw tlogs (a tlog named in the configuration is appended
-    to: one that holds anything stays), when it stopped before a single record came."""
+    """The run's .rrd and its raw tlogs, still empty, when it stopped before a single
+    record came (each tlog is a new file: live never writes to an existing one)."""
     tlogs = [Path(o["tlog"]) for _, o in links if "tlog" in o]
     for path in [rrd_path, *(p for p in tlogs if p.is_file() and p.stat().st_size == 0)]:
         try:
