@@ -22,7 +22,7 @@ from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
+from redimu_gcs.records.stream import Dropped, ImuSample, LinkNotice, LinkStatus
 from redimu_gcs.sinks.gate import GatedStream, SinkGate
 from redimu_gcs.sinks.pipeline_sinks import (
     ExportSink,
@@ -53,15 +53,19 @@ class LinkState:
     rate_hz: float = 0.0
     losses: int = 0
     back_s: float | None = None
+    notices: list[str] = field(default_factory=list)  # LinkNotice kinds, as found
 
 
 class LinkMonitor(Sink):
-    """A raw sink (called in the reader threads: it only counts) for the status line."""
+    """A raw sink (called in the reader threads: it only counts) for the status line.
+    `say`: prints each LinkNotice's line as it comes (None: kept for the summary only)."""
 
-    def __init__(self):
+    def __init__(self, say=None):
         self.links: dict[str, LinkState] = {}
         self.imu_samples: Counter = Counter()
         self.dropped: Counter = Counter()  # (link, reason) -> count
+        self.notices: list[str] = []  # each LinkNotice's line, as found
+        self._say = say
 
     def on_records(self, batch) -> None:
         for r in batch:
@@ -76,6 +80,11 @@ class LinkMonitor(Sink):
                 st.state, st.rate_hz = r.state, r.rate_hz
             elif isinstance(r, Dropped):
                 self.dropped[(r.link, r.reason)] += r.count
+            elif isinstance(r, LinkNotice):
+                self.links.setdefault(r.link, LinkState()).notices.append(r.kind)
+                self.notices.append(r.text)
+                if self._say is not None:
+                    self._say(f"  {r.text}")
 
     def link_text(self, now_s: float) -> str:
         parts = []
@@ -84,7 +93,8 @@ class LinkMonitor(Sink):
             if state == "up" and st.back_s is not None and now_s - st.back_s < RECENT_BACK_S:
                 state = "back"
             lost = f", lost {st.losses}x" if st.losses else ""
-            parts.append(f"{name} {state} {st.rate_hz:.0f}/s{lost}")
+            noted = "".join(f", {kind.replace('_', ' ')}" for kind in dict.fromkeys(st.notices))
+            parts.append(f"{name} {state} {st.rate_hz:.0f}/s{lost}{noted}")
         return ", ".join(parts) or "no link status yet"
 
 
@@ -271,10 +281,12 @@ class LiveRun:
         return lines
 
     def link_drop_lines(self) -> list[str]:
-        """What the drivers dropped, then what the estimator's guard refused, per link."""
+        """What the drivers dropped and found (two senders), then what the estimator's guard
+        refused, per link."""
         guard = self.pipe.estimator.guard
         return ([f"  {link}: dropped {n} {reason}"
                  for (link, reason), n in sorted(self.monitor.dropped.items())]
+                + [f"  {text}" for text in self.monitor.notices]
                 + [f"  clock {domain}: refused {n} records ({GUARD_REASONS[reason]})"
                    for (domain, reason), n in sorted(guard.dropped_by_domain.items())]
                 + [f"  clock {domain}: the sender's clock {what}; bound to GPS time afresh"
@@ -315,7 +327,7 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     def gated(s):
         return s if gate is None or not s.is_enabled() else GatedStream(s, gate)
 
-    monitor = LinkMonitor()
+    monitor = LinkMonitor(say if show_events else None)
     raw = [monitor, *raw_sinks]
     view_sink = None
     files = []

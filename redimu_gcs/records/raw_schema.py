@@ -16,6 +16,7 @@ from redimu_gcs.records.stream import (
     Dropped,
     GpsVelocity,
     ImuSample,
+    LinkNotice,
     LinkStatus,
 )
 
@@ -51,6 +52,8 @@ RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
                                ("last_age_s", "f"), ("arrival_s", "f"))),
     Dropped: ("/raw/dropped", (("link", "s"), ("reason", "s"), ("count", "i"),
                                ("arrival_s", "f"))),
+    LinkNotice: ("/raw/link_notice", (("link", "s"), ("kind", "s"), ("text", "s"),
+                                      ("arrival_s", "f"))),
 }
 
 

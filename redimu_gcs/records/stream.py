@@ -107,7 +107,21 @@ class Dropped:
     arrival_s: float
 
 
-LiveRecord = ImuSample | GpsVelocity | ClockBinding | AttitudeSample | LinkStatus | Dropped
+@dataclass(frozen=True, slots=True)
+class LinkNotice:
+    """Something on a link the operator must know, named once when a driver finds it.
+
+    kind: a short key ("two_senders"); text: one line naming the link and the cause.
+    """
+
+    link: str
+    kind: str
+    text: str
+    arrival_s: float
+
+
+LiveRecord = (ImuSample | GpsVelocity | ClockBinding | AttitudeSample | LinkStatus | Dropped
+              | LinkNotice)
 
 
 @dataclass

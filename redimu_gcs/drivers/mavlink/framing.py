@@ -177,6 +177,10 @@ class Headers:
         m = self.start + self.stamp
         return a[m + np.where(self.v2, 5, 3)], a[m + np.where(self.v2, 6, 4)]
 
+    def sequence(self, a: np.ndarray) -> np.ndarray:
+        """The sequence byte of each packet (the sender's count, mod 256)."""
+        return a[self.start + self.stamp + np.where(self.v2, 4, 2)]
+
 
 def _known(msgid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Whether each id is in the dialect, and the ids clipped to index the tables."""

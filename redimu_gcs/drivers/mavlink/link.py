@@ -23,17 +23,20 @@ packets signed with it are accepted; drivers/mavlink/signing.py, docs/signing.md
 
 Before anything is recorded or decoded, a packet that is a copy of one just received is
 dropped (drivers/mavlink/duplicates.py), and so, on a link with a key, is one that is
-unsigned, badly signed or stale.
+unsigned, badly signed or stale. Two sources sending as one sysid/compid are named once in
+a LinkNotice (drivers/mavlink/senders.py); their packets are all kept.
 
 `counts`: "received" (packets framed), "records", and dropped input by reason
 (bad_crc, unknown_msgid, truncated, unparsed_bytes, duplicate, unsigned, bad_signature,
-stale_signature, non_finite, no_3d_fix, ...); `messages`: packets accepted per message
+stale_signature, non_finite, no_3d_fix, ...), "sequence_interleaved" (steps back of a
+sender's sequence: two senders); `messages`: packets accepted per message
 name.
 """
 
 from __future__ import annotations
 
 from collections import Counter, OrderedDict
+from itertools import groupby
 
 import numpy as np
 
@@ -44,6 +47,7 @@ from redimu_gcs.drivers.mavlink.framing import known_ids
 from redimu_gcs.drivers.mavlink.mapping import MessageMapper
 from redimu_gcs.drivers.mavlink.raw_tlog import RawTlog
 from redimu_gcs.drivers.mavlink.sender import MavlinkSender  # noqa: F401  (part of the API)
+from redimu_gcs.drivers.mavlink.senders import SenderCheck
 from redimu_gcs.drivers.mavlink.signing import SignatureCheck, load_signing_key
 from redimu_gcs.drivers.mavlink.stream_framing import FramedBatch, StreamFramer
 from redimu_gcs.drivers.mavlink.transport import Chunk, open_transport
@@ -88,6 +92,7 @@ class MavlinkSource(Source):
         self.health: LinkHealth | None = None
         self._framers: OrderedDict[object, StreamFramer] = OrderedDict()
         self._duplicates = DuplicateFilter()
+        self._senders = SenderCheck(self.link)
         key_file = self.options.get("signing_key_file")
         self.signatures = None if key_file is None else SignatureCheck(
             load_signing_key(key_file, self.link))
@@ -161,24 +166,28 @@ class MavlinkSource(Source):
 
     # reading -----------------------------------------------------------------------
     def _ingest(self, chunks: list[Chunk]) -> list[LiveRecord]:
-        by_peer: dict[object, tuple[list[bytes], list[float]]] = {}
-        for peer, data, t in chunks:
-            datas, times = by_peer.setdefault(peer, ([], []))
-            datas.append(data)
-            times.append(t)
+        """Frame the chunks in runs from one peer each, in arrival order (two peers
+        interleaving stay interleaved: senders.py reads their order)."""
         out: list[LiveRecord] = []
-        for peer, (datas, times) in by_peer.items():
-            out.extend(self._take(self._framer(peer).feed(datas, times), times[-1]))
+        for peer, run in groupby(chunks, key=lambda chunk: chunk.peer):
+            datas, times = [], []
+            for _, data, t in run:
+                datas.append(data)
+                times.append(t)
+            out.extend(self._take(self._framer(peer).feed(datas, times), times[-1], peer))
         return out
 
-    def _take(self, batch: FramedBatch, now: float) -> list[LiveRecord]:
-        """Record, count and map the packets of one framed batch this link accepts."""
+    def _take(self, batch: FramedBatch, now: float, peer=None) -> list[LiveRecord]:
+        """Record, count and map the packets of one framed batch this link accepts (from
+        `peer`: (host, port) on UDP, None on a stream)."""
         dropped = Counter(batch.skipped)
         self.counts["received"] += len(batch.found)
         batch = self._accepted(batch, dropped)
         found = batch.found
         out: list[LiveRecord] = []
         if len(found):
+            out.extend(self._senders.check(batch, peer, now))
+            self.counts["sequence_interleaved"] = self._senders.interleaved
             if self.tlog is not None:
                 self.tlog.write(batch.buf, found.start, found.end, batch.arrival_s)
             self._count_messages(found.msgid)
@@ -207,8 +216,8 @@ class MavlinkSource(Source):
         framer = self._framers.get(peer)
         if framer is None:
             if len(self._framers) >= MAX_PEERS:
-                _, old = self._framers.popitem(last=False)
-                self._take(old.finish(), monotonic_s())  # recorded and counted, not emitted
+                gone, old = self._framers.popitem(last=False)
+                self._take(old.finish(), monotonic_s(), gone)  # recorded, counted, not emitted
             framer = self._framers[peer] = StreamFramer(datagrams=not self.transport.is_stream)
         else:
             self._framers.move_to_end(peer)
@@ -216,8 +225,8 @@ class MavlinkSource(Source):
 
     def _finish_streams(self, now: float, out: list | None) -> None:
         """The carrier is gone: frame what each framer still holds as the stream's end."""
-        for framer in self._framers.values():
-            taken = self._take(framer.finish(), now)
+        for peer, framer in self._framers.items():
+            taken = self._take(framer.finish(), now, peer)
             if out is not None:
                 out.extend(taken)
         self._framers.clear()
