@@ -50,7 +50,7 @@ from redimu_gcs.records.batch import InputError, Recording
 from redimu_gcs.sinks.allan_rerun import allan_blueprint, log_allan
 from redimu_gcs.sinks.part_file import write_whole
 from redimu_gcs.sinks.rerun_sink import open_from_arguments
-from redimu_gcs.sinks.saved_rrd import finish_saved, part_path
+from redimu_gcs.sinks.saved_rrd import finish_saved, mark_saved_from, part_path
 
 MIN_TAUS = 4
 """The noise fit needs this many octave averaging times: at least 17 samples."""
@@ -276,6 +276,7 @@ def _log_to_viewer(args, noises: list[ImuNoise], config: Config) -> None:
     stream = open_from_arguments(to_part, "redimu-gcs-calibrate",
                                  blueprint=allan_blueprint([n.imu for n in noises]))
     try:
+        mark_saved_from(stream, "calibrate", args.path)
         log_allan(stream, noises, [config.imu(n.imu).model for n in noises])
     finally:
         finish_saved(stream, args.save)

@@ -25,7 +25,7 @@ from redimu_gcs.records.batch import InputError, check_writable
 from redimu_gcs.sinks.export import write_export
 from redimu_gcs.sinks.pipeline_sinks import estimates_to_columns
 from redimu_gcs.sinks.rerun_sink import log_run
-from redimu_gcs.sinks.saved_rrd import finish_saved, part_path
+from redimu_gcs.sinks.saved_rrd import finish_saved, mark_saved_from, part_path
 
 
 def cmd_replay(args) -> int:
@@ -71,20 +71,24 @@ def cmd_replay(args) -> int:
                             run.result.sigma, run.result.held)
         print(f"  wrote {rows} rows to {args.export}")
     if getattr(args, "save", None) or viewing or speed is not None:
-        _save_run(run, config, getattr(args, "save", None), args if viewing else None, speed)
+        _save_run(run, config, getattr(args, "save", None), args if viewing else None, speed,
+                  source=args.path)
     return 0
 
 
 def _save_run(run, config, path: str | None, viewer_args=None,
-              speed: float | None = None) -> None:
+              speed: float | None = None, source: str | None = None) -> None:
     """The whole run into an .rrd (path) and/or a viewer (Rerun's flags), in batches
-    (send_columns); with speed, paced on the recording's clock (1 = real time)."""
+    (send_columns); with speed, paced on the recording's clock (1 = real time). source:
+    the recording replayed, named in the saved file."""
 
     primary = config.primary if config.primary in run.result.names else run.result.names[0]
     stream = open_view_stream(path and part_path(path), viewer_args)
     ended = False
     with StopRequest() as request:
         try:
+            if path and source:
+                mark_saved_from(stream, "replay", source)
             log_run(stream, run, primary, gps_config=config.gps, speed=speed,
                     stop=lambda: request.signal is not None)
             ended = True
@@ -117,6 +121,8 @@ def replay_rrd(args, config, speed: float | None) -> int:
                    record_raw=False, names=parse_estimator_list(args.estimators),
                    use_gps=not args.no_gps, decimate_view=False,
                    view_batch_epochs=10 if speed is not None else 500, lossless=True)
+    if args.save:
+        mark_saved_from(run.streams[0], "replay", args.path)
     with StopRequest() as request:
         try:
             chunk = 2000 if speed is None else 50  # paced: batches of ~0.05 s of flight

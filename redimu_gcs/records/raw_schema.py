@@ -23,6 +23,15 @@ from redimu_gcs.records.stream import (
 RECORD_INDEX = "arrival"
 
 
+SAVED_FROM = "/__properties/saved_from"
+"""The recording property (columns kind, path) a file saved by `replay --save` or
+`calibrate --save` carries: which of SAVED_KINDS it is, and the recording it came from."""
+SAVED_KINDS = {"replay": "a view saved by `replay --save`",
+               "calibrate": "a file of Allan curves saved by `calibrate --save`"}
+SAVED_ROOTS = {"attitude": "replay", "allan": "calibrate"}
+"""The kind of a saved file without SAVED_FROM (saved before it), by its first entity."""
+
+
 ARRIVAL_TIME = "arrival_time"
 
 

@@ -23,10 +23,21 @@ import os
 import threading
 
 from redimu_gcs.records.batch import InputError
+from redimu_gcs.records.raw_schema import SAVED_FROM, SAVED_KINDS
 
 
 def part_path(path: str | os.PathLike) -> str:
     return f"{os.fspath(path)}.part"
+
+
+def mark_saved_from(stream, kind: str, source: str | os.PathLike) -> None:
+    """Say in the file what it is (a key of SAVED_KINDS) and the recording it came from,
+    as a recording property: `replay` and `report` then refuse it by name."""
+    import rerun as rr  # lazy: only a command that saves a file needs it here
+
+    assert kind in SAVED_KINDS, kind
+    stream.log(SAVED_FROM, rr.AnyValues(kind=kind, path=os.path.abspath(source)),
+               static=True)
 
 
 FLUSH_TIMEOUT_S = 10.0

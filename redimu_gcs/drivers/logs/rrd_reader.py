@@ -28,7 +28,14 @@ import numpy as np
 
 from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.raw_schema import RAW_SCHEMA, RECORD_INDEX, column_names
+from redimu_gcs.records.raw_schema import (
+    RAW_SCHEMA,
+    RECORD_INDEX,
+    SAVED_FROM,
+    SAVED_KINDS,
+    SAVED_ROOTS,
+    column_names,
+)
 from redimu_gcs.records.stream import ImuSample, LiveRecord
 
 _FILE_HEADER = 12  # b"RRF2", 4 bytes of version, 4 bytes of options (rerun-sdk 0.41)
@@ -60,17 +67,23 @@ def read_raw_records(path) -> list[LiveRecord]:
 def read_raw(path) -> RawRead:
     """The raw records of an .rrd and what was lost, also for a file whose writer was
     killed. Entities other than /raw/... (the viewer's) are ignored. InputError, one line,
-    for a missing file or one that is not an .rrd this Rerun version reads."""
+    for a missing file, one that is not an .rrd this Rerun version reads, or one saved by
+    `replay --save` or `calibrate --save` (no raw inputs: the line says what it is)."""
     path = os.fspath(path)
     complete, size, footer = _complete_length(path)
     if complete == size:
-        seq, records = _records_apart(path)
+        seq, records, saved = _records_apart(path)
     else:
         with tempfile.TemporaryDirectory(prefix="redimu-rrd-") as tmp:
             copy = os.path.join(tmp, "complete.rrd")
             with open(path, "rb") as src, open(copy, "wb") as dst:
                 _copy_prefix(src, dst, complete)
-            seq, records = _records_apart(copy, shown_as=path)
+            seq, records, saved = _records_apart(copy, shown_as=path)
+    if not records and saved is not None:
+        kind, source = saved
+        came_from = f", {source}" if source else ""
+        raise InputError(f"{path}: {SAVED_KINDS[kind]} holds no raw inputs; replay or report "
+                         f"the recording it came from{came_from}")
     # The recorder numbers records 0, 1, 2, ...: a number missing marks a lost message.
     missing = np.flatnonzero(seq != np.arange(len(seq)))
     whole = int(missing[0]) if len(missing) else len(seq)
@@ -119,19 +132,21 @@ CHILD_TIMEOUT_S = 60.0
 CHILD_S_PER_MB = 2.0
 
 
-def _records_apart(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list]:
+def _records_apart(path: str, shown_as: str | None = None):
     """`_records` in a child process (apart.py): Rerun's reader aborts on some damage."""
     shown = shown_as or path
     timeout = CHILD_TIMEOUT_S + CHILD_S_PER_MB * os.path.getsize(path) / 1e6
     return read_apart(_records, path, shown, timeout, "Rerun's reader", shown)
 
 
-def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[LiveRecord]]:
-    """(record numbers, records) of the file, sorted by record number."""
+def _records(path: str, shown_as: str | None = None):
+    """(record numbers, records, saved) of the file, sorted by record number; saved: (kind,
+    source path or "") for a file `replay --save` or `calibrate --save` wrote, else None."""
     from rerun.chunk import RrdReader  # lazy: rerun is heavy, and only an .rrd needs it
 
     columns: dict[type, list] = {cls: [] for cls in RAW_SCHEMA}
     entity_to_cls = {entity: cls for cls, (entity, _) in RAW_SCHEMA.items()}
+    saved = None
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*no footer.*")
@@ -139,6 +154,14 @@ def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[L
                 cls = entity_to_cls.get(chunk.entity_path)
                 if cls is not None and not chunk.is_static and chunk.num_rows:
                     columns[cls].append(chunk.to_record_batch())
+                elif chunk.entity_path == SAVED_FROM and chunk.num_rows:
+                    row = chunk.to_record_batch().to_pylist()[-1]
+                    if (row.get("kind") or [None])[0] in SAVED_KINDS:
+                        saved = (row["kind"][0], (row.get("path") or [""])[0])
+                elif saved is None:
+                    root = chunk.entity_path.strip("/").split("/")[0]
+                    if root in SAVED_ROOTS:
+                        saved = (SAVED_ROOTS[root], "")
     except (RuntimeError, ValueError) as e:
         why = (str(e).strip().splitlines() or [type(e).__name__])[0]
         why = why.replace(f"Failed to read RRD file at {path}: ", "")
@@ -151,7 +174,7 @@ def _records(path: str, shown_as: str | None = None) -> tuple[np.ndarray, list[L
             records += rows
     seq = np.concatenate(seqs)
     order = np.argsort(seq, kind="stable")
-    return seq[order], [records[i] for i in order.tolist()]
+    return seq[order], [records[i] for i in order.tolist()], saved
 
 
 def _column(batches, name: str) -> list:
