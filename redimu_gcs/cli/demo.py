@@ -73,6 +73,7 @@ def run_demo(config: Config, out: Path, duration_s: float, seed: int, speed: flo
     port = free_udp_port()
     plan = LinkPlan(can_channel=CAN_CHANNEL, mavlink_target=f"udpout:127.0.0.1:{port}")
     raw_tlog = out / f"demo-seed{seed}-raw.tlog"
+    raw_tlog.unlink(missing_ok=True)  # the link appends: start afresh, as the .rrd does
     with LinkEmitter(flight, plan, speed=speed) as emitter:
         say(f"demo: {duration_s:g} s flight, seed {seed}, at {speed:g}x real time")
         say(f"  DroneCAN IMU 1-2 + Fix2 on python-can virtual:{CAN_CHANNEL}; compact frames "

@@ -139,9 +139,12 @@ def test_demo_runs_the_live_pipeline_and_its_recording_replays_exactly(tmp_path)
     equals the live estimates), not the pace. The wall clock matters for "nothing
     dropped": the live pipeline keeps up with its four IMUs at 2x here."""
     out = tmp_path / "rec"
+    out.mkdir()
+    (out / "demo-seed0-raw.tlog").write_bytes(b"an earlier demo's packets")
     r = run_cli("demo", "--out", out, "--duration", "48", "--speed", "2")
     assert r.returncode == 0, r.stderr
-    assert (out / "demo-seed0-raw.tlog").stat().st_size > 100_000
+    raw = (out / "demo-seed0-raw.tlog").read_bytes()
+    assert len(raw) > 100_000 and not raw.startswith(b"an earlier")  # this run's only
     assert "records dropped from estimation 0" in r.stdout
     for domain in ("can:redimu-demo: bound by fix2", "mavlink:1: bound by pps",
                    "serial:imu3: bound by pps"):
