@@ -18,7 +18,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from redimu_gcs.drivers.mavlink.framing import MAGIC_V2
+from redimu_gcs.drivers.mavlink.framing import sequence_offset
 
 WINDOW_S = 0.5
 """Longest time (host s) between a packet and its copy; a copy from a router or a radio
@@ -50,7 +50,7 @@ class DuplicateFilter:
         window = self.window_s
         for i, (s, e, t) in enumerate(zip(found.start.tolist(), found.end.tolist(),
                                           batch.arrival_s.tolist())):
-            at = s + 4 if buf[s] == MAGIC_V2 else s + 2  # seq, then sysid and compid
+            at = sequence_offset(buf, s)  # seq, then sysid and compid
             sender = (buf[at + 1], buf[at + 2])
             slots = last.get(sender)
             if slots is None:

@@ -177,9 +177,11 @@ class Headers:
         m = self.start + self.stamp
         return a[m + np.where(self.v2, 5, 3)], a[m + np.where(self.v2, 6, 4)]
 
-    def sequence(self, a: np.ndarray) -> np.ndarray:
-        """The sequence byte of each packet (the sender's count, mod 256)."""
-        return a[self.start + self.stamp + np.where(self.v2, 4, 2)]
+
+def sequence_offset(buf, start: int) -> int:
+    """Offset in `buf` of the sequence byte of the packet at `start` (no stamp prefix);
+    sysid and compid follow it."""
+    return start + 4 if buf[start] == MAGIC_V2 else start + 2
 
 
 def _known(msgid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,9 @@ routes keeps one count; copies of a packet are dropped before this check (duplic
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass, field
 
+from redimu_gcs.drivers.mavlink.framing import sequence_offset
 from redimu_gcs.records.stream import LinkNotice
 
 WINDOW = 256
@@ -26,6 +28,17 @@ MAX_ADDRESSES = 8  # per sender: the first ones heard are the ones named
 MAX_SENDERS = 512  # (system, component) pairs followed; more are not checked
 
 
+@dataclass
+class _Sender:
+    """What is kept of one (sysid, compid): the sequence expected next, packets so far,
+    the packet numbers of its last steps back, the addresses it came from."""
+
+    next_seq: int
+    packets: int = 0
+    back: deque = field(default_factory=lambda: deque(maxlen=STEPS_BACK))
+    addresses: dict = field(default_factory=dict)
+
+
 class SenderCheck:
     """Follows each (sysid, compid) of one link. `check(batch, peer, now)` returns the
     LinkNotice to emit (at most once per sender); `interleaved` counts every step back."""
@@ -34,53 +47,44 @@ class SenderCheck:
         self.link = link
         self.interleaved = 0
         self.named: set[tuple[int, int]] = set()
-        self._next: dict[tuple[int, int], int] = {}  # the sequence expected next
-        self._packets: dict[tuple[int, int], int] = {}
-        self._back: dict[tuple[int, int], deque] = {}  # packet numbers of the steps back
-        self._addresses: dict[tuple[int, int], dict[object, None]] = {}
+        self._senders: dict[tuple[int, int], _Sender] = {}
 
     def check(self, batch, peer, now_s: float) -> list[LinkNotice]:
         """batch: the link's accepted packets (a FramedBatch) from one `peer` ((host, port)
         on UDP, None on a stream)."""
-        found = batch.found
-        if not len(found):
-            return []
-        headers = found.headers()
-        sysid, compid = headers.sender(found.data)
-        seq = headers.sequence(found.data)
-        out = []
-        for sender in zip(sysid.tolist(), compid.tolist(), seq.tolist()):
-            notice = self._packet(sender[:2], sender[2], peer, now_s)
+        buf, out = batch.buf, []
+        for start in batch.found.start.tolist():
+            at = sequence_offset(buf, start)
+            notice = self._packet((buf[at + 1], buf[at + 2]), buf[at], peer, now_s)
             if notice is not None:
                 out.append(notice)
         return out
 
     def _packet(self, sender, seq: int, peer, now_s: float) -> LinkNotice | None:
-        expected = self._next.get(sender)
-        if expected is None:
-            if len(self._next) >= MAX_SENDERS:
+        state = self._senders.get(sender)
+        if state is None:
+            if len(self._senders) >= MAX_SENDERS:
                 return None
-            self._back[sender] = deque(maxlen=STEPS_BACK)
-            self._addresses[sender] = {}
-            self._packets[sender] = 0
-        self._next[sender] = (seq + 1) % 256
-        count = self._packets[sender] = self._packets[sender] + 1
-        addresses = self._addresses[sender]
-        if peer is not None and peer not in addresses and len(addresses) < MAX_ADDRESSES:
-            addresses[peer] = None
-        if expected is None or (seq - expected) % 256 < 128:  # on time, or skipped forward
+            state = self._senders[sender] = _Sender(seq)
+        stepped_back = (seq - state.next_seq) % 256 >= 128  # or repeated
+        state.next_seq = (seq + 1) % 256
+        state.packets += 1
+        if peer is not None and peer not in state.addresses and (
+                len(state.addresses) < MAX_ADDRESSES):
+            state.addresses[peer] = None
+        if not stepped_back:
             return None
         self.interleaved += 1
-        back = self._back[sender]
-        back.append(count)
-        if sender in self.named or len(back) < STEPS_BACK or count - back[0] >= WINDOW:
+        state.back.append(state.packets)
+        if (sender in self.named or len(state.back) < STEPS_BACK
+                or state.packets - state.back[0] >= WINDOW):
             return None
         self.named.add(sender)
-        return LinkNotice(self.link, "two_senders", self._text(sender), now_s)
+        return LinkNotice(self.link, "two_senders", self._text(sender, state), now_s)
 
-    def _text(self, sender) -> str:
+    def _text(self, sender, state: _Sender) -> str:
         who = f"sysid {sender[0]} compid {sender[1]}"
-        addresses = [f"{peer[0]}:{peer[1]}" for peer in self._addresses[sender]]
+        addresses = [f"{peer[0]}:{peer[1]}" for peer in state.addresses]
         if len(addresses) < 2:
             return f"{self.link}: two senders ({who}: their sequence numbers interleave)"
         where = ", ".join(addresses[:-1]) + f" and {addresses[-1]}"
