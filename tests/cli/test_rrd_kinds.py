@@ -59,15 +59,29 @@ def test_a_saved_view_is_refused_saying_what_it_is(saved, command, kind, source,
                     f"replay or report the recording it came from, {saved[source]}")
 
 
-def test_a_view_saved_before_it_was_marked_is_still_told_apart(tmp_path):
-    path = tmp_path / "old-view.rrd"
+def _rrd(path, entities):
     stream = rr.RecordingStream("redimu-gcs")
     stream.save(str(path))
-    stream.log("/attitude/m1/roll", rr.Scalars(1.0))
+    for entity, static in entities:
+        stream.log(entity, rr.SeriesLines() if static else rr.Scalars(1.0), static=static)
     stream.flush()
     stream.disconnect()
+    return path
+
+
+def test_a_view_saved_before_it_was_marked_is_still_told_apart(tmp_path):
+    path = _rrd(tmp_path / "old-view.rrd", [("/attitude/m1/roll", True),
+                                             ("/attitude/m1/roll", False)])
     r = run_cli("report", path)
     assert r.returncode == 2
     assert r.stderr.strip() == (f"redimu-gcs: error: {path}: a view saved by `replay --save` "
                                 "holds no raw inputs; replay or report the recording it came "
                                 "from")
+
+
+def test_a_live_recording_that_got_nothing_is_no_view(tmp_path):
+    """Its styling is static (logged before any data): it is an empty recording."""
+    path = _rrd(tmp_path / "live-20261222-120000.rrd", [("/attitude/m1/roll", True)])
+    r = run_cli("replay", path)
+    assert r.returncode == 2
+    assert r.stderr.strip() == f"redimu-gcs: error: {path}: no IMU samples in the recording"

@@ -158,7 +158,7 @@ def _records(path: str, shown_as: str | None = None):
                     row = chunk.to_record_batch().to_pylist()[-1]
                     if (row.get("kind") or [None])[0] in SAVED_KINDS:
                         saved = (row["kind"][0], (row.get("path") or [""])[0])
-                elif saved is None:
+                elif saved is None and not chunk.is_static:  # data, not styling
                     root = chunk.entity_path.strip("/").split("/")[0]
                     if root in SAVED_ROOTS:
                         saved = (SAVED_ROOTS[root], "")
