@@ -64,7 +64,7 @@ class LinkMonitor(Sink):
         self.links: dict[str, LinkState] = {}
         self.imu_samples: Counter = Counter()
         self.dropped: Counter = Counter()  # (link, reason) -> count
-        self.notices: list[str] = []  # each LinkNotice's line, as found
+        self.notices: list[LinkNotice] = []  # as found
         self._say = say
 
     def on_records(self, batch) -> None:
@@ -82,7 +82,7 @@ class LinkMonitor(Sink):
                 self.dropped[(r.link, r.reason)] += r.count
             elif isinstance(r, LinkNotice):
                 self.links.setdefault(r.link, LinkState()).notices.append(r.kind)
-                self.notices.append(r.text)
+                self.notices.append(r)
                 if self._say is not None:
                     self._say(f"  {r.text}")
 
@@ -280,13 +280,19 @@ class LiveRun:
                          "estimated here (replay the recording for every epoch)")
         return lines
 
+    def _steps_back(self, link: str) -> str:
+        """How often the link's senders' sequences stepped back (two senders), if counted."""
+        n = sum(s.counts.get("sequence_interleaved", 0) for s in self.pipe.sources
+                if getattr(s, "link", None) == link)
+        return f"; its sequence stepped back {n} times (every packet kept)" if n else ""
+
     def link_drop_lines(self) -> list[str]:
         """What the drivers dropped and found (two senders), then what the estimator's guard
         refused, per link."""
         guard = self.pipe.estimator.guard
         return ([f"  {link}: dropped {n} {reason}"
                  for (link, reason), n in sorted(self.monitor.dropped.items())]
-                + [f"  {text}" for text in self.monitor.notices]
+                + [f"  {n.text}{self._steps_back(n.link)}" for n in self.monitor.notices]
                 + [f"  clock {domain}: refused {n} records ({GUARD_REASONS[reason]})"
                    for (domain, reason), n in sorted(guard.dropped_by_domain.items())]
                 + [f"  clock {domain}: the sender's clock {what}; bound to GPS time afresh"

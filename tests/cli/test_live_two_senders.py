@@ -37,12 +37,16 @@ def test_two_sims_on_one_port_are_named_once_and_estimation_goes_on(tmp_path):
     named = [ln for ln in out.splitlines() if "two senders (" in ln]
     pattern = (rf"  {re.escape(link)}: two senders \(sysid 1 compid 1 from "
                r"127\.0\.0\.1:(\d+) and 127\.0\.0\.1:(\d+)\)")
-    # said once as it was found, and again in the summary after the run
-    assert len(named) == 2 and all(re.fullmatch(pattern, ln) for ln in named), out
+    # said once as it was found, and again in the summary after the run, with the count
+    assert len(named) == 2 and re.fullmatch(pattern, named[0]), out
+    counted = re.fullmatch(pattern + r"; its sequence stepped back (\d+) times \(every "
+                           r"packet kept\)", named[1])
+    assert counted and counted.groups()[:2] == re.fullmatch(pattern, named[0]).groups()
+    assert int(counted.group(3)) > 100, named[1]
     status = [ln for ln in out.splitlines() if re.search(r"^ +[\d.]+ s  ", ln)]
     assert any(f"{link} up" in ln and ", two senders;" in ln for ln in status), status[-3:]
     epochs = int(re.search(r": (\d+) epochs;", out.split("live: stopped")[1]).group(1))
     assert epochs > 1000, out  # the estimation went on
     (rrd,) = tmp_path.glob("live-*.rrd")
     notices = [r for r in read_raw_records(rrd) if isinstance(r, LinkNotice)]
-    assert [n.text.strip() for n in notices] == [named[0].strip()]
+    assert [n.text for n in notices] == [named[0].strip()]
