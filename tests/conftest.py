@@ -60,11 +60,14 @@ def records(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def demo_run(tmp_path_factory):
-    """(OUT folder, the finished `redimu-gcs demo --out OUT --duration 48 --speed 2`)."""
+    """(OUT folder, the finished `redimu-gcs demo --out OUT --duration 48 --speed 2`); OUT
+    held an earlier run's raw tlog."""
     import subprocess
     import sys
 
     out = tmp_path_factory.mktemp("demo") / "rec"
+    out.mkdir()
+    (out / "demo-seed0-raw.tlog").write_bytes(b"an earlier demo's packets")  # replaced
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     done = subprocess.run([sys.executable, "-m", "redimu_gcs", "demo", "--out", str(out),
                            "--duration", "48", "--speed", "2"],

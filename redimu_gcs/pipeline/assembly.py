@@ -24,7 +24,7 @@ from redimu_gcs.pipeline.record_guard import GUARD_REASONS
 from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.pipeline.threads import Pipeline
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
+from redimu_gcs.records.stream import Dropped, ImuSample, LinkNotice, LinkStatus
 from redimu_gcs.sinks.export import yaw_deg_half_open
 from redimu_gcs.sinks.gate import GatedStream, SinkGate
 from redimu_gcs.sinks.pipeline_sinks import (
@@ -58,6 +58,7 @@ class LinkState:
     rate_hz: float = 0.0
     losses: int = 0
     back_s: float | None = None
+    notices: list[str] = field(default_factory=list)  # LinkNotice kinds, as found
 
     def shown(self, now_s: float) -> str:
         """The state to show at host time now_s: "back" for a while after a return."""
@@ -67,12 +68,15 @@ class LinkState:
 
 
 class LinkMonitor(Sink):
-    """A raw sink (called in the reader threads: it only counts) for the status line."""
+    """A raw sink (called in the reader threads: it only counts) for the status line.
+    `say`: prints each LinkNotice's line as it comes (None: kept for the summary only)."""
 
-    def __init__(self):
+    def __init__(self, say=None):
         self.links: dict[str, LinkState] = {}
         self.imu_samples: Counter = Counter()
         self.dropped: Counter = Counter()  # (link, reason) -> count
+        self.notices: list[LinkNotice] = []  # as found
+        self._say = say
 
     def on_records(self, batch) -> None:
         for r in batch:
@@ -87,12 +91,18 @@ class LinkMonitor(Sink):
                 st.state, st.rate_hz = r.state, r.rate_hz
             elif isinstance(r, Dropped):
                 self.dropped[(r.link, r.reason)] += r.count
+            elif isinstance(r, LinkNotice):
+                self.links.setdefault(r.link, LinkState()).notices.append(r.kind)
+                self.notices.append(r)
+                if self._say is not None:
+                    self._say(f"  {r.text}")
 
     def link_text(self, now_s: float) -> str:
         parts = []
         for name, st in sorted(self.links.items()):
             lost = f", lost {st.losses}x" if st.losses else ""
-            parts.append(f"{name} {st.shown(now_s)} {st.rate_hz:.0f}/s{lost}")
+            noted = "".join(f", {kind.replace('_', ' ')}" for kind in dict.fromkeys(st.notices))
+            parts.append(f"{name} {st.shown(now_s)} {st.rate_hz:.0f}/s{lost}{noted}")
         return ", ".join(parts) or "no link status yet"
 
 
@@ -324,11 +334,19 @@ class LiveRun:
                          "estimated here (replay the recording for every epoch)")
         return lines
 
+    def _steps_back(self, link: str) -> str:
+        """How often the link's senders' sequences stepped back (two senders), if counted."""
+        n = sum(s.counts.get("sequence_interleaved", 0) for s in self.pipe.sources
+                if getattr(s, "link", None) == link)
+        return f"; its sequence stepped back {n} times (every packet kept)" if n else ""
+
     def link_drop_lines(self) -> list[str]:
-        """What the drivers dropped, then what the estimator's guard refused, per link."""
+        """What the drivers dropped and found (two senders), then what the estimator's guard
+        refused, per link."""
         guard = self.pipe.estimator.guard
         return ([f"  {link}: dropped {n} {reason}"
                  for (link, reason), n in sorted(self.monitor.dropped.items())]
+                + [f"  {n.text}{self._steps_back(n.link)}" for n in self.monitor.notices]
                 + [f"  clock {domain}: refused {n} records ({GUARD_REASONS[reason]})"
                    for (domain, reason), n in sorted(guard.dropped_by_domain.items())]
                 + [f"  clock {domain}: the sender's clock {what}; bound to GPS time afresh"
@@ -369,7 +387,7 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
     def gated(s):
         return s if gate is None or not s.is_enabled() else GatedStream(s, gate)
 
-    monitor = LinkMonitor()
+    monitor = LinkMonitor(say if show_events else None)
     raw = [monitor, *raw_sinks]
     view_sink = None
     files = []

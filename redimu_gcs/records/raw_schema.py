@@ -16,10 +16,20 @@ from redimu_gcs.records.stream import (
     Dropped,
     GpsVelocity,
     ImuSample,
+    LinkNotice,
     LinkStatus,
 )
 
 RECORD_INDEX = "arrival"
+
+
+SAVED_FROM = "/__properties/saved_from"
+"""The recording property (columns kind, path) a file saved by `replay --save` or
+`calibrate --save` carries: which of SAVED_KINDS it is, and the recording it came from."""
+SAVED_KINDS = {"replay": "a view saved by `replay --save`",
+               "calibrate": "a file of Allan curves saved by `calibrate --save`"}
+SAVED_ROOTS = {"attitude": "replay", "allan": "calibrate"}
+"""The kind of a saved file without SAVED_FROM (saved before it), by its first entity."""
 
 
 ARRIVAL_TIME = "arrival_time"
@@ -51,6 +61,8 @@ RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
                                ("last_age_s", "f"), ("arrival_s", "f"))),
     Dropped: ("/raw/dropped", (("link", "s"), ("reason", "s"), ("count", "i"),
                                ("arrival_s", "f"))),
+    LinkNotice: ("/raw/link_notice", (("link", "s"), ("kind", "s"), ("text", "s"),
+                                      ("arrival_s", "f"))),
 }
 
 

@@ -178,6 +178,12 @@ class Headers:
         return a[m + np.where(self.v2, 5, 3)], a[m + np.where(self.v2, 6, 4)]
 
 
+def sequence_offset(buf, start: int) -> int:
+    """Offset in `buf` of the sequence byte of the packet at `start` (no stamp prefix);
+    sysid and compid follow it."""
+    return start + 4 if buf[start] == MAGIC_V2 else start + 2
+
+
 def _known(msgid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Whether each id is in the dialect, and the ids clipped to index the tables."""
     clipped = np.minimum(msgid, len(_CRC_EXTRA) - 1)
