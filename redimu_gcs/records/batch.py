@@ -83,6 +83,29 @@ class AttitudeSamples:
         return len(self.time_s)
 
 
+REFERENCE_NAMES = ("ATT", "ATTITUDE", "truth")
+"""The attitude sources that are the reference (scored against, used to initialize): the
+autopilot's canonical attitude (ArduPilot ATT, MAVLink ATTITUDE) or a simulation's truth.
+The autopilot's other estimates (AHR2, AHRS2, each EKF core) are shown, never scored."""
+
+
+@dataclass(frozen=True)
+class AutopilotEvents:
+    """The autopilot's own messages about its estimators (lane switches, EKF checks,
+    status texts), sorted by time.
+
+    time_s: (n,) s on `domain`; text: (n,) str, each naming its origin ("MSG: EKF3 lane
+    switch 1", "ERR: EKF check: bad variance").
+    """
+
+    time_s: np.ndarray
+    text: np.ndarray
+    domain: str = "source"
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+
 @dataclass
 class ReadStats:
     """What a reader saw: messages read per type, messages skipped per reason, bytes that
@@ -121,6 +144,11 @@ class Recording:
     """The autopilot's parameters as the log holds them ({name: value}: ArduPilot PARM,
     MAVLink PARAM_VALUE), the last value of each, at most MAX_PARAMS; empty when the
     log holds none."""
+    autopilot: tuple[AttitudeSamples, ...] = ()
+    """The autopilot's other attitude estimates, one per source (`name`: "AHR2", "AHRS2",
+    "EKF3 core 0", ...), on the clock of `imu`; the one reference is `reference`."""
+    events: AutopilotEvents | None = None
+    """The autopilot's messages about its estimators, on the clock of `imu`."""
 
 
 class InputError(Exception):

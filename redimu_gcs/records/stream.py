@@ -73,11 +73,23 @@ class ClockBinding:
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSample:
-    """An attitude reference (the autopilot's own estimate): euler (roll, pitch, yaw) rad."""
+    """An attitude estimate of the autopilot's: euler (roll, pitch, yaw) rad; `name` its
+    source ("ATTITUDE", "AHRS2"): records/batch.py REFERENCE_NAMES are the reference."""
 
     local_s: float
     euler: tuple[float, float, float]
     name: str
+    domain: str
+    arrival_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotEvent:
+    """A message of the autopilot's about its estimators ("STATUSTEXT: EKF3 lane switch 1",
+    "EKF_STATUS_REPORT: flags attitude, velocity_horiz"), at local_s on `domain`."""
+
+    local_s: float
+    text: str
     domain: str
     arrival_s: float
 
@@ -107,7 +119,8 @@ class Dropped:
     arrival_s: float
 
 
-LiveRecord = ImuSample | GpsVelocity | ClockBinding | AttitudeSample | LinkStatus | Dropped
+LiveRecord = (ImuSample | GpsVelocity | ClockBinding | AttitudeSample | AutopilotEvent
+              | LinkStatus | Dropped)
 
 
 @dataclass

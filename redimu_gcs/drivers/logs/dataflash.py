@@ -7,7 +7,9 @@ Extracts, on the autopilot's boot clock (domain "dataflash"):
   positive down: it follows EKF1.VD and opposes the rate of GPS altitude in
   log171.bin) gives down; GPS time of week and week; Lat/Lng;
 - speed accuracy (m/s) from GPA.SAcc, else UBX3.sAcc, nearest in time within 0.3 s;
-- ATT Roll, Pitch, Yaw (deg) → AttitudeSamples "ATT" in rad, yaw in (-pi, pi].
+- ATT Roll, Pitch, Yaw (deg) → AttitudeSamples "ATT" in rad, yaw in (-pi, pi];
+- the autopilot's other estimates (AHR2, each EKF core) and its messages about them →
+  Recording.autopilot and .events (drivers/logs/dataflash_lanes.py).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from operator import attrgetter
 
 import numpy as np
 
+from redimu_gcs.drivers.logs import dataflash_lanes as lanes
 from redimu_gcs.drivers.logs.apart import read_apart
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import (
@@ -41,7 +44,7 @@ DOMAIN = "dataflash"
 MAGIC = b"\xa3\x95\x80"  # HEAD1, HEAD2, then the FMT message type that opens every log
 _IMU_TYPES = ("IMU", "IMU2", "IMU3")
 _ACC_TYPES = ("GPA", "UBX3")
-_TYPES = [*_IMU_TYPES, "GPS", *_ACC_TYPES, "ATT", "PARM"]
+_TYPES = [*_IMU_TYPES, "GPS", *_ACC_TYPES, "ATT", "PARM", *lanes.TYPES]
 _MATCH_S = 0.3
 
 
@@ -123,6 +126,7 @@ class _Collect:
         self.acc: dict[str, list[tuple[float, float]]] = {t: [] for t in _ACC_TYPES}
         self.att: list[tuple] = []
         self.params: dict[str, float] = {}
+        self.lanes = lanes.LaneCollect()
         self.skipped: Counter = Counter()
         self._imu_getters: dict = {}
 
@@ -142,6 +146,9 @@ class _Collect:
             self.att.append((_time_s(m), m.Roll, m.Pitch, m.Yaw))
         elif kind == "PARM":
             keep_param(self.params, str(m.Name)[:16], float(m.Value), self.skipped)
+        elif kind in lanes.TYPES:
+            cols = m.fmt.colhash
+            self.lanes.add(m, _time_s(m) if "TimeUS" in cols or "TimeMS" in cols else None)
         elif _field(m, "I", "Instance", default=0) == 0:
             self.acc[kind].append((_gps_sample_time_s(m), _field(m, "SAcc", "sAcc")))
 
@@ -205,6 +212,7 @@ def _read_here(path: str) -> Recording:
     with _pymavlink_quiet(got.skipped):
         try:
             log = DFReader.DFReader_binary(path)
+            got.lanes.timebase = float(getattr(log.clock, "timebase", 0.0))
         except Exception as e:  # DFReader raises bare Exceptions on garbage
             why = " ".join(str(e).encode("ascii", "backslashreplace").decode().split())[:100]
             raise InputError(f"{path}: damaged ArduPilot .bin, its formats are unreadable "
@@ -221,7 +229,8 @@ def _read_here(path: str) -> Recording:
     stats = ReadStats(read=read, skipped=got.skipped)
     imu = _imu(got, stats)
     return Recording(path, imu, _gps(got, stats), _attitude(got, stats), stats,
-                     int(imu.imu.max()) + 1 if len(imu) else 0, got.params)
+                     int(imu.imu.max()) + 1 if len(imu) else 0, got.params,
+                     got.lanes.sources(DOMAIN), got.lanes.event_log(DOMAIN))
 
 
 def _finite(rows: np.ndarray, stats: ReadStats, cols: slice) -> np.ndarray:
@@ -270,7 +279,4 @@ def _attitude(got: _Collect, stats: ReadStats) -> AttitudeSamples | None:
     if not got.att:
         return None
     rows = _finite(np.array(got.att, dtype=np.float64), stats, slice(1, 4))
-    rows = rows[np.argsort(rows[:, 0], kind="stable")]
-    euler = np.deg2rad(rows[:, 1:4])
-    euler[:, 2] = np.pi - np.mod(np.pi - euler[:, 2], 2.0 * np.pi)  # ATT yaw 0..360 -> (-pi, pi]
-    return AttitudeSamples(rows[:, 0], euler, "ATT", DOMAIN)
+    return lanes.attitude_samples(rows, "ATT", DOMAIN)

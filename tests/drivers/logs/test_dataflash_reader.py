@@ -1,7 +1,6 @@
 """The .bin reader on real flight data (log171.bin, dronekit-la-testdata, CC BY-SA 3.0)
 and on a synthetic log in the newer ArduPilot layout."""
 
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ import pytest
 from redimu_gcs.drivers.logs.dataflash import read_dataflash
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import InputError
+from tests.drivers.logs.dataflash_bytes import df_format, df_message
 
 LOG171 = Path(__file__).resolve().parents[4] / "shared" / "data" / "log171.bin"
 
@@ -140,14 +140,11 @@ _NEW_FORMATS = {
 
 def _df_message(name, *values):
     kind, fmt, _ = _NEW_FORMATS[name]
-    return b"\xa3\x95" + bytes([kind]) + struct.pack("<" + fmt.replace("L", "i"), *values)
+    return df_message(kind, fmt, *values)
 
 
 def _df_format(name):
-    kind, fmt, cols = _NEW_FORMATS[name]
-    length = 3 + struct.calcsize("<" + fmt.replace("L", "i"))
-    return b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", kind, length, name.encode(),
-                                         fmt.encode(), cols.encode())
+    return df_format(_NEW_FORMATS[name][0], name, *_NEW_FORMATS[name][1:])
 
 
 def test_newer_log_layout(tmp_path):
