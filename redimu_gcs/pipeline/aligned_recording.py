@@ -11,19 +11,22 @@ mapped through arrival time and named in `unbound`.
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from redimu_gcs.records.batch import (
+    REFERENCE_NAMES,
     AttitudeSamples,
     GpsVelocities,
     ImuSamples,
     ReadStats,
     Recording,
+    autopilot_events,
 )
 from redimu_gcs.records.stream import (
     AttitudeSample,
+    AutopilotEvent,
     ClockBinding,
     Dropped,
     GpsVelocity,
@@ -59,7 +62,8 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
         per_domain = Counter(r.domain for r in records if isinstance(r, GpsVelocity))
         gps_domain = per_domain.most_common(1)[0][0] if per_domain else None
     aligner = Aligner()
-    imu_rows, gps_rows, att_rows = [], [], []
+    imu_rows, gps_rows, att_rows, event_rows = [], [], [], []
+    other_rows: dict[str, list[tuple]] = {}
     pending: dict[str, list] = {}
     dropped: Counter = Counter()
     links: dict[str, list[LinkStatus]] = {}
@@ -72,8 +76,12 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
             sig = rec.ecef_sigma or (np.nan, np.nan, np.nan)
             gps_rows.append((t, *rec.vel_ned, rec.speed_acc, *sig, rec.lat_deg, rec.lon_deg,
                              rec.tow_s, rec.week))
-        else:
+        elif isinstance(rec, AutopilotEvent):
+            event_rows.append((t, rec.text))
+        elif rec.name in REFERENCE_NAMES:
             att_rows.append((t, *rec.euler))
+        else:  # the autopilot's other estimates (AHRS2): shown, never scored
+            other_rows.setdefault(rec.name, []).append((t, *rec.euler))
 
     for rec in records:
         if isinstance(rec, ClockBinding):
@@ -84,7 +92,7 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
                     place(r, aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 pending[rec.domain] = waiting
-        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
+        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample, AutopilotEvent)):
             if isinstance(rec, GpsVelocity):
                 if rec.domain != gps_domain:
                     dropped[f"{rec.domain}:secondary_gps"] += 1
@@ -103,8 +111,17 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
     for domain, waiting in pending.items():
         for r in waiting:
             place(r, aligner.to_gps(domain, r.local_s, r.arrival_s)[0])
-    return AlignedRecording(_recording(path, imu_rows, gps_rows, att_rows, imu_count),
-                            aligner.status(), unbound, held_back, dropped, links)
+    recording = _recording(path, imu_rows, gps_rows, att_rows, imu_count)
+    recording = replace(recording, autopilot=tuple(
+        AttitudeSamples(a[:, 0], a[:, 1:4], name, DOMAIN) for name, a in
+        ((n, _by_time(np.array(r, dtype=float))) for n, r in other_rows.items())),
+        events=autopilot_events(event_rows, DOMAIN))
+    return AlignedRecording(recording, aligner.status(), unbound, held_back, dropped, links)
+
+
+def _by_time(rows: np.ndarray) -> np.ndarray:
+    return rows[np.argsort(rows[:, 0], kind="stable")]
+
 
 
 def _recording(path, imu_rows, gps_rows, att_rows, imu_count) -> Recording:

@@ -25,6 +25,7 @@ from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import Dropped, ImuSample, LinkStatus
 from redimu_gcs.sinks.gate import GatedStream, SinkGate
 from redimu_gcs.sinks.pipeline_sinks import (
+    AutopilotTap,
     ExportSink,
     HealthEventSink,
     RawRecordSink,
@@ -324,6 +325,7 @@ def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = No
             view_sink = ThreadedSink(RerunViewSink(RerunLiveSink(
                 gated(stream), primary, imu_count, batch_epochs=view_batch_epochs)),
                 decimate=decimate_view)
+            raw.append(AutopilotTap(view_sink))
         if record_raw:
             files.append(RawRecordSink(RawRecorder(gated(stream), close_stream=False,
                                                    path=str(rrd_path))))

@@ -35,7 +35,7 @@ from redimu_gcs.pipeline.batch import (
 from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.pipeline.live_delay import LiveGpsDelay
 from redimu_gcs.pipeline.record_guard import RecordGuard
-from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
+from redimu_gcs.records.batch import REFERENCE_NAMES, AttitudeSamples, GpsVelocities
 from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
@@ -211,8 +211,8 @@ class LiveEstimator:
             self.counts["gps"] += 1
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
-        if self._state is None:  # only the initialization uses the reference
-            self._reference.append((t, rec.euler))
+        if self._state is None and rec.name in REFERENCE_NAMES:  # only the initialization
+            self._reference.append((t, rec.euler))  # uses the reference (not AHRS2)
         return []
 
     def _hold_for_next_fix(self, t_valid: float) -> list[EpochEstimate]:

@@ -106,6 +106,16 @@ class AutopilotEvents:
         return len(self.time_s)
 
 
+def autopilot_events(rows, domain: str) -> AutopilotEvents | None:
+    """rows: (time s, text) pairs in any order -> AutopilotEvents sorted by time (stable),
+    None when there are none."""
+    rows = sorted(rows, key=lambda r: r[0])
+    if not rows:
+        return None
+    return AutopilotEvents(np.array([r[0] for r in rows], dtype=float),
+                           np.array([r[1] for r in rows], dtype=object), domain)
+
+
 @dataclass
 class ReadStats:
     """What a reader saw: messages read per type, messages skipped per reason, bytes that

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from redimu_gcs.records.stream import (
     AttitudeSample,
+    AutopilotEvent,
     ClockBinding,
     Dropped,
     GpsVelocity,
@@ -47,6 +48,8 @@ RAW_SCHEMA: dict[type, tuple[str, tuple[tuple[str, object], ...]]] = {
                                     ("week", "i"), ("kind", "s"), ("arrival_s", "f"))),
     AttitudeSample: ("/raw/attitude", (("local_s", "f"), ("euler", _RPY), ("name", "s"),
                                        ("domain", "s"), ("arrival_s", "f"))),
+    AutopilotEvent: ("/raw/autopilot_event", (("local_s", "f"), ("text", "s"),
+                                              ("domain", "s"), ("arrival_s", "f"))),
     LinkStatus: ("/raw/link", (("link", "s"), ("state", "s"), ("rate_hz", "f"),
                                ("last_age_s", "f"), ("arrival_s", "f"))),
     Dropped: ("/raw/dropped", (("link", "s"), ("reason", "s"), ("count", "i"),

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from redimu_gcs.records.stream import PipelineHealth
+from redimu_gcs.records.stream import AttitudeSample, AutopilotEvent, PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
 from redimu_gcs.sinks.export import ExportWriter
 from redimu_gcs.sinks.part_file import why
@@ -21,8 +21,14 @@ class RerunViewSink(Sink):
     def __init__(self, live_sink):
         self.live = live_sink
 
+    def on_records(self, batch) -> None:  # the autopilot's records only (AutopilotTap)
+        for r in batch:
+            self.live.log_autopilot(r)
+
     def on_estimates(self, estimates) -> None:
         for e in estimates:
+            if not e.initial:  # a held epoch's arrival says nothing of the link's latency
+                self.live.log_autopilot(None, e.time_s, e.arrival_s)
             self.live.log_epoch(e.time_s, {name: x for name, (x, _) in e.estimates.items()},
                                 e.nis, e.nis_dof)
             if e.health is not None:
@@ -36,6 +42,20 @@ class RerunViewSink(Sink):
 
     def close(self) -> None:
         self.live.close()
+
+
+class AutopilotTap(Sink):
+    """A raw sink passing on only the autopilot's own records (AttitudeSample,
+    AutopilotEvent) to `view` (a ThreadedSink around a RerunViewSink): the view's thread
+    never sees the IMU samples it does not draw."""
+
+    def __init__(self, view: Sink):
+        self.view = view
+
+    def on_records(self, batch) -> None:
+        mine = [r for r in batch if isinstance(r, (AttitudeSample, AutopilotEvent))]
+        if mine:
+            self.view.on_records(mine)
 
 
 class HealthEventSink(Sink):

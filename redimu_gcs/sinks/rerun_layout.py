@@ -21,6 +21,10 @@ Entity paths (one function or constant each, so no other module spells a path):
     /gps/track                               Points3D, m NED from the first fix with a position
     /pipeline/{latency_ms,queue_depth,dropped,refused,estimator_failed}  Scalars
     /pipeline/links/<link>                   StateChange of a link ("up", "lost", "back")
+    /reference/<source>/{roll,pitch,yaw}     the autopilot's own estimates, one per source
+                                             ("ATT", "AHR2", "EKF3 core 0", "AHRS2"), Scalars
+                                             deg; yaw in (-180, 180]
+    /reference/events                        TextLog: its lane switches and EKF messages
 
 <k> is the IMU number from 1, as in the estimator names imu1..imuN (IMU index k - 1).
 "reference" names the attitude reference (the autopilot's estimate, or truth in a sim).
@@ -124,6 +128,14 @@ def gps_velocity_path(axis: str) -> str:
 
 def link_path(link: str) -> str:
     return f"/pipeline/links/{part(link)}"
+
+
+def reference_path(source: str, axis: str) -> str:
+    """source: the autopilot's name of an estimate ("ATT", "EKF3 core 1"), escaped."""
+    return f"/reference/{part(source)}/{axis}"
+
+
+REFERENCE_EVENTS = "/reference/events"
 
 
 def euler_to_quaternion(euler_rad: np.ndarray) -> np.ndarray:

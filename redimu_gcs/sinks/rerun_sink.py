@@ -23,6 +23,7 @@ from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.gate import wait_turn
+from redimu_gcs.sinks.reference_rerun import LiveReferences, RecordingReferences
 from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
 from redimu_gcs.sinks.rrd_file import FooterAtCloseStream, file_sink
 from redimu_gcs.sinks.viewer_flags import (  # noqa: F401 (re-exported)
@@ -221,7 +222,8 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             gps_config: Mapping | None = None, blueprint: bool = True,
             window_s: float | None = None, speed: float | None = None,
             slice_wall_s: float = 0.2, stop=None) -> None:
-    """Log a whole run: estimates, reference, raw IMU, GPS, GPS NIS, IMU presence.
+    """Log a whole run: estimates, reference, raw IMU, GPS, GPS NIS, IMU presence, and the
+    autopilot's own estimates and events (reference_rerun).
 
     gps_config: the config's `gps` section the run was made with (its delay_s places each
     NIS on its epoch; without it the delay is taken as 0). blueprint: also send the
@@ -269,6 +271,7 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
         states = [np.where(present[:, k], HEALTHY, MISSING) for k in range(present.shape[1])]
     last_state: list[str | None] = [None] * len(states)
     origin = None
+    autopilot = RecordingReferences(recording, clock.to_gps)
 
     def span(lo: float, hi: float) -> None:
         nonlocal origin
@@ -287,6 +290,7 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             r = (t_ref >= lo) & (t_ref < hi)
             if r.any():
                 send_attitude(rec, layout.REFERENCE, t_ref[r], x_ref[r])
+        autopilot.send(rec, lo, hi)
         m = (t_imu >= lo) & (t_imu < hi)
         if m.any():
             send_imu(rec, t_imu[m], imu.imu[m], imu.accel[m], imu.gyro[m])
@@ -376,6 +380,7 @@ class RerunLiveSink:
         self._track_origin: tuple[float, float] | None = None
         self._health: dict[str, list] = {}
         self._now: float | None = None
+        self.references = LiveReferences()
         self.epochs_logged = 0
 
     # estimates ---------------------------------------------------------------------------
@@ -452,6 +457,16 @@ class RerunLiveSink:
         for k, state in enumerate(step.states):
             self._change(layout.fault_path(k), state, t)
 
+    def log_autopilot(self, record, time_s: float | None = None,
+                      arrival_s: float | None = None) -> None:
+        """An AttitudeSample or AutopilotEvent of the autopilot's, to /reference; or, with
+        time_s and arrival_s, an epoch's GPS time and its newest sample's host arrival,
+        which place those records on the timeline (reference_rerun.LiveReferences)."""
+        if record is not None:
+            self.references.add(record)
+        if time_s is not None and arrival_s is not None:
+            self.references.bind(time_s, arrival_s)
+
     def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:
         """A link's state (kept only on change) and its message rate (Hz)."""
         path = layout.link_path(status.link)
@@ -523,6 +538,7 @@ class RerunLiveSink:
             send_health(rec, _time(h["t"]), np.stack(h["residual"]), np.stack(h["statistic"]),
                         np.stack(h["noise"]))
             self._health = {}
+        self.references.flush(rec)
         self._nis, self._scalars, self._changes = {}, {}, {}
 
     def close(self) -> None:

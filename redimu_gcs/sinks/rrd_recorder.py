@@ -11,6 +11,7 @@ looking at the raw inputs in the viewer only; arrival_s itself is a column).
     /raw/imu       ImuSample        /raw/attitude  AttitudeSample
     /raw/gps       GpsVelocity           /raw/link      LinkStatus
     /raw/binding   ClockBinding     /raw/dropped   Dropped
+    /raw/autopilot_event  AutopilotEvent
 """
 
 from __future__ import annotations

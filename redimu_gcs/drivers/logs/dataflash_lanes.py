@@ -21,7 +21,7 @@ import re
 
 import numpy as np
 
-from redimu_gcs.records.batch import AttitudeSamples, AutopilotEvents
+from redimu_gcs.records.batch import AttitudeSamples, AutopilotEvents, autopilot_events
 
 ATTITUDE_TYPES = ("AHR2", "EKF1", "NKF1", "NKF6", "XKF1", "XKF6")
 EVENT_TYPES = ("MSG", "EV", "ERR")
@@ -97,12 +97,7 @@ class LaneCollect:
         return tuple(out)
 
     def event_log(self, domain: str) -> AutopilotEvents | None:
-        if not self.events:
-            return None
-        order = sorted(range(len(self.events)), key=lambda i: self.events[i][0])
-        return AutopilotEvents(np.array([self.events[i][0] for i in order]),
-                               np.array([self.events[i][1] for i in order], dtype=object),
-                               domain)
+        return autopilot_events(self.events, domain)
 
 
 def attitude_samples(rows: np.ndarray, name: str, domain: str) -> AttitudeSamples:

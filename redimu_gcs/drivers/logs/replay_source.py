@@ -2,7 +2,8 @@
 
 A tlog's packets go through the MAVLink framer and message mapper of the live driver, with
 each packet's log time stamp as its arrival time; an ArduPilot .bin becomes records on its
-boot clock ("dataflash"), each GPS fix binding that clock to GPS time; an .rrd made by the
+boot clock ("dataflash"), each GPS fix binding that clock to GPS time, with the
+autopilot's own estimates and events (AttitudeSample, AutopilotEvent); an .rrd made by the
 recorder (sinks/rrd_recorder.py) gives back its raw records exactly, in their recorded
 order. Options: `speed`
 (1 = as recorded; default: as fast as the consumer takes them), `chunk` (records per batch),
@@ -25,6 +26,7 @@ from redimu_gcs.drivers.mavlink.stream_framing import StreamFramer
 from redimu_gcs.drivers.source import Source
 from redimu_gcs.records.stream import (
     AttitudeSample,
+    AutopilotEvent,
     ClockBinding,
     Dropped,
     GpsVelocity,
@@ -100,12 +102,15 @@ class ReplaySource(Source):
             if np.isfinite(g.tow_s[k]):
                 out.append((t, 0, ClockBinding(domain, t, float(g.tow_s[k]), int(g.week[k]),
                                                "gps_time", t)))
-        if rec.reference is not None:
-            ref = rec.reference
+        for ref in ([rec.reference] if rec.reference is not None else []) + list(rec.autopilot):
             for k in range(len(ref)):
                 t = float(ref.time_s[k])
                 out.append((t, 3, AttitudeSample(t, tuple(ref.euler_rad[k].tolist()),
                                                  ref.name, domain, t)))
+        events = rec.events
+        for k in range(len(events) if events is not None else 0):
+            t = float(events.time_s[k])
+            out.append((t, 4, AutopilotEvent(t, str(events.text[k]), domain, t)))
         out.sort(key=lambda item: (item[0], item[1]))
         records = [r for _, _, r in out]
         for start in range(0, len(records), self.chunk):
