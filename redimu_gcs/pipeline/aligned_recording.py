@@ -64,6 +64,7 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
     aligner = Aligner()
     imu_rows, gps_rows, att_rows, event_rows = [], [], [], []
     other_rows: dict[str, list[tuple]] = {}
+    shown = []  # the autopilot's other estimates and its events
     pending: dict[str, list] = {}
     dropped: Counter = Counter()
     links: dict[str, list[LinkStatus]] = {}
@@ -92,7 +93,10 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
                     place(r, aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 pending[rec.domain] = waiting
-        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample, AutopilotEvent)):
+        elif isinstance(rec, AutopilotEvent) or (isinstance(rec, AttitudeSample)
+                                                 and rec.name not in REFERENCE_NAMES):
+            shown.append(rec)
+        elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
             if isinstance(rec, GpsVelocity):
                 if rec.domain != gps_domain:
                     dropped[f"{rec.domain}:secondary_gps"] += 1
@@ -108,6 +112,8 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
         elif isinstance(rec, LinkStatus):
             links.setdefault(rec.link, []).append(rec)
     unbound = sorted(pending)
+    for r in shown:  # for the view: placed with every binding (or host arrival) known
+        place(r, aligner.to_gps(r.domain, r.local_s, r.arrival_s)[0])
     for domain, waiting in pending.items():
         for r in waiting:
             place(r, aligner.to_gps(domain, r.local_s, r.arrival_s)[0])

@@ -6,7 +6,8 @@ Per record, in arrival order:
 - a ClockBinding updates the aligner; records of a domain not bound yet wait for it;
 - an IMU sample goes, on GPS time, to the streaming epoch builder;
 - a GPS fix waits for the epoch nearest its time of validity (time - gps.delay_s);
-- an attitude reference sample is kept for initialization and scoring.
+- an attitude reference sample is kept for initialization and scoring (the autopilot's
+  other estimates and its events are for the view: not used here).
 The first `initialization.rest_window_s` of epochs are held to initialize the filters
 (estimation/initialization.py), then every epoch steps the bank (estimation/bank.py).
 """
@@ -151,6 +152,8 @@ class LiveEstimator:
                     out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 self._pending[rec.domain] = waiting
+        elif isinstance(rec, AttitudeSample) and rec.name not in REFERENCE_NAMES:
+            pass  # the autopilot's other estimates (AHRS2): for the view only
         elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
             if isinstance(rec, GpsVelocity):
                 self.gps_domain = self.gps_domain or rec.domain
@@ -211,8 +214,8 @@ class LiveEstimator:
             self.counts["gps"] += 1
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
-        if self._state is None and rec.name in REFERENCE_NAMES:  # only the initialization
-            self._reference.append((t, rec.euler))  # uses the reference (not AHRS2)
+        if self._state is None:  # only the initialization uses the reference
+            self._reference.append((t, rec.euler))
         return []
 
     def _hold_for_next_fix(self, t_valid: float) -> list[EpochEstimate]:

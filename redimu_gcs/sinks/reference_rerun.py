@@ -80,37 +80,61 @@ class RecordingReferences:
                 send_events(rec, t[keep], np.asarray(text)[keep])
 
 
-LIVE_EARLY_MAX = 2000
-"""Records kept before the first epoch places the timeline (the oldest go first)."""
+LIVE_PENDING_MAX = 5000
+"""Records kept waiting for an epoch to place them (the oldest go first when the
+estimation falls that far behind)."""
+LIVE_BINDS_MAX = 5000
+"""(arrival, time) pairs of the latest epochs kept to place records by (100 s at 50 Hz)."""
 
 
 class LiveReferences:
     """Live autopilot records (AttitudeSample, AutopilotEvent), buffered, then sent on the
-    view's timeline. A record is placed by its host arrival time: at the GPS time of the
-    newest epoch plus the host time between that epoch's newest sample and the record
-    (`bind`), so a message without a time stamp of its own (AHRS2, STATUSTEXT) is placed
-    as well as ATTITUDE, to within the link's latency jitter. Not thread-safe."""
+    view's timeline. A record is placed by its host arrival time, interpolated between the
+    epochs whose newest samples arrived before and after it (`bind`): a message without a
+    time stamp of its own (AHRS2, STATUSTEXT) is placed as well as ATTITUDE, to within the
+    links' latency difference, at any replay speed and however far the estimation lags.
+    A record waits until an epoch has arrived after it (at the end, `flush(final=True)`,
+    the rest are placed by the last epoch's offset). Not thread-safe."""
 
     def __init__(self):
-        self._offset: float | None = None
-        self._pending: deque = deque(maxlen=LIVE_EARLY_MAX)
+        self._binds: deque = deque(maxlen=LIVE_BINDS_MAX)
+        self._pending: deque = deque(maxlen=LIVE_PENDING_MAX)
 
     def bind(self, time_s: float, arrival_s: float) -> None:
-        """An epoch at GPS time time_s s whose newest sample arrived at host arrival_s s."""
-        self._offset = float(time_s) - float(arrival_s)
+        """An epoch at time_s s of the timeline whose newest sample arrived at host
+        arrival_s s (kept only when later than the last one's, in both)."""
+        if not self._binds or (arrival_s > self._binds[-1][0] and time_s > self._binds[-1][1]):
+            self._binds.append((float(arrival_s), float(time_s)))
 
     def add(self, record) -> None:
         if isinstance(record, (AttitudeSample, AutopilotEvent)):
             self._pending.append(record)
 
-    def flush(self, rec: rr.RecordingStream) -> None:
-        """Send what waits, once the timeline is placed."""
-        if self._offset is None or not self._pending:
+    def place(self, arrival_s) -> np.ndarray:
+        """Timeline times (s) of host arrival times (s): interpolated between the epochs
+        kept, and before the first or after the last by that epoch's offset."""
+        a = np.array([b[0] for b in self._binds])
+        t = np.array([b[1] for b in self._binds])
+        x = np.asarray(arrival_s, dtype=float)
+        out = np.interp(x, a, t)
+        out[x < a[0]] = x[x < a[0]] + (t[0] - a[0])
+        out[x > a[-1]] = x[x > a[-1]] + (t[-1] - a[-1])
+        return out
+
+    def flush(self, rec: rr.RecordingStream, final: bool = False) -> None:
+        """Send the records an epoch has placed (final: every one)."""
+        if not self._binds or not self._pending:
             return
+        last = self._binds[-1][0]
+        ready = [r for r in self._pending if final or r.arrival_s <= last]
+        if not ready:
+            return
+        self._pending = deque((r for r in self._pending if not (final or r.arrival_s <= last)),
+                              maxlen=LIVE_PENDING_MAX)
+        times = self.place([r.arrival_s for r in ready]).tolist()
         attitudes: dict[str, tuple[list, list]] = {}
         events: tuple[list, list] = ([], [])
-        for r in self._pending:
-            t = r.arrival_s + self._offset
+        for r, t in zip(ready, times):
             if isinstance(r, AttitudeSample):
                 ts, es = attitudes.setdefault(r.name, ([], []))
                 ts.append(t)
@@ -118,7 +142,6 @@ class LiveReferences:
             else:
                 events[0].append(t)
                 events[1].append(r.text)
-        self._pending.clear()
         for name, (ts, es) in attitudes.items():
             send_reference(rec, name, ts, es)
         send_events(rec, *events)

@@ -538,7 +538,7 @@ class RerunLiveSink:
             send_health(rec, _time(h["t"]), np.stack(h["residual"]), np.stack(h["statistic"]),
                         np.stack(h["noise"]))
             self._health = {}
-        self.references.flush(rec)
+        self.references.flush(rec, final)
         self._nis, self._scalars, self._changes = {}, {}, {}
 
     def close(self) -> None:

@@ -30,6 +30,7 @@ from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.raw_schema import RAW_SCHEMA, column_names
 from redimu_gcs.records.stream import (
     AttitudeSample,
+    AutopilotEvent,
     ClockBinding,
     Dropped,
     GpsVelocity,
@@ -84,6 +85,8 @@ def mixed_records(n: int, seed: int = 0) -> list:
         elif kind == 8:
             out.append(LinkStatus(f"{d}@{i % 2}", ("up", "lost", "back")[i % 3], abs(f[0]),
                                   f[1] ** 2, t))
+        elif i % 2:  # kind 9, half of them
+            out.append(AutopilotEvent(f[0], f"STATUSTEXT: EKF3 lane switch {i} \u00b0", d, t))
         else:
             out.append(Dropped(d, "bad_crc", int(rng.integers(1, 1 << 40)), t))
     if n > 12:  # ties on arrival_s, and arrivals out of order, are kept as given

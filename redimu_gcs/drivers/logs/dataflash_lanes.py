@@ -8,7 +8,8 @@ Attitude sources (Roll, Pitch, Yaw in deg; yaw 0..360 is put in (-180, 180]):
     NKF1 with a core field C (4.0 on)     "EKF2 core C"
     XKF1, XKF6, XKF1 with C               "EKF3 core ...", as EKF2
 Events (AutopilotEvents text):
-    MSG  its text, when it names an EKF, the AHRS, a lane or a primary (LANE_TEXT)
+    MSG  its text, when it names an EKF, the AHRS, a lane or a primary
+         (drivers/mavlink/messages.py LANE_TEXT)
     ERR  the EKF check, the EKF failsafe and a change of EKF primary, in words
     EV   arming, disarming and an EKF yaw reset
 Messages without a time field (MSG, EV, ERR before ArduPilot 3.4) take DFReader's time
@@ -17,18 +18,14 @@ stamp, the time of the last timed message read before them (within one IMU sampl
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
+from redimu_gcs.drivers.mavlink.messages import LANE_TEXT
 from redimu_gcs.records.batch import AttitudeSamples, AutopilotEvents, autopilot_events
 
 ATTITUDE_TYPES = ("AHR2", "EKF1", "NKF1", "NKF6", "XKF1", "XKF6")
 EVENT_TYPES = ("MSG", "EV", "ERR")
 TYPES = (*ATTITUDE_TYPES, *EVENT_TYPES)
-
-LANE_TEXT = re.compile(r"EKF|AHRS|lane|primary", re.IGNORECASE)
-"""A MSG text matching this is about the autopilot's estimators."""
 
 _ERR_TEXT = {  # ArduCopter defines.h: ERROR_SUBSYSTEM_* -> {ERROR_CODE_*: words}
     16: {2: "EKF check: bad variance", 0: "EKF check: variance cleared"},

@@ -13,7 +13,7 @@ live MAVLink links:
    damaged records.
 2. `TlogFrames.decode` turns the payloads of one message type into a numpy
    structured array whose layout is built from pymavlink's own message class.
-3. `read_tlog` converts IMU, GPS and ATTITUDE messages into a `Recording`
+3. `read_tlog` converts IMU, GPS, ATTITUDE and the autopilot's own messages into a `Recording`
    (SI units, body FRD, NED).
 """
 
@@ -43,17 +43,21 @@ from redimu_gcs.drivers.mavlink.messages import (  # noqa: F401  (G0: API)
     GPS_3D_FIX,
     GPS_FIELDS,
     GPS_MESSAGES,
+    ekf_status_text,
     gps_velocity,
     imu_instance,
     imu_si,
+    status_text,
 )
 from redimu_gcs.drivers.mavlink.raw_tlog import tlog_bytes
 from redimu_gcs.records.batch import (
     AttitudeSamples,
+    AutopilotEvents,
     GpsVelocities,
     ImuSamples,
     ReadStats,
     Recording,
+    autopilot_events,
     empty_gps,
     empty_imu,
     keep_param,
@@ -255,15 +259,44 @@ class _Converter:
         return GpsVelocities(t[order], cols[0], cols[1], np.full((len(t), 3), np.nan),
                              *cols[2:], DOMAIN)
 
-    def attitude(self) -> AttitudeSamples | None:
-        if not self.stats.read["ATTITUDE"]:
+    def untimed_s(self, rows: np.ndarray) -> np.ndarray:
+        """Times (s) of messages with no time field (AHRS2, STATUSTEXT): their receive
+        time, moved onto the IMU clock when there is one (imu() first)."""
+        offset = self.imu_clock[2] if self.imu_clock is not None else 0.0
+        return self.receive_s(rows) + offset
+
+    def attitude(self, name: str = "ATTITUDE") -> AttitudeSamples | None:
+        """ATTITUDE (the reference) or AHRS2 (the autopilot's second AHRS), rad."""
+        if not self.stats.read[name]:
             return None
-        rows, m = self.decode("ATTITUDE")
+        rows, m = self.decode(name)
         euler = np.stack([m["roll"], m["pitch"], m["yaw"]], 1).astype(np.float64)
         keep = self.keep(np.ones(len(m), bool), np.isfinite(euler).all(1), "non_finite")
-        t = self.time_s("ATTITUDE", rows[keep], m["time_boot_ms"][keep], 1e3)
+        if name == "ATTITUDE":
+            t = self.time_s(name, rows[keep], m["time_boot_ms"][keep], 1e3)
+        else:
+            t = self.untimed_s(rows[keep])
         order = np.lexsort((rows[keep], t))
-        return AttitudeSamples(t[order], euler[keep][order], "ATTITUDE", DOMAIN)
+        return AttitudeSamples(t[order], euler[keep][order], name, DOMAIN)
+
+    def events(self) -> AutopilotEvents | None:
+        """STATUSTEXTs about the estimators and EKF_STATUS_REPORTs whose flags changed
+        (drivers/mavlink/messages.py), on the IMU clock as untimed_s."""
+        found: list[tuple[int, str]] = []
+        if self.stats.read["STATUSTEXT"]:
+            rows, m = self.decode("STATUSTEXT")
+            found += [(r, text) for r, raw in zip(rows.tolist(), m["text"].tolist())
+                      if (text := status_text(raw)) is not None]
+        if self.stats.read["EKF_STATUS_REPORT"]:
+            rows, m = self.decode("EKF_STATUS_REPORT")
+            before = None
+            for r, flags in zip(rows.tolist(), m["flags"].tolist()):
+                if (text := ekf_status_text(flags, before)) is not None:
+                    found.append((r, text))
+                before = flags
+        found.sort()
+        t = self.untimed_s(np.array([r for r, _ in found], dtype=np.int64))
+        return autopilot_events(list(zip(t.tolist(), (text for _, text in found))), DOMAIN)
 
 
 def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Recording:
@@ -272,7 +305,9 @@ def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Rec
     Never raises on damaged content: bad records are dropped and counted in
     `stats.skipped`. IMU samples come from HIGHRES_IMU if the log has any, else
     RAW_IMU, else SCALED_IMU/2/3; GPS from GPS_INPUT, else HIL_GPS, else
-    GPS_RAW_INT (horizontal only: vel_ned[:, 2] is NaN); ATTITUDE is the reference.
+    GPS_RAW_INT (horizontal only: vel_ned[:, 2] is NaN); ATTITUDE is the reference;
+    AHRS2 and the EKF's messages (STATUSTEXT, EKF_STATUS_REPORT) are the autopilot's own
+    (Recording.autopilot and .events).
     """
     if isinstance(source, bytes | bytearray):
         buf, path = bytes(source), path or "<bytes>"
@@ -286,4 +321,6 @@ def read_tlog(source: str | os.PathLike | bytes, path: str | None = None) -> Rec
     imu = conv.imu()
     gps, reference = conv.gps(), conv.attitude()
     imu_count = int(imu.imu.max()) + 1 if len(imu) else 0
-    return Recording(path, imu, gps, reference, stats, imu_count, conv.params())
+    ahrs2 = conv.attitude("AHRS2")
+    return Recording(path, imu, gps, reference, stats, imu_count, conv.params(),
+                     (ahrs2,) if ahrs2 is not None and len(ahrs2) else (), conv.events())

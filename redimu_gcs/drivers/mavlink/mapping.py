@@ -6,6 +6,9 @@ record per message. Which messages become what:
     GPS_INPUT, HIL_GPS, GPS_RAW_INT (horizontal only)             -> GpsVelocity
     GPS_INPUT with GPS week and ms of week                         -> ClockBinding "gps_time"
     ATTITUDE                                                       -> AttitudeSample "ATTITUDE"
+    AHRS2 (ArduPilot's second AHRS)                                -> AttitudeSample "AHRS2"
+    EKF_STATUS_REPORT (when its flags change), STATUSTEXT about an
+    EKF, the AHRS, a lane or a primary (messages.LANE_TEXT)        -> AutopilotEvent
     PPS_EDGE (drivers/mavlink/redimu.xml)                                  -> ClockBinding "pps"
 Other valid messages are not records (the raw tlog keeps them). Units and frames as in
 drivers/mavlink/messages.py.
@@ -21,7 +24,8 @@ Both figures: bench/latency_floor.py --twins.
 
 Clock domains: "mavlink:SYSID" per sender (options clock_domain="component":
 "mavlink:SYSID.COMPID"); a message whose own time stamp is 0 is put on
-"<domain>:arrival" with local_s = its arrival time; a PPS_EDGE with source k > 0 binds
+"<domain>:arrival" with local_s = its arrival time, as is every AHRS2, EKF_STATUS_REPORT
+and STATUSTEXT (they have no time field); a PPS_EDGE with source k > 0 binds
 "<domain>:clockK".
 """
 
@@ -40,16 +44,19 @@ from redimu_gcs.drivers.mavlink.messages import (
     GPS_MESSAGES,
     IMU_MESSAGES,
     WEEK_S,
+    ekf_status_text,
     gps_velocity,
     imu_instance,
     imu_si,
     own_time,
+    status_text,
 )
 from redimu_gcs.drivers.mavlink.packet_mapping import packet_records
 from redimu_gcs.drivers.mavlink.stream_framing import FramedBatch
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import (
     AttitudeSample,
+    AutopilotEvent,
     ClockBinding,
     GpsVelocity,
     ImuSample,
@@ -114,7 +121,9 @@ class MessageMapper:
         self._primary_gps: dict[str, int] = {}
         handlers = {n: self._imu for n in self.imu_messages}
         handlers.update({n: self._gps for n in self.gps_messages})
-        handlers.update(ATTITUDE=self._attitude, PPS_EDGE=self._pps)
+        handlers.update(ATTITUDE=self._attitude, PPS_EDGE=self._pps, AHRS2=self._ahrs2,
+                        EKF_STATUS_REPORT=self._ekf_status, STATUSTEXT=self._statustext)
+        self._ekf_flags: dict[str, int] = {}
         self._handlers = {MSGID[n]: (n, h) for n, h in handlers.items()}
         self.names = {msgid: n for msgid, (n, _) in self._handlers.items()}
         self.per_packet_max = per_packet_max
@@ -258,6 +267,36 @@ class MessageMapper:
         local, domains = r.times(idx)
         return idx, [AttitudeSample(t, e, "ATTITUDE", d, arr) for t, e, d, arr in zip(
             local, zip(*euler[idx].T.tolist()), domains, r.arrival[idx].tolist())]
+
+    def _ahrs2(self, r: _Rows):
+        m = r.m
+        euler = np.stack([m["roll"], m["pitch"], m["yaw"]], 1).astype(np.float64)
+        keep = r.keep(np.ones(len(m), bool), np.isfinite(euler).all(1), "non_finite")
+        idx = np.flatnonzero(keep)
+        local, domains = r.times(idx, note=False)
+        return idx, [AttitudeSample(t, e, "AHRS2", d, arr) for t, e, d, arr in zip(
+            local, zip(*euler[idx].T.tolist()), domains, r.arrival[idx].tolist())]
+
+    def ekf_status(self, domain: str, flags: int) -> str | None:
+        """The event text of an EKF_STATUS_REPORT from `domain`, when its flags changed."""
+        text = ekf_status_text(flags, self._ekf_flags.get(domain))
+        self._ekf_flags[domain] = flags
+        return text
+
+    def _ekf_status(self, r: _Rows):
+        names = r.domain_names()
+        texts = [self.ekf_status(names[i], flags)
+                 for i, flags in enumerate(r.m["flags"].tolist())]
+        return self._events(r, texts)
+
+    def _statustext(self, r: _Rows):
+        return self._events(r, [status_text(raw) for raw in r.m["text"].tolist()])
+
+    def _events(self, r: _Rows, texts: list[str | None]):
+        idx = np.array([i for i, text in enumerate(texts) if text is not None], np.int64)
+        local, domains = r.times(idx, note=False)
+        return idx, [AutopilotEvent(t, texts[i], d, arr) for i, t, d, arr in zip(
+            idx.tolist(), local, domains, r.arrival[idx].tolist())]
 
     def _pps(self, r: _Rows):
         m = r.m

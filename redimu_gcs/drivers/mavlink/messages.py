@@ -8,6 +8,7 @@ Frames: body FRD for IMU axes, NED for velocities.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,10 +50,49 @@ def imu_instance(name: str, m: np.ndarray) -> np.ndarray:
 
 
 def own_time(name: str, m: np.ndarray) -> np.ndarray:
-    """The message's own time stamp in s on the sender's clock (0 where it sent none)."""
+    """The message's own time stamp in s on the sender's clock (0 where it sent none, and
+    for the messages that have no time field: AHRS2, EKF_STATUS_REPORT, STATUSTEXT)."""
     if "time_usec" in m.dtype.names:
         return m["time_usec"].astype(np.float64) / 1e6
-    return m["time_boot_ms"].astype(np.float64) / 1e3
+    if "time_boot_ms" in m.dtype.names:
+        return m["time_boot_ms"].astype(np.float64) / 1e3
+    return np.zeros(len(m))
+
+
+# --- the autopilot's own estimators (shown beside ATTITUDE, never scored) -------------
+
+AUTOPILOT_MESSAGES = ("AHRS2", "EKF_STATUS_REPORT", "STATUSTEXT")
+"""Messages with no time field of their own: their records go on "<domain>:arrival"."""
+
+LANE_TEXT = re.compile(r"EKF|AHRS|lane|primary", re.IGNORECASE)
+"""A status text (STATUSTEXT, DataFlash MSG) matching this is about the estimators."""
+
+EKF_FLAGS = ("attitude", "velocity_horiz", "velocity_vert", "pos_horiz_rel", "pos_horiz_abs",
+             "pos_vert_abs", "pos_vert_agl", "const_pos_mode", "pred_pos_horiz_rel",
+             "pred_pos_horiz_abs", "uninitialized")
+"""EKF_STATUS_REPORT.flags bit k (EKF_STATUS_FLAGS of ardupilotmega.xml), and bit 15:"""
+EKF_GPS_GLITCHING = 1 << 15
+
+
+def ekf_flag_names(flags: int) -> list[str]:
+    names = [n for k, n in enumerate(EKF_FLAGS) if flags >> k & 1]
+    return names + (["gps_glitching"] if flags & EKF_GPS_GLITCHING else [])
+
+
+def ekf_status_text(flags: int, before: int | None) -> str | None:
+    """The words of an EKF_STATUS_REPORT whose flags changed from `before` (None: the
+    first one), else None."""
+    if flags == before:
+        return None
+    text = "EKF_STATUS_REPORT: " + (", ".join(ekf_flag_names(flags)) or "no flags")
+    lost = [] if before is None else ekf_flag_names(before & ~flags)
+    return text + (f" (lost {', '.join(lost)})" if lost else "")
+
+
+def status_text(raw: bytes) -> str | None:
+    """A STATUSTEXT's text (char[50], NUL padded) when it is about the estimators."""
+    text = raw.split(b"\0", 1)[0].decode("utf-8", "replace").strip()
+    return f"STATUSTEXT: {text}" if LANE_TEXT.search(text) else None
 
 
 @dataclass

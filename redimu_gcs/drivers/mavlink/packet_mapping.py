@@ -29,8 +29,15 @@ from redimu_gcs.drivers.mavlink.messages import (
     IGNORE_VEL_VERT,
     IMU_MESSAGES,
     WEEK_S,
+    status_text,
 )
-from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
+from redimu_gcs.records.stream import (
+    AttitudeSample,
+    AutopilotEvent,
+    ClockBinding,
+    GpsVelocity,
+    ImuSample,
+)
 
 _MILLI_G = G0 / 1000.0  # the constant numpy multiplies by (mavlink.messages.imu_si)
 _NAN = float("nan")
@@ -45,7 +52,9 @@ def _own_time(f: dict) -> float:
     """messages.own_time for one message."""
     if "time_usec" in f:
         return f["time_usec"] / 1e6
-    return f["time_boot_ms"] / 1e3
+    if "time_boot_ms" in f:
+        return f["time_boot_ms"] / 1e3
+    return 0.0
 
 
 class _Packet:
@@ -144,6 +153,30 @@ def _attitude(mapper, p: _Packet, dropped: Counter, out: list) -> None:
     out.append(AttitudeSample(t, euler, "ATTITUDE", domain, p.arrival))
 
 
+def _ahrs2(mapper, p: _Packet, dropped: Counter, out: list) -> None:
+    f = p.f
+    euler = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
+    if not all(map(math.isfinite, euler)):
+        dropped["non_finite"] += 1
+        return
+    t, domain = p.time(mapper, note=False)
+    out.append(AttitudeSample(t, euler, "AHRS2", domain, p.arrival))
+
+
+def _event(mapper, p: _Packet, text: str | None, out: list) -> None:
+    if text is not None:
+        t, domain = p.time(mapper, note=False)
+        out.append(AutopilotEvent(t, text, domain, p.arrival))
+
+
+def _ekf_status(mapper, p: _Packet, dropped: Counter, out: list) -> None:
+    _event(mapper, p, mapper.ekf_status(p.domain, p.f["flags"]), out)
+
+
+def _statustext(mapper, p: _Packet, dropped: Counter, out: list) -> None:
+    _event(mapper, p, status_text(p.f["text"]), out)
+
+
 def _pps(mapper, p: _Packet, dropped: Counter, out: list) -> None:
     f = p.f
     if f["time_usec"] == 0:
@@ -159,7 +192,8 @@ def _pps(mapper, p: _Packet, dropped: Counter, out: list) -> None:
 
 _KINDS = {**dict.fromkeys(IMU_MESSAGES, _imu),
           **dict.fromkeys((n for n in GPS_MESSAGES if n != "GPS_RAW_INT"), _gps),
-          "ATTITUDE": _attitude, "PPS_EDGE": _pps}
+          "ATTITUDE": _attitude, "PPS_EDGE": _pps, "AHRS2": _ahrs2,
+          "EKF_STATUS_REPORT": _ekf_status, "STATUSTEXT": _statustext}
 _DECODE = {MSGID[name]: (name, kind, *_fields(name)) for name, kind in _KINDS.items()}
 
 

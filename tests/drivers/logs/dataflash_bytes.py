@@ -1,4 +1,5 @@
-"""DataFlash (.bin) bytes for synthetic logs: a format definition and a message."""
+"""DataFlash (.bin) bytes for synthetic logs. `formats`: {name: (type id, format, columns)},
+as ArduPilot's FMT messages define them."""
 
 import struct
 
@@ -10,12 +11,14 @@ def _layout(fmt: str) -> str:
     return "<" + fmt.translate(_STRUCT)
 
 
-def df_format(kind: int, name: str, fmt: str, cols: str) -> bytes:
-    """The FMT message defining message type `kind`."""
-    length = 3 + struct.calcsize(_layout(fmt))
-    return b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", kind, length, name.encode(),
-                                         fmt.encode(), cols.encode())
+def df_formats(formats: dict) -> bytes:
+    """The FMT messages that open a log, one per entry of `formats`."""
+    return b"".join(
+        b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", kind, 3 + struct.calcsize(_layout(fmt)),
+                                      name.encode(), fmt.encode(), cols.encode())
+        for name, (kind, fmt, cols) in formats.items())
 
 
-def df_message(kind: int, fmt: str, *values) -> bytes:
+def df_message(formats: dict, name: str, *values) -> bytes:
+    kind, fmt, _ = formats[name]
     return b"\xa3\x95" + bytes([kind]) + struct.pack(_layout(fmt), *values)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from redimu_gcs.drivers.logs.dataflash import read_dataflash
-from tests.drivers.logs.dataflash_bytes import df_format, df_message
+from tests.drivers.logs.dataflash_bytes import df_formats, df_message
 
 DATA = Path(__file__).resolve().parents[4] / "shared" / "data"
 FLYING_S = (83.0, 228.0)  # log171: airborne, before the crash (data/README.md)
@@ -94,13 +94,11 @@ _EKF3_FORMATS = {
 
 
 def _ekf3(name, *values):
-    kind, fmt, _ = _EKF3_FORMATS[name]
-    return df_message(kind, fmt, *values)
+    return df_message(_EKF3_FORMATS, name, *values)
 
 
 def test_ekf3_cores_and_lane_switch(tmp_path):
-    out = b"".join(df_format(kind, name, fmt, cols)
-                   for name, (kind, fmt, cols) in _EKF3_FORMATS.items())
+    out = df_formats(_EKF3_FORMATS)
     for i in range(20):
         t_us = 5_000_000 + i * 100_000
         out += _ekf3("ATT", t_us, 1.0, 2.0, 350.0)

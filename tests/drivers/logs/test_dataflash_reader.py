@@ -9,7 +9,7 @@ import pytest
 from redimu_gcs.drivers.logs.dataflash import read_dataflash
 from redimu_gcs.drivers.mavlink.dialect import DFReader
 from redimu_gcs.records.batch import InputError
-from tests.drivers.logs.dataflash_bytes import df_format, df_message
+from tests.drivers.logs.dataflash_bytes import df_formats, df_message
 
 LOG171 = Path(__file__).resolve().parents[4] / "shared" / "data" / "log171.bin"
 
@@ -139,16 +139,11 @@ _NEW_FORMATS = {
 
 
 def _df_message(name, *values):
-    kind, fmt, _ = _NEW_FORMATS[name]
-    return df_message(kind, fmt, *values)
-
-
-def _df_format(name):
-    return df_format(_NEW_FORMATS[name][0], name, *_NEW_FORMATS[name][1:])
+    return df_message(_NEW_FORMATS, name, *values)
 
 
 def test_newer_log_layout(tmp_path):
-    out = b"".join(_df_format(n) for n in _NEW_FORMATS)
+    out = df_formats(_NEW_FORMATS)
     for i in range(50):
         t_us = 1_000_000 + i * 20_000
         out += b"".join(_df_message("IMU", t_us, k, 0.1, 0.2, 0.3, 1.0, 2.0, -9.5)

@@ -48,6 +48,12 @@ def test_bin_replays_through_the_live_path():
     rec = align_records(play(LOG171), imu_count=3).recording
     assert np.bincount(rec.imu.imu).tolist() == [11916] * 3
     assert len(rec.gps) == 1038
+    # the autopilot's own estimates and events come along, apart from the reference
+    assert len(rec.reference) == 2383
+    assert [(s.name, len(s)) for s in rec.autopilot] == [("EKF1", 2383), ("AHR2", 2359)]
+    assert list(rec.events.text) == ["EV: armed", "ERR: EKF check: bad variance",
+                                     "ERR: EKF check: variance cleared"]
+    assert rec.imu.time_s[0] < rec.events.time_s[1] < rec.imu.time_s[-1]  # on GPS time
 
 
 def test_replay_of_a_missing_file_is_one_line():

@@ -52,7 +52,8 @@ def test_common_messages_are_unchanged():
     from pymavlink.dialects.v20 import common as pymavlink_common
 
     ours, theirs = common.mavlink_map, pymavlink_common.mavlink_map
-    assert set(ours) - set(theirs) == {PPS_EDGE_ID} and set(theirs) <= set(ours)
+    ardupilot = {common.MAVLINK_MSG_ID_AHRS2, common.MAVLINK_MSG_ID_EKF_STATUS_REPORT}
+    assert set(ours) - set(theirs) == {PPS_EDGE_ID, *ardupilot} and set(theirs) <= set(ours)
     for msgid, cls in theirs.items():
         mine = ours[msgid]
         assert (mine.msgname, mine.crc_extra, mine.unpacker.format, mine.fieldnames) == (
@@ -61,6 +62,17 @@ def test_common_messages_are_unchanged():
     assert (heartbeat.pack(common.MAVLink(None, 1, 1))
             == pymavlink_common.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(
                 pymavlink_common.MAVLink(None, 1, 1)))
+
+
+def test_ardupilots_messages_are_as_in_ardupilotmega():
+    """AHRS2 and EKF_STATUS_REPORT are ArduPilot's, copied: the same id, layout and CRC."""
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    for name in ("AHRS2", "EKF_STATUS_REPORT"):
+        msgid = getattr(ardupilotmega, f"MAVLINK_MSG_ID_{name}")
+        mine, theirs = common.mavlink_map[msgid], ardupilotmega.mavlink_map[msgid]
+        assert (mine.msgname, mine.crc_extra, mine.unpacker.format, mine.fieldnames) == (
+            theirs.msgname, theirs.crc_extra, theirs.unpacker.format, theirs.fieldnames)
 
 
 def test_the_name_common_is_the_superset():

@@ -76,6 +76,10 @@ def _messages(rng):
                                         int(rng.choice([0, 0, 2]))),
         common.MAVLink_heartbeat_message(1, 3, 0, 0, 4, 3),
         common.MAVLink_statustext_message(6, b"step", 0, 0),
+        common.MAVLink_statustext_message(4, b"EKF3 lane switch 1", 0, 0),
+        common.MAVLink_ahrs2_message(float(rng.choice([0.1, NAN])), -0.2, 1.5, 500.0, 1, 2),
+        common.MAVLink_ekf_status_report_message(int(rng.choice([0x1A7, 0x0A7])), 0.1, 0.2,
+                                                 0.3, 0.4, 0.0),
     ]
 
 
@@ -152,7 +156,8 @@ def test_per_packet_path_gives_the_numpy_records_bit_for_bit(seed, options, raw_
     assert fast == _run(groups, options, "numpy")[0] == _run(groups, options, "mixed")[0]
     if not mutations and not options:  # every branch of the mapper was taken
         kinds = {type(r).__name__ for r in records}
-        assert {"ImuSample", "GpsVelocity", "ClockBinding", "AttitudeSample"} <= kinds
+        assert {"ImuSample", "GpsVelocity", "ClockBinding", "AttitudeSample",
+                "AutopilotEvent"} <= kinds
         assert {"non_finite", "no_3d_fix", "secondary_gps"} <= set(fast[1])
 
 
