@@ -113,7 +113,8 @@ def align_records(records, path: str = "live", imu_count: int | None = None,
             links.setdefault(rec.link, []).append(rec)
     unbound = sorted(pending)
     for r in shown:  # for the view: placed with every binding (or host arrival) known
-        place(r, aligner.to_gps(r.domain, r.local_s, r.arrival_s)[0])
+        t = aligner.shown_at(r.domain, r.local_s, r.arrival_s)
+        place(r, r.arrival_s if t is None else t)
     for domain, waiting in pending.items():
         for r in waiting:
             place(r, aligner.to_gps(domain, r.local_s, r.arrival_s)[0])

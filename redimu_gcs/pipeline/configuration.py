@@ -181,6 +181,13 @@ class Config:
                 return imu
         return self.imus[min(index, len(self.imus) - 1)]
 
+    def imu_label(self, index: int) -> str:
+        """IMU `index` (from 0) for people: its number from 1, its configured name when
+        that says more than the number, its model: 'IMU 2 (ADIS16405)'."""
+        imu, number = self.imu(index), f"IMU {index + 1}"
+        name = "" if imu.name.replace(" ", "") == number.replace(" ", "") else f" {imu.name}"
+        return number + name + ("" if imu.model == "unknown" else f" ({imu.model})")
+
     def input_variance(self, imu_count: int) -> np.ndarray:
         """(imu_count, 6) diag(Q) per IMU for one epoch at epoch_rate_hz.
 
@@ -392,7 +399,7 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
         raise InputError(f"{name}: imus: two IMUs share an id")
     est = raw.get("estimators", {})
     for where, label in [(f"estimators.run[{i}]", n) for i, n in enumerate(est.get("run", []))] \
-            + [("estimators.primary", est.get("primary", "m1"))]:
+            + [("estimators.primary", est.get("primary", "m1f"))]:
         try:
             parse_estimator(label, _ANY_ESTIMATOR_IMUS)
         except EstimatorNameError as exc:
@@ -410,4 +417,4 @@ def load_config(path: str | None = None, _chain: tuple[str, ...] = ()) -> Config
         raise InputError(f"{name}: {exc}") from None
     return Config(name, float(raw["epoch_rate_hz"]), imus, dict(raw["gps"]),
                   dict(raw["initialization"]), list(est.get("run", [])),
-                  est.get("primary", "m1"), raw, tuple(links), raw.get("gps_source"), fdi)
+                  est.get("primary", "m1f"), raw, tuple(links), raw.get("gps_source"), fdi)

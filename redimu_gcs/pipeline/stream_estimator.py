@@ -15,7 +15,7 @@ The first `initialization.rest_window_s` of epochs are held to initialize the fi
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -37,7 +37,13 @@ from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.pipeline.live_delay import LiveGpsDelay
 from redimu_gcs.pipeline.record_guard import RecordGuard
 from redimu_gcs.records.batch import REFERENCE_NAMES, AttitudeSamples, GpsVelocities
-from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
+from redimu_gcs.records.stream import (
+    AttitudeSample,
+    AutopilotEvent,
+    ClockBinding,
+    GpsVelocity,
+    ImuSample,
+)
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
 from redimu_gcs.timing.stream_epochs import EpochBuilder
@@ -48,6 +54,9 @@ spacing so far after the newest fix (early epoch completion waits for it)."""
 LATE_FIX_S = 0.1
 """A GPS fix that arrives up to this long (s of GPS time) after its epoch was estimated
 updates the next epoch instead of being lost."""
+VIEW_BACKLOG = 512
+"""GPS fixes and reference samples kept for the view until the next epoch carries them
+(more arrive only while no epoch completes: the oldest go)."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +68,14 @@ class EpochEstimate:
     health: every IMU's fault-detection state at this epoch; held: {name: bool}, every
     IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held);
     nis: {name: GPS NIS} of the filters a fix updated at this epoch, with nis_dof degrees
-    of freedom (2: a horizontal-only fix)."""
+    of freedom (2: a horizontal-only fix).
+    For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week (-1:
+    unknown); inputs (N, 6), each IMU's epoch input (NaN without a sample); fixes, the GPS
+    fixes placed since the epoch before, (GPS s, vel_ned m/s, lat deg, lon deg) each;
+    reference, the attitude reference samples placed since then, (GPS s, euler rad);
+    autopilot, every attitude of the autopilot's placed since then, the reference's
+    included, (GPS s, source name, euler rad); autopilot_events, its messages about its
+    estimators, (GPS s, text)."""
 
     index: int
     time_s: float
@@ -71,6 +87,13 @@ class EpochEstimate:
     held: dict | None = None
     nis: dict | None = None
     nis_dof: int = 3
+    start_s: float = math.nan
+    week: int = -1
+    inputs: np.ndarray | None = None
+    fixes: tuple = ()
+    reference: tuple = ()
+    autopilot: tuple = ()
+    autopilot_events: tuple = ()
 
 
 class LiveEstimator:
@@ -116,6 +139,11 @@ class LiveEstimator:
         self._fix_gap = np.inf  # shortest spacing between fixes so far (s)
         self.gps_delay = LiveGpsDelay() if use_gps else None  # measured, reported
         self._delay_attitude = delay_attitude(self.specs)
+        self._week = -1
+        self._view_fixes: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_reference: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_autopilot: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_events: deque = deque(maxlen=VIEW_BACKLOG)
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
@@ -145,6 +173,8 @@ class LiveEstimator:
     def _take(self, rec) -> list[EpochEstimate]:
         out: list[EpochEstimate] = []
         if isinstance(rec, ClockBinding):
+            if rec.week >= 0:
+                self._week = rec.week
             self.aligner.add(rec)
             waiting = self._pending.pop(rec.domain, None)
             if waiting and self.aligner.model(rec.domain).bound:
@@ -152,8 +182,9 @@ class LiveEstimator:
                     out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 self._pending[rec.domain] = waiting
-        elif isinstance(rec, AttitudeSample) and rec.name not in REFERENCE_NAMES:
-            pass  # the autopilot's other estimates (AHRS2): for the view only
+        elif isinstance(rec, AutopilotEvent) or (isinstance(rec, AttitudeSample)
+                                                 and rec.name not in REFERENCE_NAMES):
+            self._for_view_only(rec)
         elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
             if isinstance(rec, GpsVelocity):
                 self.gps_domain = self.gps_domain or rec.domain
@@ -212,8 +243,13 @@ class LiveEstimator:
             return out
         if isinstance(rec, GpsVelocity):
             self.counts["gps"] += 1
+            if rec.week >= 0:
+                self._week = rec.week
+            self._view_fixes.append((t, rec.vel_ned, rec.lat_deg, rec.lon_deg))
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
+        self._view_reference.append((t, rec.euler))
+        self._view_autopilot.append((t, rec.name, rec.euler))
         if self._state is None:  # only the initialization uses the reference
             self._reference.append((t, rec.euler))
         return []
@@ -281,7 +317,7 @@ class LiveEstimator:
             self._bias.start(held[0].u, held[0].count, health.admitted)
         estimates, silent = self._estimates()
         out = [EpochEstimate(held[0].index, held[0].time_s, estimates, self._last_arrival,
-                             False, True, health, silent)]
+                             False, True, health, silent, **self._for_view(held[0]))]
         for epoch in held[1:]:
             e = self._step(epoch)
             out.append(replace(e, initial=True))
@@ -364,10 +400,34 @@ class LiveEstimator:
                                  estimates[self._delay_attitude][0][3:6])
         if found is None:
             return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, False,
-                                 health=health, held=held)
+                                 health=health, held=held, **self._for_view(epoch))
         return EpochEstimate(epoch.index, epoch.time_s, estimates, arrival, True,
                              health=health, held=held, nis=nis,
-                             nis_dof=2 if np.isnan(z[2]) else 3)
+                             nis_dof=2 if np.isnan(z[2]) else 3, **self._for_view(epoch))
+
+    def _for_view_only(self, rec) -> None:
+        """The autopilot's other estimates and its events: placed for the view on their
+        domain's fit, or by host arrival when it has none (AHRS2 and STATUSTEXT carry no
+        time); counted in `counts` while neither is known."""
+        t = self.aligner.shown_at(rec.domain, rec.local_s, rec.arrival_s)
+        if t is None:
+            self.counts["autopilot_unplaced"] += 1
+            return
+        if isinstance(rec, AutopilotEvent):
+            self._view_events.append((t, rec.text))
+        else:
+            self._view_autopilot.append((t, rec.name, rec.euler))
+
+    def _for_view(self, epoch) -> dict:
+        """The EpochEstimate fields only the view reads; the fixes and reference samples
+        go with the first epoch after them."""
+        fixes, self._view_fixes = tuple(self._view_fixes), deque(maxlen=VIEW_BACKLOG)
+        ref, self._view_reference = tuple(self._view_reference), deque(maxlen=VIEW_BACKLOG)
+        autopilot, self._view_autopilot = tuple(self._view_autopilot), deque(maxlen=VIEW_BACKLOG)
+        events, self._view_events = tuple(self._view_events), deque(maxlen=VIEW_BACKLOG)
+        return {"start_s": self._origin, "week": self._week, "inputs": epoch.u,
+                "fixes": fixes, "reference": ref, "autopilot": autopilot,
+                "autopilot_events": events}
 
     def _estimates(self) -> tuple[dict, dict]:
         """Every estimator now, in the specs' order, and which are held."""

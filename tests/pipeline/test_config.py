@@ -162,7 +162,7 @@ def test_an_extends_cycle_and_deep_nesting_are_one_line_errors(tmp_path):
      r"initialization\.sigma_yaw_unknown_deg"),
     ("window_s: 0.5", "window_s: 1.0e+12", r"fdi\.window_s: 1e\+12 is outside"),
     ("learn_s: 20.0", "learn_s: 1.0e-300", r"fdi\.learn_s"),
-    ("primary: m1", "primary: bogus", r"estimators\.primary: unknown estimator 'bogus'"),
+    ("primary: m1f", "primary: bogus", r"estimators\.primary: unknown estimator 'bogus'"),
     ("run: []", "run: [m1, m7]", r"estimators\.run\[1\]: unknown estimator 'm7'"),
     ("estimator_process: false", "estimator_process: false\nviewer:\n  fps: 3",
      r"unknown key 'viewer\.fps'"),
@@ -238,3 +238,12 @@ def test_any_mutated_configuration_loads_in_bounds_or_is_one_line(tmp_path, chan
     sigma = np.array([imu.sigma for imu in config.imus])
     assert np.isfinite(sigma).all() and (sigma > 0).all()
     assert all(np.isfinite(v) for v in config.gps.values() if isinstance(v, float))
+
+
+def test_an_imu_label_gives_its_number_name_and_model(tmp_path):
+    assert load_config().imu_label(3) == "IMU 4 (ADIS16355)"  # a name that is the number
+    text = default_config_text().replace("name: IMU 2", "name: left wing", 1)
+    text = text.replace("name: IMU 3\n    model: ADIS16405", "name: IMU3\n    model: unknown")
+    config = load_config(write(tmp_path, text))
+    assert [config.imu_label(k) for k in range(3)] == [
+        "IMU 1 (ADIS16405)", "IMU 2 left wing (ADIS16405)", "IMU 3"]

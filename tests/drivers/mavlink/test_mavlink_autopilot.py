@@ -1,7 +1,7 @@
 """The autopilot's own estimators over a live MAVLink link (real pymavlink encoding, UDP on
 127.0.0.1): ATTITUDE stays the reference, AHRS2 becomes a second attitude source, and
 EKF_STATUS_REPORT flag changes and STATUSTEXTs about the EKF become events; the link's
-raw tlog reads back to the same; the live view puts them under /reference."""
+raw tlog reads back to the same; the live pipeline's view puts them under /reference."""
 
 from __future__ import annotations
 
@@ -11,9 +11,13 @@ import pytest
 from redimu_gcs.drivers.logs.tlog import read_tlog
 from redimu_gcs.drivers.mavlink.dialect import common
 from redimu_gcs.pipeline.aligned_recording import align_records
+from redimu_gcs.pipeline.configuration import load_config
+from redimu_gcs.pipeline.stream_estimator import LiveEstimator
 from redimu_gcs.records.stream import AttitudeSample, AutopilotEvent, ImuSample
 from redimu_gcs.sinks import rerun_layout as layout
-from redimu_gcs.sinks.rerun_sink import RerunLiveSink, open_recording_stream
+from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
+from redimu_gcs.sinks.rerun_live import RerunLiveSink
+from redimu_gcs.sinks.rerun_sink import open_recording_stream
 from tests.drivers.mavlink.test_mavlink_link import _gps_input, _imu, _udp_source
 from tests.sinks.test_rerun_sink import read_entities
 
@@ -23,10 +27,10 @@ TEXT_AT = {12: b"EKF3 IMU1 is using GPS", 25: b"Throttle armed", 31: b"EKF3 lane
 
 
 def _flight(tx):
-    """One second of a vehicle at 50 Hz: IMU, GPS, ATTITUDE, AHRS2, EKF status and texts.
-    Returns the packets sent."""
+    """Three seconds of a vehicle at 50 Hz: IMU, GPS, ATTITUDE, AHRS2, EKF status and
+    texts, sent at once. Returns the packets sent."""
     sent = []
-    for k in range(50):
+    for k in range(150):
         t = 1_000_000 + 20_000 * k
         msgs = [_imu(t, k, 0)]
         if k % 5 == 0:
@@ -63,7 +67,7 @@ def link(tmp_path_factory):
     src, got, tx = _udp_source(tmp)
     with src, tx:
         sent = _flight(tx)
-        assert got.wait(lambda c: len(c.of(ImuSample)) == 50
+        assert got.wait(lambda c: len(c.of(ImuSample)) == 150
                         and len(c.of(AutopilotEvent)) == len(EXPECTED_EVENTS))
     return got, sent, tmp / "raw.tlog"
 
@@ -71,12 +75,12 @@ def link(tmp_path_factory):
 def test_ahrs2_is_a_second_source_beside_attitude(link):
     got, _, _ = link
     att = got.of(AttitudeSample)
-    assert [a.name for a in att[:2]] == ["ATTITUDE", "AHRS2"] and len(att) == 20
+    assert [a.name for a in att[:2]] == ["ATTITUDE", "AHRS2"] and len(att) == 60
     ahrs2 = [a for a in att if a.name == "AHRS2"]
     assert ahrs2[0].euler == (F32(0.12).item(), F32(-0.18).item(), F32(2.9).item())
     # no time field: on the sender's arrival clock, at its arrival time
     assert all(a.domain == "mavlink:7:arrival" and a.local_s == a.arrival_s for a in ahrs2)
-    assert [a.domain for a in att if a.name == "ATTITUDE"] == ["mavlink:7"] * 10
+    assert [a.domain for a in att if a.name == "ATTITUDE"] == ["mavlink:7"] * 30
 
 
 def test_ekf_status_changes_and_ekf_texts_are_events(link):
@@ -90,8 +94,8 @@ def test_ekf_status_changes_and_ekf_texts_are_events(link):
 def test_the_raw_tlog_reads_back_to_the_same_sources_and_events(link):
     got, _, tlog = link
     rec = read_tlog(tlog)
-    assert rec.reference.name == "ATTITUDE" and len(rec.reference) == 10
-    assert [s.name for s in rec.autopilot] == ["AHRS2"] and len(rec.autopilot[0]) == 10
+    assert rec.reference.name == "ATTITUDE" and len(rec.reference) == 30
+    assert [s.name for s in rec.autopilot] == ["AHRS2"] and len(rec.autopilot[0]) == 30
     np.testing.assert_allclose(rec.autopilot[0].euler_rad[0], [0.12, -0.18, 2.9], atol=1e-6)
     assert list(rec.events.text) == EXPECTED_EVENTS
     # on the IMU clock (s since boot) through the receive times: the second sent here in
@@ -104,35 +108,31 @@ def test_the_raw_tlog_reads_back_to_the_same_sources_and_events(link):
 def test_aligned_records_keep_the_sources_apart(link):
     got, _, _ = link
     rec = align_records(got.records).recording
-    assert rec.reference.name == "ATTITUDE" and len(rec.reference) == 10
-    assert [(s.name, len(s)) for s in rec.autopilot] == [("AHRS2", 10)]
+    assert rec.reference.name == "ATTITUDE" and len(rec.reference) == 30
+    assert [(s.name, len(s)) for s in rec.autopilot] == [("AHRS2", 30)]
     assert list(rec.events.text) == EXPECTED_EVENTS
 
 
-def test_live_view_shows_them_under_reference(link, tmp_path):
+def test_the_live_pipeline_shows_them_under_reference(link, tmp_path):
     got, _, _ = link
+    est = LiveEstimator(load_config(), 1, ["imu1"])
+    estimates = est.process(got.records) + est.finish()
+    assert estimates and est.waiting_for_binding() == {}
     path = tmp_path / "live.rrd"
     rec = open_recording_stream("redimu-gcs-test", save=path)
-    sink = RerunLiveSink(rec, "m1", imu_count=1, batch_epochs=5)
-    records = [r for r in got.records if isinstance(r, (AttitudeSample, AutopilotEvent))]
-    for r in records:
-        sink.log_autopilot(r)
-    epoch_arrival = records[-1].arrival_s
-    sink.log_autopilot(None, 345_601.0, epoch_arrival)  # places the timeline
-    sink.log_epoch(345_601.0, {"m1": np.zeros(6)})
-    sink.close()
+    view = RerunViewSink(RerunLiveSink(rec, "imu1", imu_count=1, batch_epochs=5))
+    view.on_estimates(estimates)
+    view.close()
     rec.disconnect()
     entities, _ = read_entities(path)
-    for source, n in (("ATTITUDE", 10), ("AHRS2", 10)):
-        roll = entities[layout.reference_path(source, "roll")]
-        assert len(roll["time"]) == n
-    ahrs2 = [r for r in records if isinstance(r, AttitudeSample) and r.name == "AHRS2"]
+    assert len(entities[layout.reference_path("ATTITUDE", "roll")]["time"]) == 30
+    # AHRS2 by host arrival: those before the first bindings cannot be placed (counted)
+    placed = len(entities[layout.reference_path("AHRS2", "roll")]["time"])
+    assert placed > 0 and placed + est.counts["autopilot_unplaced"] >= 30
     yaw = [v[0] for v in entities[layout.reference_path("AHRS2", "yaw")]["Scalars:scalars"]]
-    assert yaw == pytest.approx([np.rad2deg(F32(2.9).item())] * 10)
-    want = [round((345_601.0 + r.arrival_s - epoch_arrival) * 1e9) for r in ahrs2]
-    got_t = entities[layout.reference_path("AHRS2", "roll")]["time"]
-    assert np.max(np.abs(np.array(got_t) - want)) < 1000  # ns
+    assert yaw == pytest.approx([np.rad2deg(F32(2.9).item())] * placed)
     events = entities[layout.REFERENCE_EVENTS]
-    assert [t[0] for t in events["TextLog:text"]] == EXPECTED_EVENTS
-    assert [lv[0] for lv in events["TextLog:level"]] == [
-        "INFO", "INFO", "WARN", "WARN", "INFO"]
+    texts = [t[0] for t in events["TextLog:text"]]
+    assert texts == EXPECTED_EVENTS[len(EXPECTED_EVENTS) - len(texts):] and texts
+    levels = dict(zip(EXPECTED_EVENTS, ["INFO", "INFO", "WARN", "WARN", "INFO"]))
+    assert [lv[0] for lv in events["TextLog:level"]] == [levels[t] for t in texts]
