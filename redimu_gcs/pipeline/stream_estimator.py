@@ -6,7 +6,8 @@ Per record, in arrival order:
 - a ClockBinding updates the aligner; records of a domain not bound yet wait for it;
 - an IMU sample goes, on GPS time, to the streaming epoch builder;
 - a GPS fix waits for the epoch nearest its time of validity (time - gps.delay_s);
-- an attitude reference sample is kept for initialization and scoring.
+- an attitude reference sample is kept for initialization and scoring (the autopilot's
+  other estimates and its events are for the view: not used here).
 The first `initialization.rest_window_s` of epochs are held to initialize the filters
 (estimation/initialization.py), then every epoch steps the bank (estimation/bank.py).
 """
@@ -35,8 +36,14 @@ from redimu_gcs.pipeline.batch import (
 from redimu_gcs.pipeline.configuration import Config
 from redimu_gcs.pipeline.live_delay import LiveGpsDelay
 from redimu_gcs.pipeline.record_guard import RecordGuard
-from redimu_gcs.records.batch import AttitudeSamples, GpsVelocities
-from redimu_gcs.records.stream import AttitudeSample, ClockBinding, GpsVelocity, ImuSample
+from redimu_gcs.records.batch import REFERENCE_NAMES, AttitudeSamples, GpsVelocities
+from redimu_gcs.records.stream import (
+    AttitudeSample,
+    AutopilotEvent,
+    ClockBinding,
+    GpsVelocity,
+    ImuSample,
+)
 from redimu_gcs.timing.aligner import Aligner
 from redimu_gcs.timing.epochs import Epochs
 from redimu_gcs.timing.stream_epochs import EpochBuilder
@@ -65,7 +72,10 @@ class EpochEstimate:
     For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week (-1:
     unknown); inputs (N, 6), each IMU's epoch input (NaN without a sample); fixes, the GPS
     fixes placed since the epoch before, (GPS s, vel_ned m/s, lat deg, lon deg) each;
-    reference, the attitude reference samples placed since then, (GPS s, euler rad)."""
+    reference, the attitude reference samples placed since then, (GPS s, euler rad);
+    autopilot, every attitude of the autopilot's placed since then, the reference's
+    included, (GPS s, source name, euler rad); autopilot_events, its messages about its
+    estimators, (GPS s, text)."""
 
     index: int
     time_s: float
@@ -82,6 +92,8 @@ class EpochEstimate:
     inputs: np.ndarray | None = None
     fixes: tuple = ()
     reference: tuple = ()
+    autopilot: tuple = ()
+    autopilot_events: tuple = ()
 
 
 class LiveEstimator:
@@ -130,6 +142,8 @@ class LiveEstimator:
         self._week = -1
         self._view_fixes: deque = deque(maxlen=VIEW_BACKLOG)
         self._view_reference: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_autopilot: deque = deque(maxlen=VIEW_BACKLOG)
+        self._view_events: deque = deque(maxlen=VIEW_BACKLOG)
 
     # records -------------------------------------------------------------------------
     def process(self, records) -> list[EpochEstimate]:
@@ -168,6 +182,9 @@ class LiveEstimator:
                     out += self._place(r, self.aligner.to_gps(rec.domain, r.local_s)[0])
             elif waiting:
                 self._pending[rec.domain] = waiting
+        elif isinstance(rec, AutopilotEvent) or (isinstance(rec, AttitudeSample)
+                                                 and rec.name not in REFERENCE_NAMES):
+            self._for_view_only(rec)
         elif isinstance(rec, (ImuSample, GpsVelocity, AttitudeSample)):
             if isinstance(rec, GpsVelocity):
                 self.gps_domain = self.gps_domain or rec.domain
@@ -234,6 +251,7 @@ class LiveEstimator:
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
         self._view_reference.append((t, rec.euler))
+        self._view_autopilot.append((t, rec.name, rec.euler))
         if self._state is None:  # only the initialization uses the reference
             self._reference.append((t, rec.euler))
         return []
@@ -389,13 +407,29 @@ class LiveEstimator:
                              health=health, held=held, nis=nis,
                              nis_dof=2 if np.isnan(z[2]) else 3, **self._for_view(epoch))
 
+    def _for_view_only(self, rec) -> None:
+        """The autopilot's other estimates and its events: placed for the view on their
+        domain's fit, or by host arrival when it has none (AHRS2 and STATUSTEXT carry no
+        time); counted in `counts` while neither is known."""
+        t = self.aligner.shown_at(rec.domain, rec.local_s, rec.arrival_s)
+        if t is None:
+            self.counts["autopilot_unplaced"] += 1
+            return
+        if isinstance(rec, AutopilotEvent):
+            self._view_events.append((t, rec.text))
+        else:
+            self._view_autopilot.append((t, rec.name, rec.euler))
+
     def _for_view(self, epoch) -> dict:
         """The EpochEstimate fields only the view reads; the fixes and reference samples
         go with the first epoch after them."""
         fixes, self._view_fixes = tuple(self._view_fixes), deque(maxlen=VIEW_BACKLOG)
         ref, self._view_reference = tuple(self._view_reference), deque(maxlen=VIEW_BACKLOG)
+        autopilot, self._view_autopilot = tuple(self._view_autopilot), deque(maxlen=VIEW_BACKLOG)
+        events, self._view_events = tuple(self._view_events), deque(maxlen=VIEW_BACKLOG)
         return {"start_s": self._origin, "week": self._week, "inputs": epoch.u,
-                "fixes": fixes, "reference": ref}
+                "fixes": fixes, "reference": ref, "autopilot": autopilot,
+                "autopilot_events": events}
 
     def _estimates(self) -> tuple[dict, dict]:
         """Every estimator now, in the specs' order, and which are held."""

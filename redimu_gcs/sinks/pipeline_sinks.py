@@ -16,8 +16,9 @@ from redimu_gcs.sinks.view_clock import ViewClock
 
 
 class RerunViewSink(Sink):
-    """Estimates, each epoch's IMU inputs, GPS fixes and reference, the fault detection,
-    link states and pipeline health into a RerunLiveSink (run it behind a decimating
+    """Estimates, each epoch's IMU inputs, GPS fixes and reference, the autopilot's own
+    estimates and events, the fault detection, link states and pipeline health into a
+    RerunLiveSink (run it behind a decimating
     ThreadedSink: it is the slow one; `LinkStatusTap` brings it the link states)."""
 
     def __init__(self, live_sink):
@@ -35,6 +36,10 @@ class RerunViewSink(Sink):
                 live.log_gps(t, vel, lat, lon)
             for t, euler in e.reference:
                 live.log_reference(t, euler)
+            for t, name, euler in e.autopilot:
+                live.log_autopilot(t, name, euler)
+            for t, text in e.autopilot_events:
+                live.log_autopilot_event(t, text)
             if e.health is not None:
                 live.log_health(e.time_s, e.health)
 

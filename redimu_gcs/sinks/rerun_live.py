@@ -16,6 +16,7 @@ from redimu_gcs.estimation.metrics import NIS_BAND
 from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.instrument import log_instrument_static
+from redimu_gcs.sinks.reference_rerun import send_events, send_reference
 from redimu_gcs.sinks.rerun_sink import (
     instrument_rows,
     send_attitude,
@@ -73,6 +74,8 @@ class RerunLiveSink:
         self._inputs: tuple[list[float], list[np.ndarray]] = ([], [])
         self._fixes: list[tuple] = []
         self._reference: tuple[list[float], list[tuple]] = ([], [])
+        self._autopilot: dict[str, tuple[list[float], list[tuple]]] = {}
+        self._autopilot_events: tuple[list[float], list[str]] = ([], [])
         self._reasons: dict[int, list[tuple[float, str, str]]] = {}
         self._instrument_t = -np.inf
         self._has_reference = False
@@ -148,6 +151,18 @@ class RerunLiveSink:
         """One attitude reference sample (roll, pitch, yaw rad)."""
         self._reference[0].append(float(time_s))
         self._reference[1].append(euler)
+
+    def log_autopilot(self, time_s: float, source: str, euler) -> None:
+        """One of the autopilot's own attitudes (roll, pitch, yaw rad) from `source`
+        ("ATTITUDE", "AHRS2"), to /reference/<source>."""
+        ts, es = self._autopilot.setdefault(source, ([], []))
+        ts.append(float(time_s))
+        es.append(euler)
+
+    def log_autopilot_event(self, time_s: float, text: str) -> None:
+        """One of the autopilot's messages about its estimators, to /reference/events."""
+        self._autopilot_events[0].append(float(time_s))
+        self._autopilot_events[1].append(text)
 
     def log_fault(self, imu: int, state: str, time_s: float | None = None) -> None:
         """IMU `imu` (index from 0) health (estimation/fdi.py STATES); kept only on change."""
@@ -252,7 +267,8 @@ class RerunLiveSink:
         self._nis, self._scalars, self._changes, self._reasons = {}, {}, {}, {}
 
     def _flush_inputs(self) -> None:
-        """The IMU inputs, GPS fixes and reference samples buffered."""
+        """The IMU inputs, GPS fixes, reference samples and the autopilot's own estimates
+        and events buffered."""
         rec, clock = self.rec, self.clock
         ts, us = self._inputs
         if ts:
@@ -276,6 +292,14 @@ class RerunLiveSink:
             x[:, 3:6] = np.asarray(eulers, dtype=float)
             send_attitude(rec, layout.REFERENCE, view_indexes(clock, ts), x)
             self._reference = ([], [])
+        for source, (ts, es) in self._autopilot.items():
+            if ts:
+                send_reference(rec, source, view_indexes(clock, ts), es)
+        self._autopilot = {}
+        ts, texts = self._autopilot_events
+        if ts:
+            send_events(rec, view_indexes(clock, ts), texts)
+            self._autopilot_events = ([], [])
 
     def close(self) -> None:
         """Send what is buffered (the stream itself is closed by its owner)."""

@@ -23,6 +23,7 @@ from redimu_gcs.records.batch import InputError
 from redimu_gcs.sinks import rerun_layout as layout
 from redimu_gcs.sinks.gate import wait_turn
 from redimu_gcs.sinks.instrument import log_instrument_static, send_instrument
+from redimu_gcs.sinks.reference_rerun import RecordingReferences
 from redimu_gcs.sinks.rerun_viewers import ViewerStream, WebViewer
 from redimu_gcs.sinks.rrd_file import FooterAtCloseStream, file_sink
 from redimu_gcs.sinks.view_clock import ViewClock, run_clock
@@ -242,7 +243,8 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             slice_wall_s: float = 0.2, stop=None, labels: list[str] | None = None,
             thresholds: Mapping[str, float] | None = None) -> None:
     """Log a whole run: estimates, the primary's instrument, reference, raw IMU, GPS, GPS
-    NIS, IMU health with its reasons, and the fault detection's thresholds.
+    NIS, IMU health with its reasons, the fault detection's thresholds, and the
+    autopilot's own estimates and events (reference_rerun).
 
     gps_config: the config's `gps` section the run was made with (its delay_s places each
     NIS on its epoch; without it the delay is taken as 0). blueprint: also send the
@@ -301,6 +303,7 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
         states = [np.where(present[:, k], HEALTHY, MISSING) for k in range(present.shape[1])]
     last_state: list[str | None] = [None] * len(states)
     origin = None
+    autopilot = RecordingReferences(recording, to_gps, lambda t: view_indexes(clock, t))
 
     def span(lo: float, hi: float) -> None:
         nonlocal origin
@@ -321,6 +324,7 @@ def log_run(rec: rr.RecordingStream, run: EstimateRun, primary: str,
             r = (t_ref >= lo) & (t_ref < hi)
             if r.any():
                 send_attitude(rec, layout.REFERENCE, view_indexes(clock, t_ref[r]), x_ref[r])
+        autopilot.send(rec, lo, hi)
         m = (t_imu >= lo) & (t_imu < hi)
         if m.any():
             send_imu(rec, clock, t_imu[m], imu.imu[m], imu.accel[m], imu.gyro[m])

@@ -166,6 +166,18 @@ class Aligner:
             return _as_given(self._host.model.to_gps(arrival_s), arrival_s), False
         return _as_given(np.asarray(arrival_s, dtype=float), arrival_s), False
 
+    def shown_at(self, domain: str, local_s: float, arrival_s: float) -> float | None:
+        """GPS time (s) of a record that is shown and never estimated with (the autopilot's
+        AHRS2 and status texts, which carry no time of their own): on its domain's fit,
+        else its arrival through the host fit, else None. Unlike to_gps, it does not
+        mark the domain as seen unbound."""
+        fit = self._fits.get(domain)
+        if fit is not None and fit.model.bound:
+            return float(fit.model.to_gps(local_s))
+        if self._host.model.bound:
+            return float(self._host.model.to_gps(arrival_s))
+        return None
+
     def status(self) -> AlignerStatus:
         domains = {name: _status(name, fit, self._fallback()) for name, fit in self._fits.items()}
         for name in self._unbound_seen:
