@@ -212,8 +212,9 @@ class LiveEstimator:
             out += self._epoch(epoch)
         if self._state is None and self._held:
             out += self._initialize()
-        self._view_fixes.clear()  # after the last epoch: none will carry them
-        self._view_reference.clear()
+        for backlog in (self._view_fixes, self._view_reference, self._view_autopilot,
+                        self._view_events):  # after the last epoch: none will carry them
+            backlog.clear()
         return out
 
     def waiting_for_binding(self) -> dict[str, int]:

@@ -169,12 +169,13 @@ def link_path(link: str) -> str:
     return f"{LINKS}/{part(link)}"
 
 
+REFERENCE_ROOT = "/reference"
+REFERENCE_EVENTS = f"{REFERENCE_ROOT}/events"
+
+
 def reference_path(source: str, axis: str) -> str:
     """source: the autopilot's name of an estimate ("ATT", "EKF3 core 1"), escaped."""
-    return f"/reference/{part(source)}/{axis}"
-
-
-REFERENCE_EVENTS = "/reference/events"
+    return f"{REFERENCE_ROOT}/{part(source)}/{axis}"
 
 
 def euler_to_quaternion(euler_rad: np.ndarray) -> np.ndarray:
@@ -377,6 +378,11 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                                         defaults=states, time_ranges=scroll))
     reasons = rrb.TextLogView(name="why each IMU's health changed", origin="/faults",
                               contents=[fault_reason_path(k) for k in range(imu_count)])
+    autopilot = [
+        rrb.TimeSeriesView(name="the autopilot's own estimates (deg)", origin=REFERENCE_ROOT,
+                           contents=[f"{REFERENCE_ROOT}/**"], time_ranges=scroll),
+        rrb.TextLogView(name="the autopilot's EKF messages", origin=REFERENCE_EVENTS,
+                        contents=[REFERENCE_EVENTS])]
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
@@ -387,7 +393,8 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                                           position=(-3.5, 0.0, -1.2), eye_up=(0.0, 0.0, -1.0),
                                           look_target=(0.0, 0.0, 0.0)))),
                 rrb.Vertical(*(attitude_view(a) for a in ATTITUDE_AXES)),
-                rrb.Vertical(rrb.Tabs(*fdi), rrb.Tabs(*gps), rrb.Tabs(reasons, pipeline, *imus)),
+                rrb.Vertical(rrb.Tabs(*fdi), rrb.Tabs(*gps),
+                             rrb.Tabs(reasons, *autopilot, pipeline, *imus)),
                 column_shares=[2, 2, 2]),
             rrb.Horizontal(*health),  # a status strip: one row per IMU, then the links
             row_shares=[5, 1]),
