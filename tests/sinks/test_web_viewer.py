@@ -88,6 +88,15 @@ def _distinct(img):
     return len(counts), counts.max() / len(codes)
 
 
+def _keep(shot):
+    """A copy of the screenshot in $REDIMU_ARTIFACTS, when set."""
+    artifacts = os.environ.get("REDIMU_ARTIFACTS")
+    if artifacts and shot.exists():
+        Path(artifacts).mkdir(parents=True, exist_ok=True)
+        shutil.copy(shot, Path(artifacts) / shot.name)
+        print(f"screenshot kept: {Path(artifacts) / shot.name}")
+
+
 @pytest.fixture
 def rerun_home(tmp_path, monkeypatch):
     """Rerun (and the viewer's child process) write their settings under tmp_path."""
@@ -167,11 +176,7 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
         stream.flush()
         stream.disconnect()
         web.close()
-    artifacts = os.environ.get("REDIMU_ARTIFACTS")
-    if artifacts and shot.exists():
-        Path(artifacts).mkdir(parents=True, exist_ok=True)
-        shutil.copy(shot, Path(artifacts) / shot.name)
-        print(f"web viewer screenshot: {Path(artifacts) / shot.name}")
+    _keep(shot)
     print(f"web viewer screenshot: {shot} (polls: time s, phase, epochs, fewest pixels {seen})")
     assert found is not None, (f"the viewer did not draw every estimator within {WAIT_S:g} s "
                                f"(time s, phase, epochs, fewest estimator pixels: {seen}); "
@@ -317,10 +322,7 @@ def test_the_demo_recording_opens_with_every_default_pane_drawn(demo_run, tmp_pa
         viewer.terminate()
         viewer.wait(10)
         files.shutdown()
-    artifacts = os.environ.get("REDIMU_ARTIFACTS")
-    if artifacts and shot.exists():
-        Path(artifacts).mkdir(parents=True, exist_ok=True)
-        shutil.copy(shot, Path(artifacts) / shot.name)
+    _keep(shot)
     print(f"demo recording screenshot: {shot} (time s, panes not drawn yet: {seen})")
     assert drawn is not None, (f"not every pane drawn within {OPEN_S:g} s (time s, panes "
                                f"not drawn yet: {seen}); last screenshot {shot}")
