@@ -25,6 +25,8 @@ def status_panel(run: LiveRun) -> Group:
                                    f"latency {run.latency_text()}", f"queue {h.queue_depth}",
                                    run.delay_text()]))
     rows = Table.grid(padding=(0, 2))
+    for _ in range(3):  # one line a row however long a reason: cut at the terminal's edge
+        rows.add_column(no_wrap=True, overflow="ellipsis")
     for name, st in sorted(run.monitor.links.items()):
         shown = st.shown(now)
         rows.add_row(f"link {name}", Text(shown, style=LINK_STYLES.get(shown, "")),
@@ -34,7 +36,7 @@ def status_panel(run: LiveRun) -> Group:
     config = run.pipe.estimator.config
     health = run.imu_health()
     for k, state, reason in health:
-        rows.add_row(f"IMU {k + 1} ({config.imu(k).model})",
+        rows.add_row(config.imu_label(k),
                      Text(state, style=HEALTH_STYLES.get(state, "")), reason)
     if not health:
         rows.add_row("IMUs", Text("no epoch yet", style="dim"), "")

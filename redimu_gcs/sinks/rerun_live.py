@@ -81,6 +81,7 @@ class RerunLiveSink:
         self._has_reference = False
         self._now: float | None = None
         self.epochs_logged = 0
+        self._epochs_at_health = -1
 
     def set_clock(self, start_s: float, week: int) -> None:
         """The view's clock: GPS time (s) of the recording's first epoch, the GPS week."""
@@ -203,6 +204,10 @@ class RerunLiveSink:
             path = layout.link_path(f"viewer {self.rec.url}")
             self._change(path, self.rec.state, time_s)
             self._scalar(f"{path}/disconnects", self.rec.disconnects, time_s)
+        seen = self.epochs_logged + len(self._epoch_t)
+        if seen == self._epochs_at_health and self._now is not None:  # no epoch since the
+            self.flush(final=False)  # last report: a lost link shows, epochs or not
+        self._epochs_at_health = seen
 
     def _scalar(self, path: str, value: float, time_s: float | None) -> None:
         t = self._now if time_s is None else float(time_s)
@@ -228,11 +233,21 @@ class RerunLiveSink:
     # output --------------------------------------------------------------------------------
     def flush(self, final: bool = True) -> None:
         """Send everything buffered (final=False: the fault-detection series wait for
-        HEALTH_BATCH_FACTOR batches, they are many entities)."""
+        HEALTH_BATCH_FACTOR batches, they are many entities). Every buffer is taken before
+        anything is sent: a send that fails loses that batch only, never the view."""
         rec, clock = self.rec, self.clock
-        if self._epoch_t:  # taken first: a close after a join that timed out may overlap
-            t, states = np.asarray(self._epoch_t), self._states
-            self._epoch_t, self._states = [], {n: [] for n in self._names}
+        t, states = np.asarray(self._epoch_t), self._states
+        self._epoch_t, self._states = [], {n: [] for n in self._names or []}
+        nis, scalars, changes, reasons = self._nis, self._scalars, self._changes, self._reasons
+        self._nis, self._scalars, self._changes, self._reasons = {}, {}, {}, {}
+        health = self._health
+        wanted = self.batch_epochs * HEALTH_BATCH_FACTOR if not final else 1
+        if len(health.get("t", ())) >= wanted:
+            self._health = {}
+        else:
+            health = {}
+        inputs = self._take_inputs()
+        if len(t):
             index = view_indexes(clock, t)
             for name in self._names:
                 send_attitude(rec, name, index, np.asarray(states[name]))
@@ -242,48 +257,46 @@ class RerunLiveSink:
                 send_primary_instrument(rec, clock, t[shown], x[shown])
                 self._instrument_t = float(t[shown][-1])
             self.epochs_logged += len(t)
-        self._flush_inputs()
-        for name, (ts, vs) in self._nis.items():
-            if ts:
-                send_scalars(rec, layout.gps_nis_path(name), view_indexes(clock, ts), vs)
-        for path, (ts, vs) in self._scalars.items():
-            if ts:
-                send_scalars(rec, path, view_indexes(clock, ts), vs)
-        for path, (ts, ss) in self._changes.items():
-            if ts:
-                rec.send_columns(path, indexes=view_indexes(clock, ts),
-                                 columns=rr.StateChange.columns(state=ss))
-        for imu, rows in self._reasons.items():
+        self._send_inputs(*inputs)
+        for name, (ts, vs) in nis.items():
+            send_scalars(rec, layout.gps_nis_path(name), view_indexes(clock, ts), vs)
+        for path, (ts, vs) in scalars.items():
+            send_scalars(rec, path, view_indexes(clock, ts), vs)
+        for path, (ts, ss) in changes.items():
+            rec.send_columns(path, indexes=view_indexes(clock, ts),
+                             columns=rr.StateChange.columns(state=ss))
+        for imu, rows in reasons.items():
             send_reasons(rec, clock, imu, [r[0] for r in rows], [r[1] for r in rows],
                          [r[2] for r in rows], self.labels[imu] if imu < len(self.labels)
                          else f"IMU {imu + 1}")
-        if len(self._health.get("t", ())) >= (self.batch_epochs * HEALTH_BATCH_FACTOR
-                                              if not final else 1):
-            h = self._health
-            send_health(rec, view_indexes(clock, h["t"]), np.stack(h["residual"]),
-                        np.stack(h["statistic"]), np.stack(h["noise"]))
-            send_thresholds(rec, clock, [h["t"][0], h["t"][-1]], self.thresholds)
-            self._health = {}
-        self._nis, self._scalars, self._changes, self._reasons = {}, {}, {}, {}
+        if health:
+            send_health(rec, view_indexes(clock, health["t"]), np.stack(health["residual"]),
+                        np.stack(health["statistic"]), np.stack(health["noise"]))
+            send_thresholds(rec, clock, [health["t"][0], health["t"][-1]], self.thresholds)
 
-    def _flush_inputs(self) -> None:
+    def _take_inputs(self) -> tuple:
         """The IMU inputs, GPS fixes, reference samples and the autopilot's own estimates
-        and events buffered."""
+        and events buffered, the buffers emptied."""
+        taken = (self._inputs, self._fixes, self._reference, self._autopilot,
+                 self._autopilot_events)
+        self._inputs, self._fixes, self._reference = ([], []), [], ([], [])
+        self._autopilot, self._autopilot_events = {}, ([], [])
+        return taken
+
+    def _send_inputs(self, inputs, fixes, reference, autopilot, events) -> None:
         rec, clock = self.rec, self.clock
-        ts, us = self._inputs
+        ts, us = inputs
         if ts:
             u = np.stack(us)  # (E, N, 6)
             e, n = u.shape[:2]
             flat = u.reshape(e * n, 6)
             send_imu(rec, clock, np.repeat(ts, n), np.tile(np.arange(n), e), flat[:, :3],
                      flat[:, 3:])
-            self._inputs = ([], [])
-        if self._fixes:
-            t, vel, lat, lon = (np.asarray(c, dtype=float) for c in zip(*self._fixes))
+        if fixes:
+            t, vel, lat, lon = (np.asarray(c, dtype=float) for c in zip(*fixes))
             self._track_origin = send_gps(rec, clock, t, vel.reshape(-1, 3), lat, lon,
                                           self._track_origin)
-            self._fixes = []
-        ts, eulers = self._reference
+        ts, eulers = reference
         if ts:
             if not self._has_reference:
                 self._has_reference = True
@@ -291,15 +304,12 @@ class RerunLiveSink:
             x = np.zeros((len(ts), 6))
             x[:, 3:6] = np.asarray(eulers, dtype=float)
             send_attitude(rec, layout.REFERENCE, view_indexes(clock, ts), x)
-            self._reference = ([], [])
-        for source, (ts, es) in self._autopilot.items():
+        for source, (ts, es) in autopilot.items():
             if ts:
                 send_reference(rec, source, view_indexes(clock, ts), es)
-        self._autopilot = {}
-        ts, texts = self._autopilot_events
+        ts, texts = events
         if ts:
             send_events(rec, view_indexes(clock, ts), texts)
-            self._autopilot_events = ([], [])
 
     def close(self) -> None:
         """Send what is buffered (the stream itself is closed by its owner)."""

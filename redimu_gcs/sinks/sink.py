@@ -25,6 +25,10 @@ class Sink:
         pass
 
 
+CLOSE_GRACE_S = 2.0
+"""After its close deadline, how long a sink's thread may take to finish the item in hand."""
+
+
 class ThreadedSink(Sink):
     """Runs a slow sink on a thread of its own behind a queue.
 
@@ -84,8 +88,18 @@ class ThreadedSink(Sink):
                 self.error = exc
 
     def close(self, timeout: float | None = 5.0) -> None:
+        """Deliver what is queued within `timeout` s, then close the inner sink. Late, what
+        is still queued is dropped (its epochs counted in `skipped_epochs`), the item in
+        hand finishes, and the inner sink is closed on this thread only once its own has
+        ended (never both at once: an inner sink is not thread-safe)."""
         with self._cv:
             self._closing = True
             self._cv.notify()
         self._thread.join(timeout)
-        self.inner.close()
+        if self._thread.is_alive():
+            with self._cv:
+                self.skipped_epochs += sum(len(p) for k, p in self._items if k == "estimates")
+                self._items.clear()
+            self._thread.join(CLOSE_GRACE_S)
+        if not self._thread.is_alive():
+            self.inner.close()

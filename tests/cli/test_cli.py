@@ -191,10 +191,11 @@ def _assert_the_operator_view(rrd, estimators):
     assert len(links) == 3, links  # DroneCAN, the compact frames' pty, MAVLink over UDP
     assert len(chunks) <= 300, f"{len(chunks)} chunks in the recording"
     blueprint = reader.blueprints()[0]
-    timelines = [c.to_record_batch().column("TimePanelBlueprint:timeline").to_pylist()
-                 for c in reader.stream(store=blueprint).to_chunks()
-                 if str(c.entity_path) == "/time_panel"]
-    assert timelines == [[[layout.TIMELINE]]]
+    panel = [c.to_record_batch() for c in reader.stream(store=blueprint).to_chunks()
+             if str(c.entity_path) == "/time_panel"]
+    timelines = [b.column(name).to_pylist() for b in panel for name in b.schema.names
+                 if name == "TimePanelBlueprint:timeline"]
+    assert timelines == [[[layout.TIMELINE]]], timelines
 
 
 def test_demo_with_an_unwritable_folder_is_one_line(tmp_path):

@@ -107,9 +107,9 @@ def test_live_estimates_and_stops_cleanly_on_sigint(interrupted_run):
     assert "clock mavlink:1: bound by pps" in text
     rows = export.read_text().splitlines()
     assert rows[0].startswith("time_s,estimator,roll_deg")
-    assert len(rows) - 1 >= 7 * 500 and (len(rows) - 1) % 7 == 0
+    assert len(rows) - 1 >= 9 * 500 and (len(rows) - 1) % 9 == 0  # the nine defaults
     # stopped mid-flight: the sim sends 60 s of flight = 3000 epochs
-    assert (len(rows) - 1) // 7 < 2900
+    assert (len(rows) - 1) // 9 < 2900
 
 
 def test_live_recording_verifies_and_replays_to_the_live_estimates(interrupted_run, tmp_path):

@@ -19,7 +19,7 @@ from redimu_gcs.sinks.rrd_recorder import RawRecorder
 
 RERUN = Path(sys.executable).parent / "rerun"
 FLIGHT_S = 50.0
-NAMES = ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3"]
+NAMES = ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3", "m1f", "m3f"]  # the defaults
 
 
 @pytest.fixture(scope="module")

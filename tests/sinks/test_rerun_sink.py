@@ -252,6 +252,21 @@ def test_live_sink_buffers_epochs_and_logs_states_on_change(tmp_path):
     assert verify(path).returncode == 0
 
 
+def test_live_sink_shows_a_lost_link_while_no_epoch_comes(tmp_path):
+    rec, sent, sink = _live_sink(tmp_path / "live.rrd", batch_epochs=10)
+    link = "can:virtual:imus"
+    sink.log_link_status(LinkStatus(link, "up", 50.0, 0.0, 1.0))
+    for k in range(3):
+        sink.log_epoch(100.0 + 0.02 * k, {n: np.zeros(6) for n in ("imu1", "m3:1+2+4")})
+    sink.log_pipeline(1.0, 0, 0)  # epochs came since the last report: nothing sent
+    assert layout.link_path(link) not in sent
+    sink.log_link_status(LinkStatus(link, "lost", 0.0, 2.0, 3.0))  # every IMU's link
+    sink.log_pipeline(1.0, 0, 0)  # a second later, no epoch: sent now
+    assert layout.link_path(link) in sent
+    sink.close()
+    rec.disconnect()
+
+
 def test_live_sink_switches_primary(tmp_path):
     rec, _, sink = _live_sink(tmp_path / "live.rrd")
     sink.log_epoch(1.0, {"imu1": np.zeros(6), "m3:1+2+4": np.zeros(6)})

@@ -4,10 +4,11 @@ A simulated flight goes over real loopback links through the live pipeline into 
 stream, which serves gRPC and the web viewer on 127.0.0.1 (free ports). Debian's chromium,
 driven by playwright and drawing with its software rasterizer, opens the page the tool
 gives before the flight starts. The test waits until the viewer draws every estimator's
-attitude series in the estimator's own colour (the estimators are the vehicle's entities
-/attitude/<name> and /world/vehicle/<name>): while the flight streams (LIVE_S) and, if the
-starved viewer fell behind, after it (up to WAIT_S). It checks the screenshot is neither
-blank nor the loading page, and keeps it (tmp_path, and $REDIMU_ARTIFACTS when set).
+attitude series in the estimator's own colour (m1 and m3 aside: m1f and m3f cover them;
+the estimators are the vehicle's entities /attitude/<name> and /world/vehicle/<name>):
+while the flight streams (LIVE_S) and, if the starved viewer fell behind, after it (up
+to WAIT_S). It checks the screenshot is neither blank nor the loading page, and keeps it
+(tmp_path, and $REDIMU_ARTIFACTS when set).
 """
 
 import functools
@@ -124,7 +125,8 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
     names = [s.name for s in estimator.specs]
     view = ThreadedSink(RerunViewSink(RerunLiveSink(stream, CONFIG.primary, 4)), decimate=True)
     pipe = Pipeline(estimator, sinks=[view])
-    colours = {n: layout.estimator_color(names, n) for n in names}
+    # m1 and m3 lie under m1f and m3f, drawn after them, while nothing is isolated
+    colours = {n: layout.estimator_color(names, n) for n in names if n not in ("m1", "m3")}
     shot, loading = tmp_path / "web-viewer.png", tmp_path / "loading.png"
     found, seen = None, []
 
@@ -137,7 +139,8 @@ def test_web_viewer_shows_the_live_vehicle_in_headless_chromium(tmp_path, rerun_
             except PlaywrightTimeout:
                 seen.append((round(time.monotonic() - t0, 1), phase, "no frame"))
                 continue
-            counts = _colour_counts(_pixels(shot), colours)
+            img = _pixels(shot)
+            counts = {n: _tinted(img, rgb) for n, rgb in colours.items()}  # lines blend
             seen.append((round(time.monotonic() - t0, 1), phase, pipe.health.epochs,
                          min(counts.values())))
             if min(counts.values()) >= 40:
