@@ -69,10 +69,11 @@ class EpochEstimate:
     IMU the estimator reads silent for longer than `logging_gap_s` (bank.BankResult.held);
     nis: {name: GPS NIS} of the filters a fix updated at this epoch, with nis_dof degrees
     of freedom (2: a horizontal-only fix).
-    For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week (-1:
-    unknown); inputs (N, 6), each IMU's epoch input (NaN without a sample); fixes, the GPS
-    fixes placed since the epoch before, (GPS s, vel_ned m/s, lat deg, lon deg) each;
-    reference, the attitude reference samples placed since then, (GPS s, euler rad);
+    For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week the times
+    count from (the aligner's reference_week; -1: unknown); inputs (N, 6), each IMU's
+    epoch input (NaN without a sample); fixes, the GPS fixes placed since the epoch
+    before, (GPS s, vel_ned m/s, lat deg, lon deg) each; reference, the attitude
+    reference samples placed since then, (GPS s, euler rad);
     autopilot, every attitude of the autopilot's placed since then, the reference's
     included, (GPS s, source name, euler rad); autopilot_events, its messages about its
     estimators, (GPS s, text)."""
@@ -139,7 +140,6 @@ class LiveEstimator:
         self._fix_gap = np.inf  # shortest spacing between fixes so far (s)
         self.gps_delay = LiveGpsDelay() if use_gps else None  # measured, reported
         self._delay_attitude = delay_attitude(self.specs)
-        self._week = -1
         self._view_fixes: deque = deque(maxlen=VIEW_BACKLOG)
         self._view_reference: deque = deque(maxlen=VIEW_BACKLOG)
         self._view_autopilot: deque = deque(maxlen=VIEW_BACKLOG)
@@ -173,8 +173,6 @@ class LiveEstimator:
     def _take(self, rec) -> list[EpochEstimate]:
         out: list[EpochEstimate] = []
         if isinstance(rec, ClockBinding):
-            if rec.week >= 0:
-                self._week = rec.week
             self.aligner.add(rec)
             waiting = self._pending.pop(rec.domain, None)
             if waiting and self.aligner.model(rec.domain).bound:
@@ -246,8 +244,6 @@ class LiveEstimator:
             return out
         if isinstance(rec, GpsVelocity):
             self.counts["gps"] += 1
-            if rec.week >= 0:
-                self._week = rec.week
             self._view_fixes.append((t, rec.vel_ned, rec.lat_deg, rec.lon_deg))
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
@@ -428,7 +424,9 @@ class LiveEstimator:
         ref, self._view_reference = tuple(self._view_reference), deque(maxlen=VIEW_BACKLOG)
         autopilot, self._view_autopilot = tuple(self._view_autopilot), deque(maxlen=VIEW_BACKLOG)
         events, self._view_events = tuple(self._view_events), deque(maxlen=VIEW_BACKLOG)
-        return {"start_s": self._origin, "week": self._week, "inputs": epoch.u,
+        week = self.aligner.reference_week  # GPS times run on past its end
+        return {"start_s": self._origin, "week": -1 if week is None else week,
+                "inputs": epoch.u,
                 "fixes": fixes, "reference": ref, "autopilot": autopilot,
                 "autopilot_events": events}
 

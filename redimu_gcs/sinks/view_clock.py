@@ -2,7 +2,7 @@
 
 Every view axis (TIMELINE), every console event line and `--window` count seconds from the
 recording's first epoch. The export's and the events CSV's `time_s` stay GPS time of week
-(DESIGN.md's contract). UTC is GPS time less the leap seconds since 1980.
+(DESIGN.md's contract). UTC is GPS time less the leap seconds since 1980 (LEAP_SECONDS).
 """
 
 from __future__ import annotations
@@ -14,8 +14,21 @@ import numpy as np
 
 GPS_EPOCH = dt.datetime(1980, 1, 6, tzinfo=dt.timezone.utc)
 WEEK_S = 604_800
-GPS_MINUS_UTC_S = 18
-"""Leap seconds between GPS time and UTC since 2017-01-01 (none announced since)."""
+LEAP_SECONDS = ((1981, 7), (1982, 7), (1983, 7), (1985, 7), (1988, 1), (1990, 1), (1991, 1),
+                (1992, 7), (1993, 7), (1994, 7), (1996, 1), (1997, 7), (1999, 1), (2006, 1),
+                (2009, 1), (2012, 7), (2015, 7), (2017, 1))
+"""The UTC months whose first day began after a leap second since the GPS epoch (IERS
+Bulletin C): GPS time is ahead of UTC by the number of them before a time (18 since 2017;
+none announced since)."""
+_LEAP_GPS_S = np.array([
+    (dt.datetime(y, m, 1, tzinfo=dt.timezone.utc) - GPS_EPOCH).total_seconds() + k + 1
+    for k, (y, m) in enumerate(LEAP_SECONDS)])
+
+
+def gps_minus_utc_s(gps_since_epoch_s) -> np.ndarray:
+    """GPS time less UTC (s) at GPS times (s since the GPS epoch)."""
+    return np.searchsorted(_LEAP_GPS_S, np.asarray(gps_since_epoch_s, dtype=float),
+                           side="right")
 
 
 class ViewClock:
@@ -36,8 +49,9 @@ class ViewClock:
         """Unix time (ns, UTC) of GPS times, or None when the week is unknown."""
         if self.week < 0:
             return None
-        unix_s = GPS_EPOCH.timestamp() + self.week * WEEK_S - GPS_MINUS_UTC_S
-        return np.rint((np.asarray(gps_s, dtype=float) + unix_s) * 1e9).astype(np.int64)
+        since_epoch = self.week * WEEK_S + np.asarray(gps_s, dtype=float)
+        unix_s = GPS_EPOCH.timestamp() + since_epoch - gps_minus_utc_s(since_epoch)
+        return np.rint(unix_s * 1e9).astype(np.int64)
 
     def label(self, gps_s: float) -> str:
         """One event line's time: `+40.12 s` and, with the week, `12:34:56.7 UTC`."""
