@@ -21,12 +21,17 @@ def parse_window(text: str | None):
     return (a, b)
 
 
+def recording_start(recording) -> float:
+    """The recording's start on its own clock (s): its first IMU sample, the origin of the
+    view's and the event lines' clock (to within an epoch) and of --window."""
+    return float(np.min(recording.imu.time_s)) if len(recording.imu) else 0.0
+
+
 def window_from_start(window, recording):
-    """--window START:END, s from the recording's start (its first IMU sample: the view's
-    and the event lines' clock, to within an epoch), on the recording's own clock."""
-    if window is None or len(recording.imu) == 0:
+    """--window START:END, s from the recording's start, on the recording's own clock."""
+    if window is None:
         return window
-    start = float(np.min(recording.imu.time_s))
+    start = recording_start(recording)
     return (window[0] + start, window[1] + start)
 
 

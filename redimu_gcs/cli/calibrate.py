@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from redimu_gcs.cli.arguments import parse_window, window_from_start
+from redimu_gcs.cli.arguments import parse_window, recording_start, window_from_start
 from redimu_gcs.cli.progress import phase
 from redimu_gcs.estimation.calibration.allan import (
     random_walk_per_sqrt_h,
@@ -87,10 +87,12 @@ def cmd_calibrate(args) -> int:
     span = window_from_start(window, rec) or (float(t[0]), float(t[-1]) + 1e-6)
     with phase("calibrate: Allan deviation"):
         windows = _stationary_windows(rec, config, args.path, span)
-        _require_static(args.path, windows)
+        _require_static(args.path, windows, recording_start(rec))
         noises = calibrate_imus(rec, span, args.path)
+    start = recording_start(rec)
     print(f"{args.path}: {len(rec.imu)} IMU samples, {len(noises)} IMUs, static from "
-          f"{span[0]:.2f} s to {min(span[1], float(t[-1])):.2f} s")
+          f"{span[0] - start:.2f} s to {min(span[1], float(t[-1])) - start:.2f} s from the "
+          "start")
     print(format_noise_table(noises, config))
     text = noise_yaml(config, noises, rec.path, span, out)
     write_whole(out, lambda f: f.file.write(text))
@@ -108,12 +110,14 @@ def _stationary_windows(rec: Recording, config: Config, path: str,
         raise InputError(f"{path}: {exc}") from None
 
 
-def _require_static(path: str, windows: StationaryWindows) -> None:
+def _require_static(path: str, windows: StationaryWindows, start: float) -> None:
+    """InputError unless static; its spans in s from the recording's start (--window's)."""
     share = float(np.mean(windows.stationary))
     if share >= MIN_STATIONARY_SHARE:
         return
     moving = windows.runs(False)
-    first = f"first from {moving[0][0]:.1f} s to {moving[0][1]:.1f} s" if moving else ""
+    first = (f"first from {moving[0][0] - start:.1f} s to {moving[0][1] - start:.1f} s"
+             if moving else "")
     raise InputError(f"{path}: not a static recording: moving in {100 * (1 - share):.0f}% of "
                      f"the {windows.window_s:g} s windows, {first} (give --window START:END "
                      "on a static part, or use replay/report --auto-noise on a flight log)")

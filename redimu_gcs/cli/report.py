@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from redimu_gcs.cli.arguments import parse_window, window_from_start
 from redimu_gcs.cli.calibrate import auto_noise_config
 from redimu_gcs.cli.summary import recording_summary
@@ -16,12 +18,12 @@ def cmd_report(args) -> int:
     window = parse_window(args.window)
     rec = read_recording(args.path)
     print(recording_summary(rec))
-    window = window_from_start(window, rec)
     config = profile_config(rec, config, args.config)
     if getattr(args, "auto_noise", False):
         config = auto_noise_config(rec, config)
     print()
-    print(format_tables(paper_tables(rec, config, window)))
+    tables = paper_tables(rec, config, window_from_start(window, rec))
+    print(format_tables(replace(tables, window=window)))  # shown as given: from the start
     return 0
 
 

@@ -108,7 +108,8 @@ def _f(v: float) -> str:
 
 
 def format_tables(t: PaperTables) -> str:
-    span = "whole recording" if t.window is None else f"{t.window[0]:g} s to {t.window[1]:g} s"
+    span = ("whole recording" if t.window is None
+            else f"{t.window[0]:g} s to {t.window[1]:g} s from the start")
     lines = [f"Attitude error against {t.reference} ({span}); "
              "sigma = standard deviation of the error, deg; sigma_m = mean of roll and pitch.",
              "", "Table 4. Individual IMU GPS/INS performance",

@@ -132,6 +132,7 @@ def test_log171_replays_and_reports():
     assert r.returncode == 0, r.stderr
     assert "IMU1 11916, IMU2 11916, IMU3 11916" in r.stdout
     assert "Table 6" in r.stdout
+    assert "(71.5 s to 216.5 s from the start)" in r.stdout  # as given, not on boot time
 
 
 @pytest.mark.realtime
