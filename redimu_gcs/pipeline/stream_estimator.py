@@ -96,6 +96,12 @@ class EpochEstimate:
     autopilot: tuple = ()
     autopilot_events: tuple = ()
 
+    def without_view(self) -> EpochEstimate:
+        """This epoch without what only the view reads (kept for the run's end, the
+        inputs and samples would add some 300 bytes an epoch)."""
+        return replace(self, inputs=None, fixes=(), reference=(), autopilot=(),
+                       autopilot_events=())
+
 
 class LiveEstimator:
     """Aligns, builds epochs and steps the estimator bank as records arrive."""

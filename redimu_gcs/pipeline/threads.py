@@ -234,7 +234,7 @@ class Pipeline:
                 self.health.latency_ms.append(1e3 * (now - e.arrival_s))
         self.health.epochs += len(estimates)
         if self.keep_estimates:
-            self.estimates.extend(estimates)
+            self.estimates.extend(e.without_view() for e in estimates)
         for sink in self.sinks:
             sink.on_estimates(estimates)
 
