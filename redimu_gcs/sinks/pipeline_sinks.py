@@ -48,6 +48,20 @@ class RerunViewSink(Sink):
             if isinstance(r, LinkStatus):
                 self.live.log_link_status(r)
 
+    def salvage(self, estimates):
+        """Of epochs the view skips, what it must still show: each IMU's health changes
+        with their reasons and the autopilot's EKF messages (the plots may have gaps)."""
+        kept = [(e.time_s, e.health.changes if e.health is not None else (),
+                 e.autopilot_events) for e in estimates
+                if (e.health is not None and e.health.changes) or e.autopilot_events]
+        return kept or None
+
+    def on_salvaged(self, payload) -> None:
+        for t, changes, events in payload:
+            self.live.log_changes(t, changes)
+            for when, text in events:
+                self.live.log_autopilot_event(when, text)
+
     def on_health(self, health: PipelineHealth) -> None:
         p50, _ = health.latency_percentiles()
         self.live.log_pipeline(0.0 if np.isnan(p50) else p50, health.queue_depth,

@@ -180,7 +180,13 @@ class RerunLiveSink:
         self._health.setdefault("noise", []).append(step.noise)
         for k, state in enumerate(step.states):
             self._change(layout.fault_path(k), state, t)
-        for imu, state, reason in step.changes:
+        self.log_changes(t, step.changes)
+
+    def log_changes(self, time_s: float, changes) -> None:
+        """Health changes (imu, state, reason) at time_s: each IMU's row and its reason."""
+        t = float(time_s)
+        for imu, state, reason in changes:
+            self._change(layout.fault_path(imu), state, t)
             self._reasons.setdefault(imu, []).append((t, state, reason))
 
     def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:

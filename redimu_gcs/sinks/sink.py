@@ -21,6 +21,14 @@ class Sink:
     def on_health(self, health: PipelineHealth) -> None:
         pass
 
+    def salvage(self, estimates: list):
+        """What of estimates a decimating ThreadedSink skips must still reach this sink (a
+        small payload for `on_salvaged`, or None). Called on the producer's thread: pure."""
+        return None
+
+    def on_salvaged(self, payload) -> None:  # in place of the skipped estimates
+        pass
+
     def close(self) -> None:
         pass
 
@@ -34,7 +42,8 @@ class ThreadedSink(Sink):
 
     decimate=False (a recorder): every item is delivered, however late. decimate=True (a
     viewer): when more than `max_pending` estimate batches wait, the oldest are skipped
-    and counted in `skipped_epochs`.
+    and counted in `skipped_epochs`, but for what the inner sink salvages from them
+    (`Sink.salvage`), delivered in their place.
     """
 
     def __init__(self, inner: Sink, decimate: bool, max_pending: int = 50):
@@ -57,7 +66,12 @@ class ThreadedSink(Sink):
                 estimates = [i for i in self._items if i[0] == "estimates"]
                 while len(estimates) > self.max_pending:
                     oldest = estimates.pop(0)
-                    self._items.remove(oldest)
+                    kept = self.inner.salvage(oldest[1])
+                    at = self._items.index(oldest)
+                    if kept:
+                        self._items[at] = ("salvaged", kept)
+                    else:
+                        del self._items[at]
                     self.skipped_epochs += len(oldest[1])
             self._cv.notify()
 

@@ -23,6 +23,7 @@ from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.records.batch import InputError
 from redimu_gcs.records.stream import LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
+from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
 from redimu_gcs.sinks.rerun_live import RerunLiveSink
 from redimu_gcs.sinks.rerun_sink import (
     add_viewer_arguments,
@@ -265,6 +266,22 @@ def test_live_sink_shows_a_lost_link_while_no_epoch_comes(tmp_path):
     assert layout.link_path(link) in sent
     sink.close()
     rec.disconnect()
+
+
+def test_a_skipped_epoch_still_shows_its_health_change_and_ekf_message(tmp_path):
+    path = tmp_path / "live.rrd"
+    rec, _, sink = _live_sink(path)
+    view = RerunViewSink(sink)
+    sink.log_epoch(100.0, {n: np.zeros(6) for n in ("imu1", "m3:1+2+4")})
+    view.on_salvaged([(100.5, [(1, "faulty", "gyro x off the others by +2.00 deg/s")],
+                       [(100.4, "EKF3 lane switch 1")])])
+    sink.close()
+    rec.disconnect()
+    entities, _ = read_entities(path)
+    assert [r[0] for r in entities[layout.fault_path(1)]["StateChange:state"]] == ["faulty"]
+    assert entities[layout.fault_reason_path(1)]["TextLog:text"] == [
+        ["IMU 2 faulty: gyro x off the others by +2.00 deg/s"]]
+    assert entities[layout.REFERENCE_EVENTS]["TextLog:text"] == [["EKF3 lane switch 1"]]
 
 
 def test_live_sink_switches_primary(tmp_path):

@@ -45,3 +45,34 @@ def test_a_close_in_time_delivers_everything():
         sink.on_estimates([object()])
     sink.close(timeout=None)
     assert inner.batches == 3 and inner.closed and sink.skipped_epochs == 0
+
+
+class Salvaging(Slow):
+    """Keeps the "change" of every batch it skips, as the view keeps health changes."""
+
+    def __init__(self):
+        super().__init__()
+        self.salvaged = []
+        self.delivered = []
+
+    def on_estimates(self, estimates) -> None:
+        super().on_estimates(estimates)
+        self.delivered += estimates
+
+    def salvage(self, estimates):
+        return [e for e in estimates if e.startswith("change")] or None
+
+    def on_salvaged(self, payload) -> None:
+        self.salvaged += payload
+
+
+def test_what_a_skipped_batch_must_show_is_delivered_in_its_place():
+    inner = Salvaging()
+    sink = ThreadedSink(inner, decimate=True, max_pending=2)
+    for k in range(30):
+        sink.on_estimates([f"change {k}" if k % 10 == 5 else f"epoch {k}"])
+    sink.close(timeout=None)
+    assert sink.skipped_epochs > 10  # the viewer fell behind
+    shown = inner.delivered + inner.salvaged
+    assert {"change 5", "change 15", "change 25"} <= set(shown)  # no change lost
+    assert len(shown) == 30 - sink.skipped_epochs + len(inner.salvaged)
