@@ -1,8 +1,8 @@
-"""Replay speed: a 5-minute 4-IMU 50 Hz tlog through all seven estimators and the export,
+"""Replay speed: a 5-minute 4-IMU 50 Hz tlog through seven estimators and the export,
 against pymavlink's own `recv_match` loop merely parsing the same file, in the same run.
 
     .venv/bin/python bench/replay_vs_pymavlink.py [--repeats 5] [--duration 300]
-        [--estimators LIST]   (default: the seven default estimators; `bias` adds the
+        [--estimators LIST]   (default: imu1-4, m1, m2, m3, issue 21's set; `bias` adds the
                                bias-state ones, imu1b..imu4b, m1b, m3b, m1bf, m3bf)
 
 Prints the median time of each and the ratio pymavlink / replay (above 1: the whole replay
