@@ -14,6 +14,9 @@ from collections import deque
 from redimu_gcs.estimation.fdi.monitor import FAULTY, HEALTHY
 from redimu_gcs.sinks.sink import Sink
 
+MAX_WAITING = 100
+"""Alerts kept for `take()`; older ones go (MAVProxy takes them every idle loop)."""
+
 
 class AdmissionAlerts(Sink):
     """One line per isolation or re-admission, from every epoch's health changes.
@@ -24,7 +27,7 @@ class AdmissionAlerts(Sink):
     def __init__(self, labels: list[str]):
         self.labels = labels
         self.isolated: set[int] = set()
-        self._lines: deque[str] = deque()
+        self._lines: deque[str] = deque(maxlen=MAX_WAITING)  # if nobody takes them
 
     def on_estimates(self, estimates) -> None:
         for e in estimates:

@@ -319,9 +319,11 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
 
     def fdi_view(title: str, sensor: str, axis_names, threshold_names,
                  axis=None) -> rrb.TimeSeriesView:
-        """Every IMU's `sensor` series (residual_path's `accel` or `gyro`, or
-        `statistic`, `noise`) in one pane, with the thresholds `threshold_names`."""
-        paths = {f"/residuals/{k + 1}/{sensor}": _lines(
+        """Every IMU's `sensor` series (`accel` or `gyro` residuals, or `statistic`,
+        `noise`) in one pane, with the thresholds `threshold_names`."""
+        path = {"statistic": residual_statistic_path, "noise": residual_noise_path}.get(
+            sensor, lambda k: residual_path(k, sensor))
+        paths = {path(k): _lines(
             [_IMU_PALETTE[k % len(_IMU_PALETTE)]] * len(axis_names),
             [f"{labels[k]} {a}" for a in axis_names]) for k in range(imu_count)}
         limits = {threshold_path(t): _line(

@@ -6,6 +6,7 @@ senders, the same that log a whole replay.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -85,7 +86,9 @@ class RerunLiveSink:
 
     def set_clock(self, start_s: float, week: int) -> None:
         """The view's clock: GPS time (s) of the recording's first epoch, the GPS week."""
-        if (start_s, week) != (self.clock.start_s, self.clock.week):
+        old = self.clock
+        same_start = start_s == old.start_s or (math.isnan(start_s) and math.isnan(old.start_s))
+        if not (same_start and week == old.week):
             self.clock = ViewClock(start_s, week)
 
     # estimates ---------------------------------------------------------------------------

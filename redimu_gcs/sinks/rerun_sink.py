@@ -1,4 +1,5 @@
-"""Estimates into Rerun: a whole replay in batches (`log_run`), or live (`RerunLiveSink`).
+"""Estimates into Rerun: a whole replay in batches (`log_run`), and the senders the live
+sink (rerun_live.RerunLiveSink) shares.
 
 Paths, timeline and blueprint are those of rerun_layout. Everything goes through
 `send_columns`, a column of many rows per call: a replay costs a few calls per entity
