@@ -4,6 +4,7 @@ Entity paths (one function or constant each, so no other module spells a path):
     /world                                   NED frame, static, RIGHT_HAND_Z_DOWN
     /world/vehicle/<estimator>               Transform3D, quaternion x,y,z,w body FRD -> NED
     /world/vehicle/<estimator>/body          static body geometry (opaque for the primary)
+    /world/vehicle/<estimator>/label         static, its name above the fin
     /attitude/<estimator>/{roll,pitch,yaw}   Scalars, deg; yaw in (-180, 180]
     /instrument/...                          the primary's artificial horizon (instrument.py)
     /imu/<k>/{accel,gyro}                    Scalars x,y,z, m/s^2 and rad/s, body FRD: the
@@ -78,6 +79,11 @@ def vehicle_path(estimator: str) -> str:
 
 def body_path(estimator: str) -> str:
     return f"{vehicle_path(estimator)}/body"
+
+
+def label_path(estimator: str) -> str:
+    """Static: the estimator's name beside its outline in 3D."""
+    return f"{vehicle_path(estimator)}/label"
 
 
 def attitude_path(estimator: str, axis: str) -> str:
@@ -251,6 +257,9 @@ def log_bodies(rec: rr.RecordingStream, estimators: list[str], primary: str,
             colors=[(r, g, b, 255 if is_primary else GHOST_ALPHA)],
             fill_mode="solid" if is_primary else "majorwireframe"), static=True)
         rec.log(vehicle_path(name), rr.TransformAxes3D(0.8 if is_primary else 0.0), static=True)
+        rec.log(label_path(name), rr.Points3D(  # above the fin, stacked: one per estimator
+            [(-0.45, 0.0, -0.25 - 0.09 * names.index(name))], radii=[0.005],
+            colors=[(r, g, b)], labels=[name], show_labels=True), static=True)
 
 
 # --- blueprint --------------------------------------------------------------------------

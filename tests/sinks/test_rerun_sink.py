@@ -176,6 +176,7 @@ def test_replay_entities_rows_and_values(run, run_file):
     assert 9 * 50 <= len(readout) <= 10 * 50 + 1  # 10 rows a second
     assert readout[0][0] == f"roll {roll[0]:+6.1f}°"
     assert {layout.WORLD, layout.body_path("m3"), layout.body_path("reference")} <= static
+    assert {layout.label_path(n) for n in names} <= static  # each outline named in 3D
     assert RrdReader(path).blueprints()
     assert verify(path).returncode == 0
 
