@@ -25,8 +25,9 @@ def status_panel(run: LiveRun) -> Group:
                                    f"latency {run.latency_text()}", f"queue {h.queue_depth}",
                                    run.delay_text()]))
     rows = Table.grid(padding=(0, 2))
-    for _ in range(3):  # one line a row however long a reason: cut at the terminal's edge
-        rows.add_column(no_wrap=True, overflow="ellipsis")
+    rows.add_column(no_wrap=True)
+    rows.add_column(no_wrap=True)
+    rows.add_column(no_wrap=True, overflow="ellipsis")  # a long reason: cut at the edge
     for name, st in sorted(run.monitor.links.items()):
         shown = st.shown(now)
         rows.add_row(f"link {name}", Text(shown, style=LINK_STYLES.get(shown, "")),
@@ -41,10 +42,11 @@ def status_panel(run: LiveRun) -> Group:
     if not health:
         rows.add_row("IMUs", Text("no epoch yet", style="dim"), "")
     attitude = run.primary_attitude_deg()
-    rows.add_row(run.primary, "attitude", "-" if attitude is None else
-                 "roll {:+.1f}  pitch {:+.1f}  yaw {:+.1f} deg".format(*attitude))
+    shown = "-" if attitude is None else "roll {:+.1f}  pitch {:+.1f}  yaw {:+.1f} deg".format(
+        *attitude)
     skipped, link_drops = run.viewer_skipped, sum(run.monitor.dropped.values())
     counts = (f"dropped {h.dropped_records} records, viewer skipped {skipped} epochs, "
               f"links dropped {link_drops}, refused {h.refused_records}")
-    return Group(Text(head, style="bold"), rows, Text(counts, style="dim"),
+    return Group(Text(head, style="bold"), rows, Text(f"{run.primary} attitude  {shown}"),
+                 Text(counts, style="dim"),
                  *(Text(alert, style="bold red") for alert in run.alerts()))
