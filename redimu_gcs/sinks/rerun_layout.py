@@ -258,7 +258,7 @@ def log_bodies(rec: rr.RecordingStream, estimators: list[str], primary: str,
             fill_mode="solid" if is_primary else "majorwireframe"), static=True)
         rec.log(vehicle_path(name), rr.TransformAxes3D(0.8 if is_primary else 0.0), static=True)
         rec.log(label_path(name), rr.Points3D(  # above the fin, stacked: one per estimator
-            [(-0.45, 0.0, -0.25 - 0.09 * names.index(name))], radii=[0.005],
+            [(-0.45, 0.0, -0.25 - 0.16 * names.index(name))], radii=[0.005],
             colors=[(r, g, b)], labels=[name], show_labels=True), static=True)
 
 
