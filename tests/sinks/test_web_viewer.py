@@ -203,8 +203,11 @@ PANES = {"instrument": (0.01, 0.07, 0.32, 0.36), "3d": (0.01, 0.41, 0.32, 0.70),
          "fault statistic": (0.68, 0.07, 0.99, 0.25), "gps nis": (0.68, 0.30, 0.99, 0.47),
          "reasons": (0.68, 0.53, 0.99, 0.70)}
 OPEN_S = 120.0
-"""The recording must be drawn within this long of the page's first request (here, with
-the whole suite running beside it; quiet, it took ... s: docs/results.md)."""
+"""The recording must be drawn within this long of the page's first request, with the
+whole suite running beside it (then 50-90 s were seen). On a quiet machine every pane was
+drawn by the second screenshot, 16.1 and 16.3 s after the request (the first, at 4.9 s,
+showed the loading page; a screenshot takes some 10 s under the software rasterizer):
+docs/results.md."""
 
 
 class _Cors(http.server.SimpleHTTPRequestHandler):
@@ -277,8 +280,8 @@ def test_the_demo_recording_opens_with_every_default_pane_drawn(demo_run, tmp_pa
     crew waits for. The demo's .rrd is served over HTTP on 127.0.0.1 and opened by the
     web viewer (rerun --serve-web URL) in headless Chromium; the test waits until every
     default pane is drawn: the instrument's sky and ground, the primary in 3D, the health
-    rows, every estimator in the roll, pitch and yaw plots, the fault thresholds, the GPS
-    NIS band and the reasons' text."""
+    rows, the estimators in the roll, pitch and yaw plots (the five drawn most: the others
+    lie under them), the fault thresholds, the GPS NIS band and the reasons' text."""
     sync_playwright, PlaywrightTimeout = _browser_parts()
     out, done = demo_run
     assert done.returncode == 0, done.stderr
