@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from redimu_gcs.records.stream import LinkStatus, PipelineHealth
+from redimu_gcs.records.stream import LinkNotice, LinkStatus, PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
 from redimu_gcs.sinks.export import ExportWriter
 from redimu_gcs.sinks.part_file import why
@@ -47,6 +47,8 @@ class RerunViewSink(Sink):
         for r in batch:
             if isinstance(r, LinkStatus):
                 self.live.log_link_status(r)
+            elif isinstance(r, LinkNotice):
+                self.live.log_link_notice(r.text)
 
     def salvage(self, estimates):
         """Of epochs the view skips, what it must still show: each IMU's health changes
@@ -74,13 +76,14 @@ class RerunViewSink(Sink):
 
 class LinkStatusTap(Sink):
     """A raw sink (called in the reader threads) that passes only the link states, a few
-    a second, on to `sink` (the view's ThreadedSink)."""
+    a second, and the links' notices (two senders, ...) on to `sink` (the view's
+    ThreadedSink)."""
 
     def __init__(self, sink: Sink):
         self.sink = sink
 
     def on_records(self, batch) -> None:
-        links = [r for r in batch if isinstance(r, LinkStatus)]
+        links = [r for r in batch if isinstance(r, (LinkStatus, LinkNotice))]
         if links:
             self.sink.on_records(links)
 

@@ -27,6 +27,7 @@ Entity paths (one function or constant each, so no other module spells a path):
     /pipeline/{latency_ms,queue_depth,dropped,refused,estimator_failed}  Scalars
     /links/<link>                            StateChange of a link ("up", "lost", "back"),
                                              and its rate_hz
+    /link_notices                            TextLog: a link's notice (two senders, ...)
     /reference/<source>/{roll,pitch,yaw}     the autopilot's own estimates, one per source
                                              ("ATT", "AHR2", "EKF3 core 0", "AHRS2"), Scalars
                                              deg; yaw in (-180, 180]
@@ -169,6 +170,8 @@ def gps_velocity_path(axis: str) -> str:
 
 
 LINKS = "/links"
+LINK_NOTICES = "/link_notices"
+"""TextLog: what a link's driver found and named once (two senders on one link, ...)."""
 
 
 def link_path(link: str) -> str:
@@ -389,6 +392,8 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                                         defaults=states, time_ranges=scroll))
     reasons = rrb.TextLogView(name="why each IMU's health changed", origin="/faults",
                               contents=[fault_reason_path(k) for k in range(imu_count)])
+    notices = rrb.TextLogView(name="what the links found", origin=LINK_NOTICES,
+                              contents=[LINK_NOTICES])
     autopilot = [
         rrb.TimeSeriesView(name="the autopilot's own estimates (deg)", origin=REFERENCE_ROOT,
                            contents=[f"{REFERENCE_ROOT}/**"], time_ranges=scroll),
@@ -405,7 +410,7 @@ def default_blueprint(estimators: list[str], imu_count: int, primary: str,
                                           look_target=(0.0, 0.0, 0.0)))),
                 rrb.Vertical(*(attitude_view(a) for a in ATTITUDE_AXES)),
                 rrb.Vertical(rrb.Tabs(*fdi), rrb.Tabs(*gps),
-                             rrb.Tabs(reasons, *autopilot, pipeline, *imus)),
+                             rrb.Tabs(reasons, notices, *autopilot, pipeline, *imus)),
                 column_shares=[2, 2, 2]),
             rrb.Horizontal(*health),  # a status strip: one row per IMU, then the links
             row_shares=[5, 1]),

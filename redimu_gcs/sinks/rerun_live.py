@@ -83,6 +83,7 @@ class RerunLiveSink:
         self._now: float | None = None
         self.epochs_logged = 0
         self._epochs_at_health = -1
+        self._notices: list[str] = []
 
     def set_clock(self, start_s: float, week: int) -> None:
         """The view's clock: GPS time (s) of the recording's first epoch, the GPS week."""
@@ -192,6 +193,10 @@ class RerunLiveSink:
             self._change(layout.fault_path(imu), state, t)
             self._reasons.setdefault(imu, []).append((t, state, reason))
 
+    def log_link_notice(self, text: str) -> None:
+        """A link's notice (one line naming the link and the cause), at the latest epoch."""
+        self._notices.append(text)
+
     def log_link_status(self, status: LinkStatus, time_s: float | None = None) -> None:
         """A link's state (kept only on change) and its message rate (Hz)."""
         path = layout.link_path(status.link)
@@ -274,6 +279,12 @@ class RerunLiveSink:
         for path, (ts, ss) in changes.items():
             rec.send_columns(path, indexes=view_indexes(clock, ts),
                              columns=rr.StateChange.columns(state=ss))
+        if self._notices and self._now is not None:  # at the latest epoch's time
+            notices, self._notices = self._notices, []
+            rec.send_columns(layout.LINK_NOTICES,
+                             indexes=view_indexes(clock, [self._now] * len(notices)),
+                             columns=rr.TextLog.columns(text=notices,
+                                                        level=["WARN"] * len(notices)))
         for imu, rows in reasons.items():
             send_reasons(rec, clock, imu, [r[0] for r in rows], [r[1] for r in rows],
                          [r[2] for r in rows], self.labels[imu] if imu < len(self.labels)

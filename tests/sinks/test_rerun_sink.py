@@ -21,9 +21,9 @@ from redimu_gcs.estimation.model import rotation_body_to_ned
 from redimu_gcs.pipeline.batch import estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.records.batch import InputError
-from redimu_gcs.records.stream import LinkStatus
+from redimu_gcs.records.stream import LinkNotice, LinkStatus
 from redimu_gcs.sinks import rerun_layout as layout
-from redimu_gcs.sinks.pipeline_sinks import RerunViewSink
+from redimu_gcs.sinks.pipeline_sinks import LinkStatusTap, RerunViewSink
 from redimu_gcs.sinks.rerun_live import RerunLiveSink
 from redimu_gcs.sinks.rerun_sink import (
     add_viewer_arguments,
@@ -283,6 +283,20 @@ def test_a_skipped_epoch_still_shows_its_health_change_and_ekf_message(tmp_path)
     assert entities[layout.fault_reason_path(1)]["TextLog:text"] == [
         ["IMU 2 faulty: gyro x off the others by +2.00 deg/s"]]
     assert entities[layout.REFERENCE_EVENTS]["TextLog:text"] == [["EKF3 lane switch 1"]]
+
+
+def test_a_link_notice_reaches_the_view(tmp_path):
+    path = tmp_path / "live.rrd"
+    rec, _, sink = _live_sink(path)
+    view = RerunViewSink(sink)
+    text = "udp:127.0.0.1:14550: two senders (sysid 1 compid 1)"
+    LinkStatusTap(view).on_records([LinkNotice("udp:127.0.0.1:14550", "two_senders", text,
+                                               1.0)])  # before any epoch: waits for one
+    sink.log_epoch(100.0, {n: np.zeros(6) for n in ("imu1", "m3:1+2+4")})
+    sink.close()
+    rec.disconnect()
+    entities, _ = read_entities(path)
+    assert entities[layout.LINK_NOTICES]["TextLog:text"] == [[text]]
 
 
 def test_live_sink_switches_primary(tmp_path):
