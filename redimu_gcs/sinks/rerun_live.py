@@ -129,10 +129,13 @@ class RerunLiveSink:
         layout.log_world(self.rec)
         layout.log_bodies(self.rec, names, self.primary)
         log_instrument_static(self.rec)
+        self._blueprint()
+
+    def _blueprint(self) -> None:
         if self._send_blueprint:
             self.rec.send_blueprint(layout.default_blueprint(
-                names, self.imu_count, self.primary, reference=True, window_s=self.window_s,
-                labels=self.labels))
+                self._names, self.imu_count, self.primary, reference=True,
+                window_s=self.window_s, labels=self.labels))
 
     def set_primary(self, name: str) -> None:
         """Show `name` as the opaque body (the others become ghosts) and on the instrument."""
@@ -141,6 +144,7 @@ class RerunLiveSink:
         self.primary = name
         if self._names is not None:
             layout.log_bodies(self.rec, self._names, name, self._has_reference)
+            self._blueprint()  # the instrument's and the 3D view's titles name it
 
     # inputs, reference, faults, health ------------------------------------------------------
     def log_inputs(self, time_s: float, u: np.ndarray) -> None:

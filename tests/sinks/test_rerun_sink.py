@@ -300,13 +300,19 @@ def test_a_link_notice_reaches_the_view(tmp_path):
 
 
 def test_live_sink_switches_primary(tmp_path):
-    rec, _, sink = _live_sink(tmp_path / "live.rrd")
+    path = tmp_path / "live.rrd"
+    rec, _, sink = _live_sink(path)
     sink.log_epoch(1.0, {"imu1": np.zeros(6), "m3:1+2+4": np.zeros(6)})
     sink.set_primary("imu1")
     with pytest.raises(ValueError, match="unknown estimator"):
         sink.set_primary("m2")
     sink.close()
     rec.disconnect()
+    reader = RrdReader(str(path))
+    titles = {t for b in reader.blueprints() for c in reader.stream(store=b).to_chunks()
+              for name in c.to_record_batch().schema.names if name.endswith("display_name")
+              for t in sum(c.to_record_batch().column(name).to_pylist(), [])}
+    assert {"m3:1+2+4: horizon, roll, pitch, yaw", "imu1: horizon, roll, pitch, yaw"} <= titles
 
 
 def test_blueprint_covers_the_layout():
