@@ -1,8 +1,9 @@
-"""Replay speed: a 5-minute 4-IMU 50 Hz tlog through seven estimators and the export,
+"""Replay speed: a 5-minute 4-IMU 50 Hz tlog through the default estimators and the export,
 against pymavlink's own `recv_match` loop merely parsing the same file, in the same run.
 
     .venv/bin/python bench/replay_vs_pymavlink.py [--repeats 5] [--duration 300]
-        [--estimators LIST]   (default: imu1-4, m1, m2, m3, issue 21's set; `bias` adds the
+        [--estimators LIST]   (default: the default set, imu1-4, m1, m2, m3, m1f, m3f;
+                               `imu1,imu2,imu3,imu4,m1,m2,m3`: issue 21's seven; `bias` adds the
                                bias-state ones, imu1b..imu4b, m1b, m3b, m1bf, m3bf)
 
 Prints the median time of each and the ratio pymavlink / replay (above 1: the whole replay
@@ -26,7 +27,7 @@ from redimu_gcs.drivers.mavlink import framing
 from redimu_gcs.drivers.mavlink.dialect import mavutil
 from redimu_gcs.drivers.sim.flight import simulate_flight
 from redimu_gcs.drivers.sim.tlog_writer import write_flight_tlog
-from redimu_gcs.pipeline.batch import estimate
+from redimu_gcs.pipeline.batch import default_names, estimate
 from redimu_gcs.pipeline.configuration import load_config
 from redimu_gcs.pipeline.recordings import read_recording
 from redimu_gcs.sinks.export import write_export
@@ -77,8 +78,8 @@ def main() -> None:
     ap.add_argument("--estimators", help="comma-separated names; 'bias': the defaults and "
                     "the bias-state ones")
     args = ap.parse_args()
-    defaults = ["imu1", "imu2", "imu3", "imu4", "m1", "m2", "m3"]
-    names = (None if not args.estimators else defaults + BIAS if args.estimators == "bias"
+    defaults = default_names(list(range(4)), 4)
+    names = (defaults if not args.estimators else defaults + BIAS if args.estimators == "bias"
              else args.estimators.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         tlog = str(Path(tmp) / "flight.tlog")
@@ -101,7 +102,7 @@ def main() -> None:
     print(f"tlog: {count} messages, {size / 1e6:.1f} MB, {args.duration:g} s flight, 4 IMUs")
     print(f"pymavlink recv_match parse: median {p:.3f} s over {args.repeats} "
           f"({parsed / p / 1e3:.0f} k msg/s)")
-    print(f"replay (read, {len(names or defaults)} estimators, export {rows} rows): "
+    print(f"replay (read, {len(names)} estimators, export {rows} rows): "
           f"median {o:.3f} s "
           f"({parsed / o / 1e3:.0f} k msg/s)")
     print(f"ratio pymavlink / replay: {p / o:.2f}")
