@@ -202,7 +202,7 @@ PANES = {"instrument": (0.01, 0.07, 0.32, 0.36), "3d": (0.01, 0.41, 0.32, 0.70),
          "pitch": (0.35, 0.30, 0.66, 0.47), "yaw": (0.35, 0.52, 0.66, 0.70),
          "fault statistic": (0.68, 0.07, 0.99, 0.25), "gps nis": (0.68, 0.30, 0.99, 0.47),
          "reasons": (0.68, 0.53, 0.99, 0.70)}
-OPEN_S = 120.0
+OPEN_S = 150.0
 """The recording must be drawn within this long of the page's first request, with the
 whole suite running beside it (then 50-90 s were seen). On a quiet machine every pane was
 drawn by the second screenshot, 16.1 and 16.3 s after the request (the first, at 4.9 s,
