@@ -349,8 +349,10 @@ class LiveRun:
                 + [f"  {n.text}{self._steps_back(n.link)}" for n in self.monitor.notices]
                 + [f"  clock {domain}: refused {n} records ({GUARD_REASONS[reason]})"
                    for (domain, reason), n in sorted(guard.dropped_by_domain.items())]
-                + [f"  clock {domain}: the sender's clock {what}; bound to GPS time afresh"
-                   for domain, what in guard.events])
+                + [f"  clock {domain}: the sender's clock {what}"
+                   + (f" {n} times; bound to GPS time afresh each time" if n > 1
+                      else "; bound to GPS time afresh")
+                   for (domain, what), n in sorted(guard.events.items())])
 
 
 def assemble(config: Config, imu_count: int, *, rrd_path: str | Path | None = None,

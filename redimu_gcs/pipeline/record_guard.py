@@ -137,7 +137,7 @@ class RecordGuard:
         self._limit = plausible_limits(input_ranges).tolist()
         self._clocks: dict[str, _DomainClock] = {}
         self.dropped_by_domain: Counter = Counter()  # (domain, reason) -> records
-        self.events: list[tuple[str, str]] = []
+        self.events: Counter = Counter()  # (domain, what) -> clock events (bounded keys)
         self.refused = 0  # every record dropped (an int: read by the status line's thread)
 
     @property
@@ -146,7 +146,7 @@ class RecordGuard:
         out: Counter = Counter()
         for (_, reason), n in self.dropped_by_domain.items():
             out[reason] += n
-        out["clock_restart"] = len(self.events)
+        out["clock_restart"] = sum(self.events.values())
         return out
 
     def check(self, rec) -> Verdict:
@@ -203,9 +203,9 @@ class RecordGuard:
         clock.local_s, clock.arrival_s = local, arrival
         clock.candidate, clock.candidates = None, 0
         if key == GPS_CLOCK:  # GPS time moved for good: this domain binds afresh
-            self.events.append((domain, "GPS time jumped"))
+            self.events[(domain, "GPS time jumped")] += 1
             return Verdict(True, restart=True)
-        self.events.append((domain, "restarted" if backward else "jumped forward"))
+        self.events[(domain, "restarted" if backward else "jumped forward")] += 1
         return Verdict(True, restart=True)
 
     def _drop(self, domain: str, reason: str) -> Verdict:

@@ -47,6 +47,10 @@ def test_two_sims_on_one_port_are_named_once_and_estimation_goes_on(tmp_path):
     assert any(f"{link} up" in ln and ", two senders;" in ln for ln in status), status[-3:]
     epochs = int(re.search(r": (\d+) epochs;", out.split("live: stopped")[1]).group(1))
     assert epochs > 1000, out  # the estimation went on
+    # the clock events the two interleaved clocks cause: counted, one summary line a kind
+    clock_lines = [ln for ln in out.splitlines()
+                   if re.search(r"the sender's clock (restarted|jumped|GPS)", ln)]
+    assert 1 <= len(clock_lines) <= 3, clock_lines[:5]
     (rrd,) = tmp_path.glob("live-*.rrd")
     notices = [r for r in read_raw_records(rrd) if isinstance(r, LinkNotice)]
     assert [n.text for n in notices] == [named[0].strip()]

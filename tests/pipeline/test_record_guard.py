@@ -110,7 +110,7 @@ def test_a_sender_that_restarts_is_bound_afresh_and_estimation_goes_on(records, 
     k = middle_imu(records)
     got, est = estimate(restarted(records, domain, k))
     assert est.guard.counts["clock_restart"] == 1
-    assert est.guard.events == [(domain, "restarted")]
+    assert est.guard.events == {(domain, "restarted"): 1}
     assert est.aligner.status().domains[domain].resets >= 1
     # the epochs go on to the end of the flight
     assert got[-1].time_s >= clean[-1].time_s - 0.1

@@ -87,7 +87,7 @@ def test_an_autopilot_reboot_mid_flight_is_bound_afresh_and_estimated_to_the_end
                                silences=(("mavlink", REBOOT_S, SILENT_S),))
     clean = unsigned[0].estimates
     guard = pipe.estimator.guard
-    assert sender.rebooted and guard.events == [("mavlink:1", "restarted")]
+    assert sender.rebooted and guard.events == {("mavlink:1", "restarted"): 1}
     assert source.counts["duplicate"] == 0
     t = np.array([e.time_s for e in pipe.estimates])
     t_clean = np.array([e.time_s for e in clean])
