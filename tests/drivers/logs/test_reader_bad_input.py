@@ -144,8 +144,10 @@ def test_any_bytes_give_a_recording_or_an_input_error(tmp_path, prefix, body, su
         assert len(rec.imu) > 0
 
 
-# the whole replay path: decode, then estimate (bounded: about 0.1 s an example) ---------
-REPLAY_FUZZ = settings(max_examples=15, deadline=5000, derandomize=True, database=None,
+# the whole replay path: decode, then estimate, the fault detection included (the default
+# set's m1f, m3f); the deadline catches a pathological example (a clock jump that once asked
+# for 1.46 TiB), not a pace: loaded, one example was seen to take 13.8 s, then 4.4 s ------
+REPLAY_FUZZ = settings(max_examples=15, deadline=60_000, derandomize=True, database=None,
                        suppress_health_check=[HealthCheck.function_scoped_fixture,
                                               HealthCheck.too_slow])
 
