@@ -72,11 +72,10 @@ class EpochEstimate:
     For the view only: start_s, GPS time (s) of epoch 0; week, the GPS week the times
     count from (the aligner's reference_week; -1: unknown); inputs (N, 6), each IMU's
     epoch input (NaN without a sample); fixes, the GPS fixes placed since the epoch
-    before, (GPS s, vel_ned m/s, lat deg, lon deg) each; reference, the attitude
-    reference samples placed since then, (GPS s, euler rad);
-    autopilot, every attitude of the autopilot's placed since then, the reference's
-    included, (GPS s, source name, euler rad); autopilot_events, its messages about its
-    estimators, (GPS s, text)."""
+    before, (GPS s, vel_ned m/s, lat deg, lon deg) each; autopilot, every attitude of
+    the autopilot's placed since then, the reference's (REFERENCE_NAMES) included, (GPS s,
+    source name, euler rad); autopilot_events, its messages about its estimators, (GPS s,
+    text)."""
 
     index: int
     time_s: float
@@ -92,15 +91,13 @@ class EpochEstimate:
     week: int = -1
     inputs: np.ndarray | None = None
     fixes: tuple = ()
-    reference: tuple = ()
     autopilot: tuple = ()
     autopilot_events: tuple = ()
 
     def without_view(self) -> EpochEstimate:
         """This epoch without what only the view reads (kept for the run's end, the
         inputs and samples would add some 300 bytes an epoch)."""
-        return replace(self, inputs=None, fixes=(), reference=(), autopilot=(),
-                       autopilot_events=())
+        return replace(self, inputs=None, fixes=(), autopilot=(), autopilot_events=())
 
 
 class LiveEstimator:
@@ -147,7 +144,6 @@ class LiveEstimator:
         self.gps_delay = LiveGpsDelay() if use_gps else None  # measured, reported
         self._delay_attitude = delay_attitude(self.specs)
         self._view_fixes: deque = deque(maxlen=VIEW_BACKLOG)
-        self._view_reference: deque = deque(maxlen=VIEW_BACKLOG)
         self._view_autopilot: deque = deque(maxlen=VIEW_BACKLOG)
         self._view_events: deque = deque(maxlen=VIEW_BACKLOG)
 
@@ -216,7 +212,7 @@ class LiveEstimator:
             out += self._epoch(epoch)
         if self._state is None and self._held:
             out += self._initialize()
-        for backlog in (self._view_fixes, self._view_reference, self._view_autopilot,
+        for backlog in (self._view_fixes, self._view_autopilot,
                         self._view_events):  # after the last epoch: none will carry them
             backlog.clear()
         return out
@@ -253,7 +249,6 @@ class LiveEstimator:
             self._view_fixes.append((t, rec.vel_ned, rec.lat_deg, rec.lon_deg))
             self._fixes.append((t - self.delay_s, rec))
             return self._hold_for_next_fix(t - self.delay_s)
-        self._view_reference.append((t, rec.euler))
         self._view_autopilot.append((t, rec.name, rec.euler))
         if self._state is None:  # only the initialization uses the reference
             self._reference.append((t, rec.euler))
@@ -424,16 +419,15 @@ class LiveEstimator:
             self._view_autopilot.append((t, rec.name, rec.euler))
 
     def _for_view(self, epoch) -> dict:
-        """The EpochEstimate fields only the view reads; the fixes and reference samples
-        go with the first epoch after them."""
+        """The EpochEstimate fields only the view reads; the fixes and attitude samples go
+        with the first epoch after them."""
         fixes, self._view_fixes = tuple(self._view_fixes), deque(maxlen=VIEW_BACKLOG)
-        ref, self._view_reference = tuple(self._view_reference), deque(maxlen=VIEW_BACKLOG)
         autopilot, self._view_autopilot = tuple(self._view_autopilot), deque(maxlen=VIEW_BACKLOG)
         events, self._view_events = tuple(self._view_events), deque(maxlen=VIEW_BACKLOG)
         week = self.aligner.reference_week  # GPS times run on past its end
         return {"start_s": self._origin, "week": -1 if week is None else week,
                 "inputs": epoch.u,
-                "fixes": fixes, "reference": ref, "autopilot": autopilot,
+                "fixes": fixes, "autopilot": autopilot,
                 "autopilot_events": events}
 
     def _estimates(self) -> tuple[dict, dict]:

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from redimu_gcs.records.batch import REFERENCE_NAMES
 from redimu_gcs.records.stream import LinkNotice, LinkStatus, PipelineHealth
 from redimu_gcs.sinks.events import EventLog, format_event
 from redimu_gcs.sinks.export import ExportWriter
@@ -34,10 +35,10 @@ class RerunViewSink(Sink):
                 live.log_inputs(e.time_s, e.inputs)
             for t, vel, lat, lon in e.fixes:
                 live.log_gps(t, vel, lat, lon)
-            for t, euler in e.reference:
-                live.log_reference(t, euler)
             for t, name, euler in e.autopilot:
                 live.log_autopilot(t, name, euler)
+                if name in REFERENCE_NAMES:  # the one reference, beside the estimators
+                    live.log_reference(t, euler)
             for t, text in e.autopilot_events:
                 live.log_autopilot_event(t, text)
             if e.health is not None:

@@ -143,24 +143,24 @@ def _gps(mapper, p: _Packet, dropped: Counter, out: list) -> None:
         out.append(ClockBinding(domain, t, tow, week, "gps_time", p.arrival))
 
 
-def _attitude(mapper, p: _Packet, dropped: Counter, out: list) -> None:
-    f = p.f
-    euler = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
-    if not all(map(math.isfinite, euler)):
-        dropped["non_finite"] += 1
-        return
-    t, domain = p.time(mapper)
-    out.append(AttitudeSample(t, euler, "ATTITUDE", domain, p.arrival))
+def _euler_record(source: str, note_fallback: bool):
+    """The mapper of an attitude message (roll, pitch, yaw rad) from `source`; a message
+    without its own time goes on its arrival, noted as a fallback where it should have one
+    (ATTITUDE; AHRS2 carries none)."""
+
+    def mapped(mapper, p: _Packet, dropped: Counter, out: list) -> None:
+        f = p.f
+        euler = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
+        if not all(map(math.isfinite, euler)):
+            dropped["non_finite"] += 1
+            return
+        t, domain = p.time(mapper, note=note_fallback)
+        out.append(AttitudeSample(t, euler, source, domain, p.arrival))
+
+    return mapped
 
 
-def _ahrs2(mapper, p: _Packet, dropped: Counter, out: list) -> None:
-    f = p.f
-    euler = (float(f["roll"]), float(f["pitch"]), float(f["yaw"]))
-    if not all(map(math.isfinite, euler)):
-        dropped["non_finite"] += 1
-        return
-    t, domain = p.time(mapper, note=False)
-    out.append(AttitudeSample(t, euler, "AHRS2", domain, p.arrival))
+_attitude, _ahrs2 = _euler_record("ATTITUDE", True), _euler_record("AHRS2", False)
 
 
 def _event(mapper, p: _Packet, text: str | None, out: list) -> None:
